@@ -1,0 +1,1 @@
+"""Planners: a protocol, a registry and one module per planner."""

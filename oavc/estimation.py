@@ -1,0 +1,290 @@
+"""Target estimation: the paper's Kalman filter with a near-constant-velocity (NCV) model.
+
+State x = [x, y, vx, vy] (m, m/s); measurements z = [x, y] + v, v ~ N(0, R) (paper Sec. III-A):
+
+    F = [[1, 0, t, 0],          Q = q~ [[t^4/4, 0,     t^3/2, 0    ],
+         [0, 1, 0, t],                  [0,     t^4/4, 0,     t^3/2],
+         [0, 0, 1, 0],                  [t^3/2, 0,     t^2,   0    ],
+         [0, 0, 0, 1]]                  [0,     t^3/2, 0,     t^2  ]]
+
+    H = [I_2 0_2],  R = noise_std^2 I_2,  x_0 = [arena centre, 0, 0],
+    P_0 = diag(initial_std^2, initial_std^2, 1, 1).
+
+Two modes: ``"shared"`` (one filter fusing every agent's measurement; every agent sees the same
+density) and ``"per-agent"`` (each agent its own filter fed only its own measurement). The
+densities handed to the planners are always per agent: means (n, 2), covariances (n, 2, 2).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+if TYPE_CHECKING:
+    from oavc.scenario import Scenario
+
+__all__ = [
+    "ESTIMATION_MODES",
+    "TargetEstimator",
+    "measure",
+    "ncv_process_noise",
+    "ncv_transition",
+]
+
+ESTIMATION_MODES = ("shared", "per-agent")
+MEASUREMENT_MATRIX = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # H = [I 0]
+INITIAL_VELOCITY_STD = 1.0  # m/s, P_0 velocity block
+
+
+def _positive(name: str, value: float, *, allow_zero: bool = False) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value < 0.0 or (value == 0.0 and not allow_zero):
+        raise ValueError(f"{name} must be finite and {'>=' if allow_zero else '>'} 0, got {value}")
+    return value
+
+
+def ncv_transition(dt: float) -> np.ndarray:
+    """State-transition matrix F of the NCV model.
+
+    Parameters
+    ----------
+    dt : float
+        Time step t, s, >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        F, shape (4, 4).
+    """
+    t = _positive("dt", dt, allow_zero=True)
+    return np.array(
+        [[1.0, 0.0, t, 0.0], [0.0, 1.0, 0.0, t], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    )
+
+
+def ncv_process_noise(dt: float, process_noise: float) -> np.ndarray:
+    """Process-noise covariance Q of the NCV model (the paper's Q_k).
+
+    Parameters
+    ----------
+    dt : float
+        Time step t, s, >= 0.
+    process_noise : float
+        Spectral density q~, m^2/s^3, > 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        Q, shape (4, 4), m^2 / m^2 s^-1 / m^2 s^-2 blocks.
+    """
+    t = _positive("dt", dt, allow_zero=True)
+    q = _positive("process_noise", process_noise)
+    a, b, c = t**4 / 4.0, t**3 / 2.0, t**2
+    return q * np.array([[a, 0.0, b, 0.0], [0.0, a, 0.0, b], [b, 0.0, c, 0.0], [0.0, b, 0.0, c]])
+
+
+def measure(
+    true_position: np.ndarray, n_agents: int, noise_std: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Noisy target position measurements, one per agent.
+
+    Parameters
+    ----------
+    true_position : numpy.ndarray
+        Target position, m, shape (2,).
+    n_agents : int
+        Number of agents n, >= 1.
+    noise_std : float
+        Measurement noise standard deviation per axis, m, >= 0.
+    rng : numpy.random.Generator
+        Source of the noise.
+
+    Returns
+    -------
+    numpy.ndarray
+        z_i = p_T + v_i, v_i ~ N(0, noise_std^2 I), shape (n, 2), m.
+    """
+    position = np.asarray(true_position, dtype=float)
+    if position.shape != (2,) or not np.all(np.isfinite(position)):
+        raise ValueError(f"true_position must be a finite (2,) array, got {position!r}")
+    if isinstance(n_agents, bool) or int(n_agents) != n_agents or n_agents < 1:
+        raise ValueError(f"n_agents must be an integer >= 1, got {n_agents!r}")
+    std = _positive("noise_std", noise_std, allow_zero=True)
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("rng must be a numpy.random.Generator")
+    return position + rng.normal(0.0, std, size=(int(n_agents), 2))
+
+
+def _batch_predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
+    """In place, for every filter k: x = F x;  P = F P F' + Q.  x (k, 4), P (k, 4, 4)."""
+    x[...] = x @ F.T
+    P[...] = F @ P @ F.T + Q
+
+
+def _batch_update(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> None:
+    """In place, H = [I 0], Joseph form (as filterpy):
+
+    y = z - H x;  S = H P H' + R;  K = P H' S^-1;  x = x + K y;
+    P = (I - K H) P (I - K H)' + K R K'.   x (k, 4), P (k, 4, 4), z (k, 2).
+    """
+    y = z - x[:, :2]
+    S = P[:, :2, :2] + R
+    K = np.linalg.solve(S, P[:, :2, :]).transpose(0, 2, 1)  # P H' S^-1 (S, P symmetric)
+    x += np.einsum("kij,kj->ki", K, y)
+    I_KH = np.broadcast_to(np.eye(4), P.shape).copy()
+    I_KH[:, :, :2] -= K
+    P[...] = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+
+
+class TargetEstimator:
+    """Kalman-filter target estimate, per agent, in ``"shared"`` or ``"per-agent"`` mode.
+
+    Parameters
+    ----------
+    n_agents : int
+        Number of agents n, >= 1.
+    arena_centre : array_like
+        Initial mean position (the paper starts at the arena centre), m, shape (2,).
+    noise_std : float
+        Measurement noise std per axis, m, > 0 (R = noise_std^2 I).
+    process_noise : float
+        q~ of the NCV model, m^2/s^3, > 0.
+    initial_std : float
+        Initial position std, m, > 0 (velocity std 1 m/s).
+    mode : {"shared", "per-agent"}
+        ``"shared"``: one filterpy ``KalmanFilter`` fusing all valid measurements;
+        ``"per-agent"``: n independent filters (the same equations, batched in numpy).
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        arena_centre: np.ndarray,
+        noise_std: float,
+        process_noise: float,
+        initial_std: float,
+        mode: str = "shared",
+    ):
+        if isinstance(n_agents, bool) or int(n_agents) != n_agents or n_agents < 1:
+            raise ValueError(f"n_agents must be an integer >= 1, got {n_agents!r}")
+        centre = np.asarray(arena_centre, dtype=float)
+        if centre.shape != (2,) or not np.all(np.isfinite(centre)):
+            raise ValueError(f"arena_centre must be a finite (2,) array, got {arena_centre!r}")
+        if mode not in ESTIMATION_MODES:
+            raise ValueError(f"mode must be one of {ESTIMATION_MODES}, got {mode!r}")
+        self.n_agents, self.mode = int(n_agents), mode
+        self.noise_std = _positive("noise_std", noise_std)
+        self.process_noise = _positive("process_noise", process_noise)
+        self.initial_std = _positive("initial_std", initial_std)
+        self._R = self.noise_std**2 * np.eye(2)  # R = sigma^2 I
+        x0 = np.array([centre[0], centre[1], 0.0, 0.0])  # x_0 = [centre, 0, 0]
+        P0 = np.diag([self.initial_std**2] * 2 + [INITIAL_VELOCITY_STD**2] * 2)
+        if mode == "shared":
+            self._filter = KalmanFilter(dim_x=4, dim_z=2)
+            self._filter.x, self._filter.P = x0.copy(), P0.copy()
+            self._filter.H, self._filter.R = MEASUREMENT_MATRIX.copy(), self._R.copy()
+        else:
+            self._x = np.tile(x0, (self.n_agents, 1))
+            self._P = np.tile(P0, (self.n_agents, 1, 1))
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> TargetEstimator:
+        """Build from an :class:`oavc.scenario.Scenario` (its sensing section, arena, n)."""
+        sensing = scenario.sensing
+        return cls(
+            scenario.n_agents,
+            np.asarray(scenario.arena.centre),
+            sensing.noise_std,
+            sensing.process_noise,
+            sensing.initial_std,
+            sensing.mode,
+        )
+
+    def predict(self, dt: float) -> None:
+        """Propagate by ``dt`` seconds (>= 0): x = F x, P = F P F' + Q."""
+        F = ncv_transition(dt)
+        Q = ncv_process_noise(dt, self.process_noise)
+        if self.mode == "shared":
+            self._filter.predict(F=F, Q=Q)
+        else:
+            _batch_predict(self._x, self._P, F, Q)
+
+    def _valid_rows(self, measurements: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+        z = np.asarray(measurements, dtype=float)
+        if z.shape != (self.n_agents, 2):
+            raise ValueError(f"measurements must have shape ({self.n_agents}, 2), got {z.shape}")
+        if valid is None:
+            mask = np.ones(self.n_agents, dtype=bool)
+        else:
+            mask = np.asarray(valid)
+            if mask.shape != (self.n_agents,) or mask.dtype != bool:
+                raise ValueError(f"valid must be a bool array of shape ({self.n_agents},)")
+        if not np.all(np.isfinite(z[mask])):
+            raise ValueError("valid measurements must be finite (mark dropouts invalid)")
+        return mask
+
+    def update(self, measurements: np.ndarray, valid: np.ndarray | None = None) -> None:
+        """Correct with one measurement per agent.
+
+        Parameters
+        ----------
+        measurements : numpy.ndarray
+            z_i, m, shape (n, 2). Rows marked invalid are ignored (may be NaN).
+        valid : numpy.ndarray, optional
+            Bool mask, shape (n,): which agents measured this tick (default: all).
+
+        Notes
+        -----
+        Shared mode fuses the k valid measurements exactly: with a common H and R, k updates
+        equal one update with their mean z_bar and covariance R / k.
+        """
+        mask = self._valid_rows(measurements, valid)
+        z = np.asarray(measurements, dtype=float)
+        count = int(mask.sum())
+        if count == 0:
+            return
+        if self.mode == "shared":
+            self._filter.update(z[mask].mean(axis=0), R=self._R / count)  # z_bar, R / k
+        else:
+            x, P = self._x[mask], self._P[mask]
+            _batch_update(x, P, z[mask], self._R)
+            self._x[mask], self._P[mask] = x, P
+
+    def _states(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.mode == "shared":
+            x, P = self._filter.x.reshape(1, 4), self._filter.P.reshape(1, 4, 4)
+            return np.repeat(x, self.n_agents, 0), np.repeat(P, self.n_agents, 0)
+        return self._x.copy(), self._P.copy()
+
+    def states(self) -> tuple[np.ndarray, np.ndarray]:
+        """Full per-agent states: means (n, 4) [m, m, m/s, m/s] and covariances (n, 4, 4)."""
+        return self._states()
+
+    def densities(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-agent Gaussian target densities phi_T.
+
+        Returns
+        -------
+        means : numpy.ndarray
+            Position means, m, shape (n, 2).
+        covs : numpy.ndarray
+            Position covariances, m^2, shape (n, 2, 2) (symmetrized).
+        """
+        x, P = self._states()
+        covs = P[:, :2, :2]
+        return x[:, :2].copy(), 0.5 * (covs + covs.transpose(0, 2, 1))
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """One estimate for metrics: the shared filter's, or agent 0's in per-agent mode.
+
+        Returns
+        -------
+        mean : numpy.ndarray
+            Position, m, shape (2,).
+        cov : numpy.ndarray
+            Position covariance, m^2, shape (2, 2).
+        """
+        means, covs = self.densities()
+        return means[0], covs[0]

@@ -1,0 +1,263 @@
+"""Read a recording headless (``oavc inspect``); open it in the viewer (``oavc replay``).
+
+Imports rerun only lazily (``rerun.chunk.RrdReader`` inside :func:`inspect`): the recorder
+stays the one module that needs it at import time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from oavc.errors import InputError
+
+TIMELINE = "sim_time"
+PROPERTIES_ENTITY = "/__properties/oavc"
+SUMMARY_ENTITY = "/__properties/summary"
+CONTACTS_ENTITY = "/world/contacts"
+
+
+def _first(batch_row: dict[str, Any], key: str, default: Any = None) -> Any:
+    """The single value of a one-element list column (AnyValues), or ``default``."""
+    value = batch_row.get(key)
+    if isinstance(value, list):
+        return value[0] if value else default
+    return default if value is None else value
+
+
+def _read_chunks(path: Path) -> tuple[list[Any], bool]:
+    """All chunks of the file's first recording, and whether the file had to be salvaged.
+
+    A file whose writer was killed mid-message is cut at its last complete message with
+    ``rerun rrd optimize`` (into a temporary file) and read from there.
+    """
+    if not path.is_file():
+        raise InputError(str(path), "<file>", "no such recording file")
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "no footer" warning for runs that were killed
+            return RrdReader(path).stream().to_chunks(), False
+    except Exception as error:  # the reader raises several types for bad files
+        reason = f"{type(error).__name__}: {error}"
+    binary = rerun_binary()
+    if binary is not None:
+        with tempfile.TemporaryDirectory(prefix="oavc-salvage-") as tmp:
+            salvaged = Path(tmp) / "salvaged.rrd"
+            done = subprocess.run(
+                [str(binary), "rrd", "optimize", str(path), "-o", str(salvaged)],
+                capture_output=True,
+                check=False,
+            )
+            if done.returncode == 0 and salvaged.is_file():
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        return RrdReader(salvaged).stream().to_chunks(), True
+                except Exception:
+                    pass
+    raise InputError(str(path), "<file>", f"not a readable Rerun recording ({reason})")
+
+
+def _times(batch: Any) -> np.ndarray:
+    """The ``sim_time`` column of a record batch (Arrow duration[ns]) in seconds."""
+    return np.asarray(batch.column(TIMELINE).cast(pa.int64()), dtype=float) * 1e-9
+
+
+def _contact_rows(chunk: Any) -> list[dict[str, Any]]:
+    rows = []
+    batch = chunk.to_record_batch()
+    times = _times(batch)
+    for row, time in zip(batch.drop_columns([TIMELINE]).to_pylist(), times, strict=True):
+        position = _first(row, "Points3D:positions")
+        rows.append(
+            {
+                "time": float(time),
+                "kind": _first(row, "kind"),
+                "geom1": _first(row, "geom1"),
+                "geom2": _first(row, "geom2"),
+                "position": None if position is None else [float(v) for v in position],
+                "penetration": _first(row, "penetration"),
+            }
+        )
+    return rows
+
+
+def inspect(path: str | Path) -> dict[str, Any]:
+    """Summarize a recording written by :class:`oavc.rerun_recorder.RerunRecorder`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.rrd`` file.
+
+    Returns
+    -------
+    dict
+        ``path``; ``rerun_version``, ``scenario``, ``seed``, ``planner``, ``controller``,
+        ``scenario_text``, ``recording_id`` (as stored; None if absent); ``entities``: entity path
+        -> ``{"static": bool, "frames": int}`` (frames = temporal rows on ``sim_time``);
+        ``time_range``: (first, last) ``sim_time``, s, or None; ``contacts``: list of dicts
+        ``time`` (s), ``kind``, ``geom1``, ``geom2``, ``position`` (m), ``penetration`` (m),
+        sorted by time; ``summary``: the run summary (None if the run died before ending);
+        ``complete``: whether a summary was stored; ``salvaged``: whether the file was cut
+        mid-message (writer killed) and read up to its last complete message.
+
+    Raises
+    ------
+    InputError
+        If the file is missing or is not a readable recording.
+    """
+    path = Path(path)
+    chunks, salvaged = _read_chunks(path)
+    entities: dict[str, dict[str, Any]] = {}
+    properties: dict[str, Any] = {}
+    summary = None
+    contacts: list[dict[str, Any]] = []
+    first, last = float("inf"), float("-inf")
+    for chunk in chunks:
+        entity = chunk.entity_path
+        record = entities.setdefault(entity, {"static": False, "frames": 0})
+        if chunk.is_static:
+            record["static"] = True
+            if entity == PROPERTIES_ENTITY:
+                properties = {
+                    k: _first(v, k) for v in chunk.to_record_batch().to_pylist() for k in v
+                }
+            elif entity == SUMMARY_ENTITY:
+                summary = json.loads(_first(chunk.to_record_batch().to_pylist()[-1], "json"))
+            continue
+        if TIMELINE not in chunk.timeline_names:
+            continue
+        record["frames"] += chunk.num_rows
+        times = _times(chunk.to_record_batch())
+        if len(times):
+            first, last = min(first, times.min()), max(last, times.max())
+        if entity == CONTACTS_ENTITY:
+            contacts.extend(_contact_rows(chunk))
+    if not entities:
+        raise InputError(str(path), "<file>", "the recording holds no data")
+    return {
+        "path": str(path),
+        "rerun_version": properties.get("rerun_version"),
+        "scenario": properties.get("scenario"),
+        "seed": properties.get("seed"),
+        "planner": properties.get("planner"),
+        "controller": properties.get("controller"),
+        "scenario_text": properties.get("scenario_text"),
+        "recording_id": properties.get("recording_id"),
+        "entities": dict(sorted(entities.items())),
+        "time_range": None if first > last else (float(first), float(last)),
+        "contacts": sorted(contacts, key=lambda c: c["time"]),
+        "summary": summary,
+        "complete": summary is not None,
+        "salvaged": salvaged,
+    }
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """Human-readable text of an :func:`inspect` result.
+
+    Parameters
+    ----------
+    report : dict
+        As returned by :func:`inspect`.
+
+    Returns
+    -------
+    str
+        Several lines, no trailing newline.
+    """
+    time_range = report["time_range"]
+    span = (
+        "no timed data" if time_range is None else f"{time_range[0]:.3f} s to {time_range[1]:.3f} s"
+    )
+    lines = [
+        f"recording  {report['path']}",
+        f"rerun      {report['rerun_version']}",
+        f"scenario   {report['scenario']}  seed {report['seed']}  planner {report['planner']}"
+        f"  controller {report['controller']}",
+        f"sim_time   {span}",
+        f"complete   {'yes' if report['complete'] else 'no (run stopped before end)'}"
+        + (
+            "  (file was cut mid-write; read to its last complete message)"
+            if report["salvaged"]
+            else ""
+        ),
+    ]
+    summary = report["summary"] or {}
+    if summary:
+        keys = (
+            "status",
+            "contacts",
+            "min_obstacle_clearance",
+            "min_agent_clearance",
+            "mpc_fallbacks",
+        )
+        lines.append("summary    " + "  ".join(f"{k}={summary[k]}" for k in keys if k in summary))
+    lines.append(f"contacts   {len(report['contacts'])}")
+    for c in report["contacts"]:
+        lines.append(f"  t={c['time']:.3f} s  {c['kind']}  {c['geom1']} - {c['geom2']}")
+    lines.append("entities   (frames on sim_time; static = logged once)")
+    width = max((len(e) for e in report["entities"]), default=0)
+    for entity, info in report["entities"].items():
+        if entity.startswith("/__properties"):
+            continue
+        kind = "static" if info["static"] and not info["frames"] else f"{info['frames']} frames"
+        lines.append(f"  {entity:<{width}}  {kind}")
+    return "\n".join(lines)
+
+
+def rerun_binary() -> Path | None:
+    """The ``rerun`` viewer/CLI shipped with the installed rerun-sdk, or None if not found."""
+    beside = Path(sys.executable).parent / "rerun"
+    if beside.is_file() and os.access(beside, os.X_OK):
+        return beside
+    found = shutil.which("rerun")
+    return Path(found) if found else None
+
+
+def replay(path: str | Path) -> int:
+    """Open a recording in the Rerun viewer.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.rrd`` file.
+
+    Returns
+    -------
+    int
+        The viewer's exit code; 2 (without launching) if there is no display or no viewer.
+
+    Raises
+    ------
+    InputError
+        If the file does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(str(path), "<file>", "no such recording file")
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print(
+            f"no display available (DISPLAY and WAYLAND_DISPLAY are unset), so the viewer cannot "
+            f"open. Summarize the recording with:  oavc inspect {path}",
+            file=sys.stderr,
+        )
+        return 2
+    binary = rerun_binary()
+    if binary is None:
+        print("the rerun viewer was not found next to Python or on PATH", file=sys.stderr)
+        return 2
+    return subprocess.run([str(binary), str(path)], check=False).returncode

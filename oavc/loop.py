@@ -1,0 +1,532 @@
+"""The closed loop: one scenario flown in MuJoCo, tick by tick (DESIGN "One tick").
+
+sense -> estimate -> plan (cells, centroids, waypoints) -> MPC inside each cell -> flight controller
+-> mj_step -> contacts and metrics -> record. Every rate is an integer divisor of the physics rate
+(the scenario loader rejects others), so a tick is a step counter modulo a ratio.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from controllers.direct import DirectController
+from controllers.flight import TRACKING_MARGIN, FlightController
+from controllers.mpc import CellMPC, MPCConfig
+from oavc import metrics
+from oavc.density import configuration_cost
+from oavc.errors import InputError, ScenarioError
+from oavc.estimation import TargetEstimator, measure
+from oavc.geometry import compute_cells
+from oavc.plant import Plant
+from oavc.planners import registry
+from oavc.planners.base import PlannerInput, PlannerOutput
+from oavc.recording import Frame, NullRecorder, Recorder
+from oavc.scenario import Layout, Scenario, realize, scenario_rng
+from oavc.target import make_target
+from oavc.world import build_world
+
+MAX_HALFPLANES = 16  # rows of the MPC's cell constraint; cells have ~5 edges, at most 8 seen
+N_SNAPSHOTS = 4  # cells kept for Fig. 3
+
+
+class Status(str, Enum):
+    """How a run ended (``summary.json`` ``status``)."""
+
+    OK = "ok"
+    COLLISION = "collision"
+    ERROR = "error"
+    INTERRUPTED = "interrupted"
+
+
+@dataclass(frozen=True)
+class Margins:
+    """The cell margin r_s = r + tracking + discretisation (DESIGN "From points to quadrotors").
+
+    Attributes
+    ----------
+    radius : float
+        Physical collision radius r of a drone, m.
+    tracking : float
+        Worst horizontal tracking error of the flight controller, m (measured, benchmarks/tracking.py).
+    discretisation : float
+        Bulge of a constant-acceleration arc beyond its chord, a_max dt^2 / 8, m.
+    """
+
+    radius: float
+    tracking: float
+    discretisation: float
+
+    @property
+    def total(self) -> float:
+        """r_s, m: the agent_radius the cells are built with."""
+        return self.radius + self.tracking + self.discretisation
+
+    @property
+    def allowance(self) -> float:
+        """How far a body centre may leave its r_s cell before it counts as a cell exit, m."""
+        return self.tracking + self.discretisation
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced: the summary, the sampled trajectory and the cell snapshots."""
+
+    summary: dict
+    trajectory: dict[str, np.ndarray]
+    snapshots: list[dict] = field(default_factory=list)
+
+    @property
+    def status(self) -> Status:
+        return Status(self.summary["status"])
+
+
+def run(
+    scenario: Scenario,
+    *,
+    recorder: Recorder | None = None,
+    progress: bool = False,
+) -> RunResult:
+    """Fly ``scenario`` in MuJoCo and return its summary and trajectory.
+
+    A ``KeyboardInterrupt`` (SIGINT, or SIGTERM turned into one by the CLI) ends the run early with
+    status ``"interrupted"``: the result then covers everything up to the stop.
+
+    Raises
+    ------
+    InputError
+        If the planner is unknown or an agent starts without a free cell (too close to an obstacle,
+        another agent or the arena edge for the safety margin).
+    """
+    sim = _Simulation(scenario, recorder or NullRecorder())
+    return sim.fly(progress=progress)
+
+
+class _Simulation:
+    """The state of one run; ``fly`` is the tick loop."""
+
+    def __init__(self, scenario: Scenario, recorder: Recorder):
+        self.scenario = scenario
+        self.recorder = recorder
+        try:
+            self.planner = registry.make(scenario.planner.name)
+        except KeyError as exc:
+            raise InputError(scenario.source, "planner.name", str(exc.args[0])) from None
+        self.layout: Layout = realize(scenario)
+        arena = scenario.arena
+        self.bounds = tuple(float(v) for v in arena.bounds)
+        self.obstacles = self.layout.obstacles
+        self.world = build_world(
+            self.bounds, arena.altitude, self.obstacles, self.layout.agents, self.layout.target
+        )
+        self.plant = Plant(
+            self.world,
+            wind=scenario.disturbances.wind,
+            gust_std=scenario.disturbances.gust_std,
+            thrust_noise=scenario.disturbances.thrust_noise,
+            rng=scenario_rng(scenario.seed, "disturbances"),
+        )
+        params = self.plant.params
+        self.n = self.plant.n_drones
+        ctrl = scenario.controller
+        max_accel = min(scenario.agents.max_accel, _accel_limit(params))
+        tracking = scenario.physics.tracking_margin
+        self.margins = Margins(
+            radius=params.collision_radius,
+            tracking=TRACKING_MARGIN if tracking is None else tracking,
+            discretisation=max_accel * ctrl.dt**2 / 8.0,
+        )
+        self._check_starts()
+        self.flight = FlightController(params, self.n, arena.altitude)
+        if ctrl.name == "mpc":
+            config = MPCConfig(
+                horizon=ctrl.horizon,
+                dt=ctrl.dt,
+                max_speed=scenario.agents.max_speed,
+                max_accel=max_accel,
+                n_halfplanes=MAX_HALFPLANES,
+            )
+            self.controller = CellMPC(config, self.n)
+        else:
+            self.controller = DirectController(
+                gain=scenario.planner.gain, max_speed=scenario.agents.max_speed
+            )
+        sensing = scenario.sensing
+        centre = np.array([(self.bounds[0] + self.bounds[2]) / 2, (self.bounds[1] + self.bounds[3]) / 2])
+        self.estimator = TargetEstimator(
+            self.n,
+            centre,
+            sensing.noise_std,
+            sensing.process_noise,
+            sensing.initial_std,
+            mode=sensing.mode,
+        )
+        self.target = make_target(scenario.target, self.bounds)
+        self.rng_sensing = scenario_rng(scenario.seed, "sensing")
+        self.rng_target = scenario_rng(scenario.seed, "target")
+        dt = scenario.physics.timestep
+        self.dt = dt
+        self.every_sense = _ratio(sensing.rate, dt)
+        self.every_plan = _ratio(scenario.planner.rate, dt)
+        self.every_mpc = _ratio(ctrl.rate, dt)
+        self.every_record = _ratio(scenario.physics.record_rate, dt)
+        self.n_steps = int(round(scenario.duration / dt))
+
+    def _check_starts(self) -> None:
+        """Every agent must start with a non-empty cell at the safety margin r_s."""
+        cells = compute_cells(
+            self.layout.agents,
+            self.obstacles,
+            self.bounds,
+            kind="oavc",
+            agent_radius=self.margins.total,
+        )
+        key = "agents.positions" if self.scenario.agents.positions is not None else "agents.count"
+        for i in np.flatnonzero(cells.empty):
+            x, y = self.layout.agents[i]
+            raise ScenarioError(
+                self.scenario.source,
+                f"{key}[{i}]" if key == "agents.positions" else key,
+                f"agent {i} at ({x:.3f}, {y:.3f}) has no free cell at the safety margin "
+                f"r_s = {self.margins.total:.3f} m (too close to an obstacle, another agent or "
+                "the arena edge)",
+            )
+
+    # ------------------------------------------------------------------ the tick loop
+    def fly(self, *, progress: bool) -> RunResult:
+        sc = self.scenario
+        plant, n = self.plant, self.n
+        target_xy = np.array(self.layout.target, dtype=float)
+        log = _Log(self.n_steps, self.every_record, n)
+        bar = _progress_bar(self.n_steps, self.dt, enabled=progress)
+        recorder_info = {
+            "scenario": sc.name,
+            "seed": sc.seed,
+            "planner": self.planner.name,
+            "controller": sc.controller.name,
+            "scenario_text": sc.text,
+        }
+        self.recorder.begin(recorder_info, self.obstacles, self.bounds, sc.arena.altitude)
+        snapshot_steps = set(np.linspace(0, self.n_steps - 1, N_SNAPSHOTS).round().astype(int))
+        status = Status.OK
+        plan_out: PlannerOutput | None = None
+        A = np.zeros((n, MAX_HALFPLANES, 2))
+        b = np.ones((n, MAX_HALFPLANES))
+        state = plant.state()
+        ref_plan = None
+        outside = np.zeros(n, dtype=bool)
+        fresh: dict = {}  # what changed since the last recorded frame
+        timers = {"plan": 0.0, "mpc": 0.0, "flight": 0.0, "physics": 0.0, "metrics": 0.0}
+        wall0 = time.perf_counter()
+        step = 0
+        try:
+            for step in range(self.n_steps):
+                t = step * self.dt
+                xy = state.position[:, :2]
+                if step % self.every_sense == 0:
+                    if step:
+                        self.estimator.predict(self.every_sense * self.dt)
+                    fresh["measurements"] = measure(
+                        target_xy, n, sc.sensing.noise_std, self.rng_sensing
+                    )
+                    self.estimator.update(fresh["measurements"])
+                if step % self.every_plan == 0:
+                    c0 = time.perf_counter()
+                    target_xy = self.target.step(
+                        target_xy, xy, self.every_plan * self.dt, self.rng_target
+                    )
+                    plant.set_target(target_xy)
+                    means, covs = self.estimator.densities()
+                    plan_out = self.planner.plan(
+                        PlannerInput(
+                            positions=xy.copy(),
+                            obstacles=self.obstacles,
+                            bounds=self.bounds,
+                            means=means,
+                            covariances=covs,
+                            agent_radius=self.margins.total,
+                            sensing_radius=sc.sensing.range,
+                        )
+                    )
+                    A, b, too_many = _pad_halfplanes(plan_out.cells.halfplanes, MAX_HALFPLANES)
+                    log.halfplane_overflows += int(too_many.sum())
+                    fresh["cells"] = plan_out
+                    mean, cov = self.estimator.estimate()
+                    log.cost(t, configuration_cost(xy, self.bounds, mean, cov))
+                    timers["plan"] += time.perf_counter() - c0
+                    if step in snapshot_steps or (step + self.every_plan > self.n_steps - 1
+                                                  and len(log.snapshots) < N_SNAPSHOTS):
+                        log.snapshot(t, xy, target_xy, mean, plan_out)
+                if step % self.every_mpc == 0:
+                    c0 = time.perf_counter()
+                    active = ~plan_out.cells.empty
+                    mpc_step = self.controller.solve(
+                        t, xy, state.velocity[:, :2], A, b, plan_out.waypoints, active=active
+                    )
+                    ref_plan = mpc_step.plan
+                    fresh["paths"] = ref_plan.position
+                    log.mpc(mpc_step)
+                    timers["mpc"] += time.perf_counter() - c0
+                c0 = time.perf_counter()
+                p_ref, v_ref, a_ref = ref_plan.reference(t)
+                plant.command(self.flight(state, p_ref, v_ref, a_ref))
+                c1 = time.perf_counter()
+                plant.step()
+                state = plant.state()
+                c2 = time.perf_counter()
+                xy = state.position[:, :2]
+                excursion = metrics.cell_excursions(xy, A, b)
+                now_outside = excursion > self.margins.allowance
+                log.cell_exits += int(np.count_nonzero(now_outside & ~outside))
+                outside = now_outside
+                log.step(
+                    step,
+                    metrics.obstacle_clearance(xy, self.obstacles, self.margins.radius),
+                    metrics.agent_clearance(xy, self.margins.radius),
+                    metrics.tracking_error(xy, target_xy),
+                    float(excursion.max()),
+                )
+                if plant.in_contact():
+                    for event in log.contacts(plant.new_contacts()):
+                        self.recorder.contact(event)
+                if step % self.every_record == 0:
+                    self._record(t + self.dt, state, target_xy, log, fresh)
+                    fresh = {}
+                c3 = time.perf_counter()
+                timers["flight"] += c1 - c0
+                timers["physics"] += c2 - c1
+                timers["metrics"] += c3 - c2
+                if bar is not None and step % 500 == 0:
+                    bar.update(min(500, self.n_steps - step))
+                    bar.set_postfix(contacts=log.n_contacts, refresh=False)
+            step = self.n_steps
+        except KeyboardInterrupt:
+            status = Status.INTERRUPTED
+        except BaseException:
+            self.recorder.end(None)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+        wall = time.perf_counter() - wall0
+        if status is Status.OK and log.n_contacts:
+            status = Status.COLLISION
+        sim_time = step * self.dt
+        summary = self._summary(log, status, sim_time, wall, timers)
+        self.recorder.end(summary)
+        return RunResult(summary=summary, trajectory=log.trajectory(self), snapshots=log.snapshots)
+
+    def _record(self, t: float, state, target_xy, log: _Log, fresh: dict) -> None:
+        mean, cov = self.estimator.estimate()
+        log.sample(t, state.position, target_xy, mean)
+        plan_out = fresh.get("cells")
+        self.recorder.frame(
+            Frame(
+                time=t,
+                positions=state.position,
+                quaternions=state.quaternion,
+                target=np.array(target_xy, dtype=float),
+                estimate_mean=mean,
+                estimate_cov=cov,
+                measurements=fresh.get("measurements"),
+                cells=None if plan_out is None else plan_out.cells.vertices,
+                centroids=None if plan_out is None else plan_out.centroids,
+                waypoints=None if plan_out is None else plan_out.waypoints,
+                predicted_paths=fresh.get("paths"),
+                scalars={
+                    "cost": log.cost_values[-1] if log.cost_values else float("nan"),
+                    "min_obstacle_clearance": log.last_obstacle_clearance,
+                    "min_agent_clearance": log.last_agent_clearance,
+                    "tracking_error": float(log.track[log.n_logged - 1]),
+                    "mpc_solve_time": log.last_solve_time,
+                    "mpc_fallbacks": float(log.fallbacks),
+                },
+            )
+        )
+
+    def _summary(self, log: _Log, status: Status, sim_time: float, wall: float, timers) -> dict:
+        sc = self.scenario
+        steps = max(log.n_logged, 1)
+        return {
+            "scenario": sc.name,
+            "seed": sc.seed,
+            "planner": self.planner.name,
+            "controller": sc.controller.name,
+            "duration": sim_time,
+            "wall_time": wall,
+            "real_time_factor": sim_time / wall if wall > 0 else float("inf"),
+            "status": status.value,
+            "contacts": log.n_contacts,
+            "contacts_by_kind": log.contacts_by_kind,
+            "contact_events": log.contact_events[:1000],
+            "min_obstacle_clearance": log.min_obstacle_clearance,
+            "min_agent_clearance": log.min_agent_clearance,
+            "cell_exits": log.cell_exits,
+            "max_cell_excursion": log.max_excursion,
+            "mpc_fallbacks": log.fallbacks,
+            "mpc_solves": log.solves,
+            "halfplane_overflows": log.halfplane_overflows,
+            "mean_tracking_error": float(np.mean(log.track[:steps])) if log.n_logged else None,
+            "final_cost": log.cost_values[-1] if log.cost_values else None,
+            "agent_radius": self.margins.radius,
+            "safety_margin": {
+                "total": self.margins.total,
+                "radius": self.margins.radius,
+                "tracking": self.margins.tracking,
+                "discretisation": self.margins.discretisation,
+            },
+            "n_agents": self.n,
+            "n_obstacles": int(len(self.obstacles)),
+            "time_per_stage": {k: v for k, v in timers.items()},
+        }
+
+
+class _Log:
+    """Accumulates per-step metrics and the sampled trajectory."""
+
+    def __init__(self, n_steps: int, every_record: int, n: int):
+        self.track = np.empty(n_steps)
+        self.n_logged = 0
+        self.min_obstacle_clearance = float("inf")
+        self.min_agent_clearance = float("inf")
+        self.max_excursion = 0.0
+        self.cell_exits = 0
+        self.fallbacks = 0
+        self.solves = 0
+        self.halfplane_overflows = 0
+        self.last_obstacle_clearance = float("inf")
+        self.last_agent_clearance = float("inf")
+        self.last_solve_time = 0.0
+        self.n_contacts = 0
+        self.contacts_by_kind: dict[str, int] = {}
+        self.contact_events: list[dict] = []
+        self._touching: set[tuple[str, str]] = set()
+        self.cost_times: list[float] = []
+        self.cost_values: list[float] = []
+        self.snapshots: list[dict] = []
+        self.samples_t: list[float] = []
+        self.samples_agents: list[np.ndarray] = []
+        self.samples_target: list[np.ndarray] = []
+        self.samples_estimate: list[np.ndarray] = []
+
+    def step(self, k: int, obstacle_gap: float, agent_gap: float, track: float, excursion: float):
+        self.track[k] = track
+        self.last_obstacle_clearance = obstacle_gap
+        self.last_agent_clearance = agent_gap
+        self.n_logged = k + 1
+        self.min_obstacle_clearance = min(self.min_obstacle_clearance, obstacle_gap)
+        self.min_agent_clearance = min(self.min_agent_clearance, agent_gap)
+        self.max_excursion = max(self.max_excursion, excursion)
+
+    def contacts(self, contacts) -> list[dict]:
+        """Count contact onsets (a geom pair touching now that did not touch the step before).
+
+        Returns the onset events of this step.
+        """
+        touching = set()
+        onsets = []
+        for c in contacts:
+            pair = (c.geom1, c.geom2) if c.geom1 < c.geom2 else (c.geom2, c.geom1)
+            touching.add(pair)
+            if pair not in self._touching:
+                self.n_contacts += 1
+                self.contacts_by_kind[c.kind] = self.contacts_by_kind.get(c.kind, 0) + 1
+                event = {
+                    "time": float(c.time),
+                    "kind": c.kind,
+                    "geom1": pair[0],
+                    "geom2": pair[1],
+                    "position": [float(v) for v in c.position],
+                    "penetration": float(c.penetration),
+                }
+                self.contact_events.append(event)
+                onsets.append(event)
+        self._touching = touching
+        return onsets
+
+    def mpc(self, mpc_step) -> None:
+        self.last_solve_time = float(mpc_step.solve_time)
+        self.fallbacks += int(mpc_step.fallbacks)
+        self.solves += int(np.size(mpc_step.ok))
+
+    def cost(self, t: float, value: float) -> None:
+        self.cost_times.append(t)
+        self.cost_values.append(float(value))
+
+    def sample(self, t, positions, target, estimate) -> None:
+        self.samples_t.append(t)
+        self.samples_agents.append(np.array(positions, dtype=float))
+        self.samples_target.append(np.array(target, dtype=float))
+        self.samples_estimate.append(np.array(estimate, dtype=float))
+
+    def snapshot(self, t, positions, target, estimate, plan_out: PlannerOutput) -> None:
+        self.snapshots.append(
+            {
+                "time": t,
+                "positions": positions.copy(),
+                "target": np.array(target, dtype=float),
+                "estimate": np.array(estimate, dtype=float),
+                "cells": [v.copy() for v in plan_out.cells.vertices],
+                "centroids": plan_out.centroids.copy(),
+            }
+        )
+
+    def trajectory(self, sim: _Simulation) -> dict[str, np.ndarray]:
+        n = sim.n
+        return {
+            "t": np.asarray(self.samples_t, dtype=float),
+            "agents": np.asarray(self.samples_agents, dtype=float).reshape(-1, n, 3),
+            "target": np.asarray(self.samples_target, dtype=float).reshape(-1, 2),
+            "estimate": np.asarray(self.samples_estimate, dtype=float).reshape(-1, 2),
+            "obstacles": np.asarray(sim.obstacles, dtype=float).reshape(-1, 3),
+            "bounds": np.asarray(sim.bounds, dtype=float),
+            "agent_radius": np.asarray(sim.margins.radius),
+            "safety_radius": np.asarray(sim.margins.total),
+            "cost_t": np.asarray(self.cost_times, dtype=float),
+            "cost": np.asarray(self.cost_values, dtype=float),
+            "tracking_error": self.track[: self.n_logged].copy(),
+        }
+
+
+def _pad_halfplanes(halfplanes, rows: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stack per-agent (A, b) into (n, rows, 2), (n, rows) padded with ``0 . p <= 1``.
+
+    A cell with more edges than ``rows`` cannot be passed safely (dropping a row would enlarge the
+    cell): its agent is marked in the returned mask and given an infeasible row set, so the
+    controller falls back to its previous plan.
+    """
+    n = len(halfplanes)
+    A = np.zeros((n, rows, 2))
+    b = np.ones((n, rows))
+    too_many = np.zeros(n, dtype=bool)
+    for i, (Ai, bi) in enumerate(halfplanes):
+        k = len(bi)
+        if k > rows:
+            too_many[i] = True
+            b[i, 0] = -1.0  # 0 . p <= -1: infeasible, forces the fallback
+            continue
+        A[i, :k] = Ai
+        b[i, :k] = bi
+    return A, b, too_many
+
+
+def _ratio(rate: float, dt: float) -> int:
+    return max(1, int(round(1.0 / (rate * dt))))
+
+
+def _accel_limit(params) -> float:
+    """Horizontal acceleration the vehicle can hold at altitude with a 25 degree tilt limit, m/s^2."""
+    from controllers.mpc import limits_from_vehicle
+
+    return limits_from_vehicle(params.thrust_max, params.mass, params.gravity, np.deg2rad(25.0))
+
+
+def _progress_bar(n_steps: int, dt: float, *, enabled: bool):
+    if not enabled or n_steps * dt < 5.0:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=n_steps, unit="step", unit_scale=True, desc="sim", leave=False)

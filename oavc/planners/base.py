@@ -1,0 +1,133 @@
+"""The Planner protocol: from a snapshot of the world to a safe cell and a waypoint per agent.
+
+A planner sees what a tick hands it (agent positions, the obstacles, the arena, a per-agent target
+density) and returns, for every agent, its cell (vertices and half-planes), the density centroid of
+the cell and a waypoint inside the cell. Planners are pure: no physics, no recording.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from oavc.density import gaussian_mass_centroids
+from oavc.geometry import CellSet, compute_cells
+
+
+@dataclass(frozen=True)
+class PlannerInput:
+    """One tick's snapshot, as a planner sees it.
+
+    Attributes
+    ----------
+    positions : np.ndarray
+        Agent positions, m, shape (n, 2).
+    obstacles : np.ndarray
+        Circular obstacles, rows (x, y, R), m, shape (m, 3).
+    bounds : tuple[float, float, float, float]
+        Arena (xmin, ymin, xmax, ymax), m.
+    means : np.ndarray
+        Per-agent target density mean, m, shape (n, 2).
+    covariances : np.ndarray
+        Per-agent target density covariance, m^2, shape (n, 2, 2).
+    agent_radius : float
+        Safety radius r_s the cells are built with (drone radius plus margins), m.
+    sensing_radius : float | None
+        Local sensing range, m; None for global knowledge.
+    """
+
+    positions: np.ndarray
+    obstacles: np.ndarray
+    bounds: tuple[float, float, float, float]
+    means: np.ndarray
+    covariances: np.ndarray
+    agent_radius: float
+    sensing_radius: float | None = None
+
+
+@dataclass(frozen=True)
+class PlannerOutput:
+    """What a planner returns for all agents of one tick.
+
+    Attributes
+    ----------
+    cells : CellSet
+        Per-agent cell vertices (counter-clockwise) and half-planes ``A q <= b``.
+    masses : np.ndarray
+        Density mass of each cell, shape (n,).
+    centroids : np.ndarray
+        Density centroid of each cell, m, shape (n, 2); for an empty cell, the agent's position.
+    waypoints : np.ndarray
+        Where each agent should go, inside its cell, m, shape (n, 2); for an empty cell, the agent's
+        position (the controller then holds or brakes).
+    """
+
+    cells: CellSet
+    masses: np.ndarray
+    centroids: np.ndarray
+    waypoints: np.ndarray
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A cell planner. ``obstacle_safe`` says whether its cells promise obstacle clearance."""
+
+    name: str
+    obstacle_safe: bool
+
+    def plan(self, snapshot: PlannerInput) -> PlannerOutput:
+        """Cells, centroids and waypoints for every agent of ``snapshot``."""
+        ...
+
+
+@dataclass(frozen=True)
+class CentroidPlanner:
+    """Move-to-centroid on cells of one geometry kind (the paper's Algorithm 1, steps 1 and 3).
+
+    Parameters
+    ----------
+    name : str
+        Registry name.
+    kind : str
+        Cell kind passed to :func:`oavc.geometry.compute_cells`.
+    obstacle_safe : bool
+        True when the cells never meet an inflated obstacle (only ``"oavc"``).
+    """
+
+    name: str
+    kind: str
+    obstacle_safe: bool
+
+    def plan(self, snapshot: PlannerInput) -> PlannerOutput:
+        cells = compute_cells(
+            snapshot.positions,
+            snapshot.obstacles,
+            snapshot.bounds,
+            kind=self.kind,
+            agent_radius=snapshot.agent_radius,
+            sensing_radius=snapshot.sensing_radius,
+        )
+        masses, centroids = gaussian_mass_centroids(
+            cells.vertices, snapshot.means, snapshot.covariances
+        )
+        positions = np.asarray(snapshot.positions, dtype=float)
+        invalid = cells.empty | ~np.all(np.isfinite(centroids), axis=1)
+        centroids = np.where(invalid[:, None], positions, centroids)
+        waypoints = _keep_inside(centroids, cells, positions)
+        return PlannerOutput(cells=cells, masses=masses, centroids=centroids, waypoints=waypoints)
+
+
+def _keep_inside(points: np.ndarray, cells: CellSet, fallback: np.ndarray) -> np.ndarray:
+    """Points that lie in their cell (up to 1e-9 m) are kept; others move to the cell's vertex mean.
+
+    The density centroid of a convex cell lies in the cell by convexity; this guards rounding only.
+    """
+    out = points.copy()
+    for i, (A, b) in enumerate(cells.halfplanes):
+        if cells.empty[i]:
+            out[i] = fallback[i]
+        elif A.shape[0] and np.any(A @ points[i] > b + 1e-9):
+            out[i] = cells.vertices[i].mean(axis=0)
+    return out

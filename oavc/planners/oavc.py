@@ -1,0 +1,11 @@
+"""The paper's planner: move to the density centroid of the Obstacle-Aware Voronoi Cell.
+
+Agent bisectors are buffered by the safety radius and every obstacle contributes the half-plane
+tangent to its inflated circle, so the cell never meets an obstacle (the only kind that promises it).
+"""
+
+from oavc.planners.base import CentroidPlanner
+
+
+def make_planner() -> CentroidPlanner:
+    return CentroidPlanner(name="oavc", kind="oavc", obstacle_safe=True)

@@ -1,0 +1,551 @@
+"""The MuJoCo plant: N quadrotors driven by per-rotor thrust commands, with contacts classified.
+
+Two actuation modes produce the same physics:
+
+``"actuators"``
+    The robot file's four site actuators per drone (gear ``0 0 1 0 0 +-k``, first-order lag
+    ``filterexact``). Costly at many drones: MuJoCo's site transmissions grow with
+    actuators x degrees of freedom.
+``"xfrc"`` (default, fast)
+    The scene compiled without actuators; the same rotor forces and yaw torques are summed into one
+    world-frame force and torque per drone at its centre of mass (MuJoCo's ``xfrc_applied``
+    convention) every physics step, between ``mj_step1`` and ``mj_step2`` so that they use the
+    current attitude. The motor lag is integrated exactly like ``filterexact``:
+    ``f <- f + (f_cmd - f) (1 - exp(-dt / tau))`` after each step.
+
+Disturbances (off by default), drawn from the ``numpy.random.Generator`` passed in:
+
+wind
+    A steady wind velocity ``w`` (m/s, world) plus per-drone gusts ``g`` (Ornstein-Uhlenbeck with
+    stationary std ``gust_std`` and time constant ``gust_time_constant``, integrated exactly:
+    ``g <- g e^{-dt/T} + gust_std sqrt(1 - e^{-2 dt/T}) N(0, 1)``). The force on each drone is
+    linear drag on the relative air velocity, ``F = c (w + g - v)``, with
+    ``c = DRAG_COEFFICIENT`` = 7e-3 N s/m: Foerster's (2015) identified Crazyflie rotor-drag
+    coefficient, 10.25e-7 kg/rad, times the summed rotor speed at hover, about 4 x 1700 rad/s.
+thrust noise
+    Each rotor's produced thrust is multiplied every physics step by ``1 + thrust_noise N(0, 1)``
+    (clipped at zero thrust).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from controllers.vehicle import VehicleParams
+from oavc.world import World
+
+ACTUATION_MODES = ("xfrc", "actuators")
+DRAG_COEFFICIENT = 7.0e-3  # N s/m, linear drag on the relative air velocity (module docstring)
+CONTACT_KINDS = ("drone-obstacle", "drone-drone", "drone-floor")
+
+
+@dataclass(frozen=True)
+class DroneState:
+    """State of all drones at one instant.
+
+    Attributes
+    ----------
+    position : np.ndarray
+        Centre of mass, world frame, m, shape (n, 3).
+    velocity : np.ndarray
+        Linear velocity, world frame, m/s, shape (n, 3).
+    rotation : np.ndarray
+        Body-to-world rotation matrices, shape (n, 3, 3).
+    quaternion : np.ndarray
+        Attitude (w, x, y, z), MuJoCo order, shape (n, 4).
+    angular_velocity : np.ndarray
+        Angular velocity, BODY frame, rad/s, shape (n, 3).
+    thrust : np.ndarray
+        Current (lagged) rotor thrusts, N, shape (n, 4).
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    rotation: np.ndarray
+    quaternion: np.ndarray
+    angular_velocity: np.ndarray
+    thrust: np.ndarray
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One MuJoCo contact between a drone and something (touching: distance <= 0).
+
+    Attributes
+    ----------
+    time : float
+        Simulation time, s.
+    kind : str
+        ``"drone-obstacle"``, ``"drone-drone"`` or ``"drone-floor"``.
+    position : np.ndarray
+        Contact point, world frame, m, shape (3,).
+    penetration : float
+        Penetration depth, m (>= 0).
+    geom1, geom2 : str
+        Names of the two geoms (drone geom first unless both are drones).
+    drones : tuple of int
+        Indices of the drones involved (sorted).
+    obstacle : int or None
+        Obstacle index for ``"drone-obstacle"``, else None.
+    """
+
+    time: float
+    kind: str
+    position: np.ndarray
+    penetration: float
+    geom1: str
+    geom2: str
+    drones: tuple[int, ...]
+    obstacle: int | None
+
+
+class Plant:
+    """N quadrotors in a MuJoCo world, commanded by per-rotor thrusts.
+
+    Parameters
+    ----------
+    world : World
+        The scene from :func:`oavc.world.build_world`.
+    actuation : {"xfrc", "actuators"}
+        How rotor forces reach the bodies (module docstring).
+    wind : array_like or None
+        Steady wind velocity, world frame, m/s, shape (2,) (horizontal) or (3,); None for none.
+    gust_std : float
+        Stationary standard deviation of each gust velocity component, m/s.
+    gust_time_constant : float
+        Correlation time of the gusts, s.
+    thrust_noise : float
+        Relative standard deviation of the multiplicative rotor thrust noise (>= 0).
+    rng : numpy.random.Generator, optional
+        Source of the gusts and the thrust noise; required when either is enabled.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        *,
+        actuation: str = "xfrc",
+        wind=None,
+        gust_std: float = 0.0,
+        gust_time_constant: float = 1.0,
+        thrust_noise: float = 0.0,
+        rng: np.random.Generator | None = None,
+    ):
+        if actuation not in ACTUATION_MODES:
+            raise ValueError(f"actuation must be one of {ACTUATION_MODES}, got {actuation!r}")
+        self.world = world
+        self.actuation = actuation
+        self.model = world.model if actuation == "actuators" else world.model_xfrc
+        self.data = mujoco.MjData(self.model)
+        self.params = vehicle_params(world)
+        self.n_drones = world.n_drones
+        self.timestep = float(self.model.opt.timestep)
+        self._setup_disturbances(wind, gust_std, gust_time_constant, thrust_noise, rng)
+        self._setup_indices()
+        self._lag_factor = 1.0 - np.exp(-self.timestep / self.params.motor_time_constant)
+        self._wrench_map = _rotor_wrench_map(self.params)
+        self.reset()
+
+    # ----------------------------------------------------------------------------- set-up
+    def _setup_disturbances(self, wind, gust_std, gust_time_constant, thrust_noise, rng) -> None:
+        self._wind = _check_wind(wind)
+        self._gust_std = _check_nonnegative("gust_std", gust_std)
+        tau = _check_nonnegative("gust_time_constant", gust_time_constant)
+        if self._gust_std > 0 and tau <= 0:
+            raise ValueError("gust_time_constant must be > 0 when gust_std > 0")
+        self._thrust_noise = _check_nonnegative("thrust_noise", thrust_noise)
+        if (self._gust_std > 0 or self._thrust_noise > 0) and rng is None:
+            raise ValueError("rng (numpy.random.Generator) is required for gusts or thrust noise")
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        self._rng = rng
+        self._gust_decay = np.exp(-self.timestep / tau) if tau > 0 else 0.0
+        self._gust_kick = self._gust_std * np.sqrt(1.0 - self._gust_decay**2)
+        self._wind_on = bool(np.any(self._wind != 0) or self._gust_std > 0)
+        self._disturbed = self._wind_on or self._thrust_noise > 0
+
+    def _setup_indices(self) -> None:
+        world = self.world
+        bodies = world.drone_body_ids
+        contiguous = np.array_equal(bodies, np.arange(bodies[0], bodies[0] + len(bodies)))
+        self._bodies = slice(int(bodies[0]), int(bodies[-1]) + 1) if contiguous else bodies
+        qpos, qvel = world.drone_qpos_adr[:, None], world.drone_qvel_adr[:, None]
+        self._pos_idx = qpos + np.arange(3)
+        self._quat_idx = qpos + np.arange(3, 7)
+        self._vel_idx = qvel + np.arange(3)
+        self._angvel_idx = qvel + np.arange(3, 6)
+        self._act_idx = self.model.actuator_actadr[world.actuator_ids] if self.model.nu else None
+        self._ctrl_idx = world.actuator_ids if self.model.nu else None
+        self._gusts = np.zeros((self.n_drones, 3))
+        n = self.n_drones
+        qpos0, qvel0 = int(world.drone_qpos_adr[0]), int(world.drone_qvel_adr[0])
+        consecutive = np.array_equal(world.drone_qpos_adr, qpos0 + 7 * np.arange(n)) and (
+            np.array_equal(world.drone_qvel_adr, qvel0 + 6 * np.arange(n))
+        )
+        self._qpos_rows = slice(qpos0, qpos0 + 7 * n) if consecutive else None
+        self._qvel_rows = slice(qvel0, qvel0 + 6 * n) if consecutive else None
+
+    # ----------------------------------------------------------------------------- public API
+    @property
+    def time(self) -> float:
+        """Simulation time, s."""
+        return float(self.data.time)
+
+    def reset(self) -> None:
+        """Put every drone at its start, level, at rest, with all rotors at hover thrust."""
+        model, data, world = self.model, self.data, self.world
+        mujoco.mj_resetData(model, data)
+        start = np.column_stack([world.drone_starts, np.full(self.n_drones, world.altitude)])
+        data.qpos[self._pos_idx] = start
+        data.qpos[self._quat_idx] = (1.0, 0.0, 0.0, 0.0)
+        data.qvel[:] = 0.0
+        hover = np.full((self.n_drones, 4), self.params.hover_thrust)
+        self._thrust = hover.copy()
+        self._command = hover.copy()
+        if self._act_idx is not None:
+            data.act[self._act_idx] = hover
+            data.ctrl[self._ctrl_idx] = hover
+        self._gusts[:] = 0.0
+        data.mocap_pos[world.target_mocap_id] = (*world.target_xy, world.altitude)
+        mujoco.mj_forward(model, data)
+
+    def state(self) -> DroneState:
+        """Current state of all drones (fresh arrays)."""
+        qpos = self.data.qpos[self._qpos_rows] if self._qpos_rows is not None else None
+        qvel = self.data.qvel[self._qvel_rows] if self._qvel_rows is not None else None
+        if qpos is not None:  # drones' free joints are consecutive: (n, 7) and (n, 6) views
+            qpos, qvel = qpos.reshape(-1, 7), qvel.reshape(-1, 6)
+            position, quaternion = qpos[:, :3].copy(), qpos[:, 3:7].copy()
+            velocity, angular_velocity = qvel[:, :3].copy(), qvel[:, 3:6].copy()
+        else:
+            position, quaternion = self.data.qpos[self._pos_idx], self.data.qpos[self._quat_idx]
+            velocity = self.data.qvel[self._vel_idx]
+            angular_velocity = self.data.qvel[self._angvel_idx]
+        return DroneState(
+            position=position,
+            velocity=velocity,
+            rotation=quaternion_to_rotation(quaternion),
+            quaternion=quaternion,
+            angular_velocity=angular_velocity,
+            thrust=self._produced_thrust().copy(),
+        )
+
+    def command(self, thrusts) -> None:
+        """Hold new rotor thrust commands.
+
+        Parameters
+        ----------
+        thrusts : array_like
+            Commanded thrust of every rotor, N, shape (n, 4); clipped to [0, thrust_max].
+        """
+        array = np.asarray(thrusts, dtype=float)
+        if array.shape != (self.n_drones, 4):
+            raise ValueError(f"thrusts must have shape ({self.n_drones}, 4), got {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError("thrusts must be finite")
+        np.clip(array, 0.0, self.params.thrust_max, out=self._command)
+        if self._ctrl_idx is not None:
+            self.data.ctrl[self._ctrl_idx] = self._command
+
+    def step(self, nstep: int = 1) -> None:
+        """Advance ``nstep`` physics steps with the held command.
+
+        Parameters
+        ----------
+        nstep : int
+            Number of physics steps (>= 1).
+        """
+        if isinstance(nstep, bool) or not isinstance(nstep, int | np.integer) or nstep < 1:
+            raise ValueError(f"nstep must be an integer >= 1, got {nstep!r}")
+        model, data = self.model, self.data
+        if self.actuation == "actuators" and not self._disturbed:
+            mujoco.mj_step(model, data, int(nstep))
+            return
+        if self.actuation == "xfrc" and not self._disturbed and isinstance(self._bodies, slice):
+            self._step_rotors(int(nstep))
+            return
+        for _ in range(int(nstep)):
+            mujoco.mj_step1(model, data)
+            self._apply_forces()
+            mujoco.mj_step2(model, data)
+            if self.actuation == "xfrc":
+                self._thrust += (self._command - self._thrust) * self._lag_factor
+
+    def _step_rotors(self, nstep: int) -> None:
+        """The xfrc fast path (no disturbances, consecutive drone bodies): same as ``step``."""
+        model, data, n = self.model, self.data, self.n_drones
+        rotation = data.xmat[self._bodies].reshape(n, 3, 3)  # views into MjData, live
+        applied = data.xfrc_applied[self._bodies].reshape(n, 2, 3)  # (force, torque) rows
+        thrust, command, lag = self._thrust, self._command, self._lag_factor
+        wrench_map = self._wrench_map
+        world_wrench = np.empty((n, 3, 2))
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        for _ in range(nstep):
+            step1(model, data)
+            np.matmul(rotation, (thrust @ wrench_map).reshape(n, 3, 2), out=world_wrench)
+            applied[:] = world_wrench.transpose(0, 2, 1)
+            step2(model, data)
+            thrust += (command - thrust) * lag
+
+    def set_target(self, xy) -> None:
+        """Move the target marker to ``xy`` (m, shape (2,)) at the flight altitude."""
+        point = np.asarray(xy, dtype=float)
+        if point.shape != (2,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"target xy must be 2 finite numbers, got {xy!r}")
+        self.data.mocap_pos[self.world.target_mocap_id, :2] = point
+
+    def contact_count(self) -> int:
+        """Number of touching contacts (distance <= 0) right now; cheap when there are none."""
+        ncon = self.data.ncon
+        if ncon == 0:
+            return 0
+        return int(np.count_nonzero(self.data.contact.dist[:ncon] <= 0.0))
+
+    def in_contact(self) -> bool:
+        """Whether any geoms touch right now."""
+        return self.data.ncon > 0 and self.contact_count() > 0
+
+    def new_contacts(self) -> list[Contact]:
+        """The contacts present now (distance <= 0), classified by what touches what."""
+        ncon = self.data.ncon
+        if ncon == 0:
+            return []
+        contacts = self.data.contact
+        touching = np.flatnonzero(contacts.dist[:ncon] <= 0.0)
+        if len(touching) == 0:
+            return []
+        pairs = contacts.geom[:ncon][touching]
+        dist = contacts.dist[:ncon][touching]
+        pos = contacts.pos[:ncon][touching]
+        result = []
+        for (g1, g2), distance, point in zip(pairs, dist, pos, strict=True):
+            contact = self._classify(int(g1), int(g2), float(distance), point)
+            if contact is not None:
+                result.append(contact)
+        return result
+
+    # ----------------------------------------------------------------------------- internals
+    def _produced_thrust(self) -> np.ndarray:
+        if self.actuation == "actuators":
+            return self.data.act[self._act_idx]
+        return self._thrust
+
+    def _apply_forces(self) -> None:
+        """Write this step's external wrenches (rotors in xfrc mode, disturbances) per drone."""
+        data = self.data
+        thrust = self._produced_thrust()
+        if self._thrust_noise > 0:
+            noise = self._rng.standard_normal(thrust.shape) * self._thrust_noise
+            noisy = np.maximum(thrust * (1.0 + noise), 0.0)
+            thrust = noisy if self.actuation == "xfrc" else noisy - thrust
+        elif self.actuation == "actuators":
+            thrust = None  # the actuators apply the rotor forces themselves
+        if thrust is None:
+            wrench = np.zeros((self.n_drones, 6))
+        else:
+            rotation = data.xmat[self._bodies].reshape(-1, 3, 3)
+            body = (thrust @ self._wrench_map).reshape(-1, 3, 2)  # columns: force, torque
+            wrench = np.matmul(rotation, body).transpose(0, 2, 1).reshape(-1, 6)
+        if self._wind_on:
+            wrench[:, :3] += self._wind_force()
+        data.xfrc_applied[self._bodies] = wrench
+
+    def _wind_force(self) -> np.ndarray:
+        if self._gust_std > 0:
+            kick = self._rng.standard_normal(self._gusts.shape) * self._gust_kick
+            self._gusts = self._gusts * self._gust_decay + kick
+        air = self._wind + self._gusts - self.data.qvel[self._vel_idx]
+        return DRAG_COEFFICIENT * air
+
+    def _classify(self, g1: int, g2: int, distance: float, point: np.ndarray) -> Contact | None:
+        world = self.world
+        d1, d2 = int(world.geom_drone[g1]), int(world.geom_drone[g2])
+        if d1 < 0 and d2 < 0:
+            return None
+        if d1 < 0:  # put the drone geom first
+            g1, g2, d1, d2 = g2, g1, d2, d1
+        obstacle = None
+        if d2 >= 0:
+            kind, drones = "drone-drone", tuple(sorted((d1, d2)))
+        elif world.geom_obstacle[g2] >= 0:
+            kind, drones, obstacle = "drone-obstacle", (d1,), int(world.geom_obstacle[g2])
+        elif g2 == world.floor_geom_id:
+            kind, drones = "drone-floor", (d1,)
+        else:
+            return None
+        return Contact(
+            time=self.time,
+            kind=kind,
+            position=np.array(point, dtype=float),
+            penetration=max(0.0, -distance),
+            geom1=world.geom_names[g1],
+            geom2=world.geom_names[g2],
+            drones=drones,
+            obstacle=obstacle,
+        )
+
+
+def quaternion_to_rotation(quaternion: np.ndarray) -> np.ndarray:
+    """Rotation matrices of unit quaternions.
+
+    Parameters
+    ----------
+    quaternion : np.ndarray
+        Unit quaternions (w, x, y, z), shape (n, 4).
+
+    Returns
+    -------
+    np.ndarray
+        Body-to-world rotation matrices, shape (n, 3, 3).
+    """
+    q = np.asarray(quaternion, dtype=float)
+    products = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)  # q_a q_b at index 4 a + b
+    return (products @ _QUATERNION_PRODUCTS_TO_ROTATION).reshape(-1, 3, 3)
+
+
+def _quaternion_products_to_rotation() -> np.ndarray:
+    """(16, 9) map from the products q_a q_b to the row-major rotation matrix of a unit q.
+
+    R = [[ww+xx-yy-zz, 2(xy-wz), 2(xz+wy)], [2(xy+wz), ww-xx+yy-zz, 2(yz-wx)],
+         [2(xz-wy), 2(yz+wx), ww-xx-yy+zz]] with (w, x, y, z) = indices (0, 1, 2, 3).
+    """
+    terms = {
+        0: [(0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)],
+        1: [(1, 2, 2), (0, 3, -2)],
+        2: [(1, 3, 2), (0, 2, 2)],
+        3: [(1, 2, 2), (0, 3, 2)],
+        4: [(0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)],
+        5: [(2, 3, 2), (0, 1, -2)],
+        6: [(1, 3, 2), (0, 2, -2)],
+        7: [(2, 3, 2), (0, 1, 2)],
+        8: [(0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)],
+    }
+    matrix = np.zeros((16, 9))
+    for entry, products in terms.items():
+        for a, b, weight in products:
+            matrix[4 * a + b, entry] += weight
+    return matrix
+
+
+_QUATERNION_PRODUCTS_TO_ROTATION = _quaternion_products_to_rotation()
+
+
+def _rotor_wrench_map(params: VehicleParams) -> np.ndarray:
+    """(4, 6) map from rotor thrusts (N) to the body-frame wrench about the centre of mass.
+
+    Columns are interleaved (F_x, tau_x, F_y, tau_y, F_z, tau_z) so that a row reshaped to (3, 2)
+    holds the force and torque vectors as columns: thrust sums along body z, rotor i at (x_i, y_i)
+    gives the moment (y_i f_i, -x_i f_i) and the yaw reaction ``-spin_i k f_i``.
+    """
+    x, y = params.rotor_positions[:, 0], params.rotor_positions[:, 1]
+    yaw = -params.spin_directions * params.yaw_torque_coeff
+    wrench = np.zeros((4, 6))
+    wrench[:, 1], wrench[:, 3], wrench[:, 4], wrench[:, 5] = y, -x, 1.0, yaw
+    return wrench
+
+
+def _check_wind(wind) -> np.ndarray:
+    if wind is None:
+        return np.zeros(3)
+    array = np.asarray(wind, dtype=float)
+    if array.shape == (2,):
+        array = np.append(array, 0.0)
+    if array.shape != (3,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"wind must be 2 or 3 finite numbers (m/s), got {wind!r}")
+    return array
+
+
+def _check_nonnegative(name: str, value) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not (np.isfinite(number) and number >= 0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    return number
+
+
+def vehicle_params(world: World) -> VehicleParams:
+    """Read the vehicle parameters of drone 0 from the compiled model (all drones are identical).
+
+    Parameters
+    ----------
+    world : World
+        A built scene.
+
+    Returns
+    -------
+    VehicleParams
+        Mass (subtree mass), inertia diagonal in body axes, rotor positions relative to the centre
+        of mass, spin directions (from the sign of each gear's yaw term), thrust limit (ctrlrange),
+        yaw coefficient (|gear yaw|), motor time constant (dynprm) and collision radius
+        (horizontal extent of the collision geoms about the centre of mass).
+
+    Raises
+    ------
+    ValueError
+        If the robot is not a four-rotor site-actuated model of the expected form.
+    """
+    model = world.model
+    body = int(world.drone_body_ids[0])
+    actuators = world.actuator_ids[0]
+    gear = model.actuator_gear[actuators]
+    if not np.allclose(gear[:, :5], [0, 0, 1, 0, 0]):
+        raise ValueError(f"rotor gears must be [0 0 1 0 0 +-k], got {gear.tolist()}")
+    yaw = gear[:, 5]
+    if not np.allclose(np.abs(yaw), abs(yaw[0])) or np.any(yaw == 0):
+        raise ValueError(f"all rotors need the same non-zero yaw coefficient, got {yaw}")
+    ctrlrange = model.actuator_ctrlrange[actuators]
+    if not (np.allclose(ctrlrange[:, 0], 0) and np.allclose(ctrlrange[:, 1], ctrlrange[0, 1])):
+        raise ValueError(f"rotor ctrlrange must be [0, f_max] for all rotors, got {ctrlrange}")
+    if np.any(model.actuator_dyntype[actuators] != mujoco.mjtDyn.mjDYN_FILTEREXACT):
+        raise ValueError("rotor actuators must use dyntype filterexact")
+    sites = world.rotor_site_ids[0]
+    if not np.allclose(model.site_quat[sites], [1, 0, 0, 0]):
+        raise ValueError("rotor sites must be aligned with the body axes")
+    centre = model.body_ipos[body]
+    return VehicleParams(
+        mass=float(model.body_subtreemass[body]),
+        inertia=_body_inertia_diagonal(model, body),
+        rotor_positions=model.site_pos[sites] - centre,
+        spin_directions=-np.sign(yaw),
+        thrust_max=float(ctrlrange[0, 1]),
+        yaw_torque_coeff=float(abs(yaw[0])),
+        motor_time_constant=float(model.actuator_dynprm[actuators[0], 0]),
+        collision_radius=collision_radius(model, world.drone_geom_ids[0], centre),
+        gravity=float(-model.opt.gravity[2]),
+    )
+
+
+def _body_inertia_diagonal(model: mujoco.MjModel, body: int) -> np.ndarray:
+    """Diagonal of the inertia tensor in body axes (MuJoCo stores it in the principal frame)."""
+    principal = quaternion_to_rotation(model.body_iquat[body][None])[0]
+    tensor = principal @ np.diag(model.body_inertia[body]) @ principal.T
+    return np.diag(tensor).copy()
+
+
+def collision_radius(model: mujoco.MjModel, geom_ids: np.ndarray, centre: np.ndarray) -> float:
+    """Horizontal extent of a set of body geoms about ``centre`` (body frame), m.
+
+    Spheres, z-axis cylinders and capsules and axis-aligned boxes are exact; any other geom
+    counts with its bounding sphere (conservative).
+    """
+    extent = 0.0
+    for geom in geom_ids:
+        offset = model.geom_pos[geom] - centre
+        size = model.geom_size[geom]
+        aligned = np.allclose(model.geom_quat[geom], [1, 0, 0, 0])
+        kind = model.geom_type[geom]
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            reach = np.hypot(offset[0], offset[1]) + size[0]
+        elif aligned and kind in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
+            reach = np.hypot(offset[0], offset[1]) + size[0]
+        elif aligned and kind == mujoco.mjtGeom.mjGEOM_BOX:
+            reach = np.hypot(abs(offset[0]) + size[0], abs(offset[1]) + size[1])
+        else:
+            reach = np.hypot(offset[0], offset[1]) + model.geom_rbound[geom]
+        extent = max(extent, float(reach))
+    return extent

@@ -1,0 +1,383 @@
+"""The MuJoCo scene of one run: floor, cylindrical obstacles, N quadrotors and a target marker.
+
+The scene is built with ``mujoco.MjSpec``: every drone is the robot file
+(``models/quadrotor/quadrotor.xml``) attached under the name prefix ``uav{i}/``; nothing is
+templated as text. This module and :mod:`oavc.plant` are the only ones importing mujoco.
+
+Collision filtering (MuJoCo tests ``contype_a & conaffinity_b or contype_b & conaffinity_a``):
+
+============  =======  ===========  =========================================
+geom          contype  conaffinity  collides with
+============  =======  ===========  =========================================
+drone parts   1        1            other drones, obstacles, floor
+obstacle      0        1            drones only (0 & 1 = 0 with each other)
+floor         0        1            drones only
+target        0        0            nothing
+visual geoms  0        0            nothing
+============  =======  ===========  =========================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from oavc.paths import quadrotor_xml
+
+DRONE_BODY = "cf2"  # name of the free body in the robot file
+ROTOR_COUNT = 4
+ENVIRONMENT_CONTYPE = 0
+ENVIRONMENT_CONAFFINITY = 1
+TARGET_MARKER_RADIUS = 0.04  # m, visual only
+FLOOR_MARGIN = 2.0  # m of floor beyond the arena bounds
+
+
+@dataclass(frozen=True, eq=False)
+class World:
+    """A compiled scene and the ids needed to read it.
+
+    Attributes
+    ----------
+    model : mujoco.MjModel
+        The scene with the robot's four site actuators per drone (``actuation="actuators"``).
+    model_xfrc : mujoco.MjModel
+        The same scene without actuators (``actuation="xfrc"``: rotor forces are written to
+        ``xfrc_applied``). Body, geom, joint and site ids are identical to ``model``'s.
+    bounds : tuple of float
+        Arena (xmin, ymin, xmax, ymax), m.
+    altitude : float
+        Flight altitude, m.
+    obstacles : np.ndarray
+        Cylinders, rows (x, y, R), m, shape (m, 3).
+    obstacle_height : float
+        Height of every cylinder, m.
+    drone_starts : np.ndarray
+        Start positions (x, y), m, shape (n, 2); drones start at ``altitude``.
+    target_xy : np.ndarray
+        Initial target marker position, m, shape (2,).
+    drone_names : tuple of str
+        Name prefix of each drone without the slash (``"uav0"``, ...).
+    drone_body_ids : np.ndarray
+        Body id of each drone, shape (n,).
+    drone_geom_ids : tuple of np.ndarray
+        Collision geom ids of each drone.
+    drone_qpos_adr, drone_qvel_adr : np.ndarray
+        Address of each drone's free joint in qpos (7 values) and qvel (6 values), shape (n,).
+    rotor_site_ids : np.ndarray
+        Site ids of ``thrust1..4`` of each drone, shape (n, 4).
+    actuator_ids : np.ndarray
+        Actuator ids of ``motor1..4`` of each drone in ``model``, shape (n, 4).
+    obstacle_geom_ids : np.ndarray
+        Geom id of each obstacle, shape (m,).
+    floor_geom_id : int
+        Geom id of the floor.
+    target_body_id, target_mocap_id : int
+        Body id and mocap index of the target marker.
+    geom_drone : np.ndarray
+        For every geom of the model, the index of the drone it belongs to, or -1; shape (ngeom,).
+    geom_obstacle : np.ndarray
+        For every geom, the obstacle index, or -1; shape (ngeom,).
+    geom_names : tuple of str
+        Name of every geom.
+    """
+
+    model: mujoco.MjModel
+    model_xfrc: mujoco.MjModel
+    bounds: tuple[float, float, float, float]
+    altitude: float
+    obstacles: np.ndarray
+    obstacle_height: float
+    drone_starts: np.ndarray
+    target_xy: np.ndarray
+    drone_names: tuple[str, ...]
+    drone_body_ids: np.ndarray
+    drone_geom_ids: tuple[np.ndarray, ...]
+    drone_qpos_adr: np.ndarray
+    drone_qvel_adr: np.ndarray
+    rotor_site_ids: np.ndarray
+    actuator_ids: np.ndarray
+    obstacle_geom_ids: np.ndarray
+    floor_geom_id: int
+    target_body_id: int
+    target_mocap_id: int
+    geom_drone: np.ndarray
+    geom_obstacle: np.ndarray
+    geom_names: tuple[str, ...]
+
+    @property
+    def n_drones(self) -> int:
+        """Number of drones."""
+        return len(self.drone_names)
+
+    @property
+    def n_obstacles(self) -> int:
+        """Number of obstacles."""
+        return len(self.obstacles)
+
+
+def build_world(
+    bounds,
+    altitude: float,
+    obstacles,
+    drone_starts,
+    target_xy,
+    obstacle_height: float | None = None,
+    *,
+    robot_xml: str | Path | None = None,
+) -> World:
+    """Build and compile the scene of a run.
+
+    Parameters
+    ----------
+    bounds : array_like
+        Arena (xmin, ymin, xmax, ymax), m, shape (4,).
+    altitude : float
+        Flight altitude, m (> 0); every drone starts level at (x, y, altitude).
+    obstacles : array_like
+        Cylinders, rows (x, y, R), m, shape (m, 3); may be empty and may overlap.
+    drone_starts : array_like
+        Start positions (x, y) inside the bounds, m, shape (n, 2), n >= 1.
+    target_xy : array_like
+        Target marker position, m, shape (2,).
+    obstacle_height : float, optional
+        Cylinder height, m; default ``max(3 * altitude, 3.0)``. Must exceed the altitude by at
+        least 0.5 m so that flying over an obstacle is impossible.
+    robot_xml : str or Path, optional
+        Robot file to stamp; default the bundled quadrotor.
+
+    Returns
+    -------
+    World
+        The compiled scene with its id tables.
+
+    Raises
+    ------
+    ValueError
+        On malformed or impossible input.
+    """
+    bounds_arr = _check_bounds(bounds)
+    altitude = _check_positive("altitude", altitude)
+    obstacles_arr = _check_obstacles(obstacles)
+    starts = _check_starts(drone_starts, bounds_arr)
+    target = _check_point("target_xy", target_xy)
+    height = _check_height(obstacle_height, altitude)
+    robot = mujoco.MjSpec.from_file(str(robot_xml or quadrotor_xml()))
+    args = (robot, bounds_arr, altitude, obstacles_arr, starts, target, height)
+    model = _compile_scene(*args, with_actuators=True)
+    model_xfrc = _compile_scene(*args, with_actuators=False)
+    return _index_world(
+        model, model_xfrc, bounds_arr, altitude, obstacles_arr, height, starts, target
+    )
+
+
+def _compile_scene(
+    robot: mujoco.MjSpec,
+    bounds: np.ndarray,
+    altitude: float,
+    obstacles: np.ndarray,
+    starts: np.ndarray,
+    target: np.ndarray,
+    height: float,
+    *,
+    with_actuators: bool,
+) -> mujoco.MjModel:
+    spec = mujoco.MjSpec()
+    spec.modelname = "oavc_world"
+    spec.option.timestep = robot.option.timestep
+    spec.option.gravity = robot.option.gravity
+    spec.option.integrator = robot.option.integrator
+    spec.stat.extent = float(max(bounds[2] - bounds[0], bounds[3] - bounds[1]))
+    _add_environment(spec, bounds, obstacles, height)
+    for index, (x, y) in enumerate(starts):
+        _attach_drone(spec, robot, index, (x, y, altitude), with_actuators)
+    _add_target(spec, target, altitude)
+    return spec.compile()
+
+
+def _add_environment(
+    spec: mujoco.MjSpec, bounds: np.ndarray, obstacles: np.ndarray, height: float
+) -> None:
+    world = spec.worldbody
+    centre = [(bounds[0] + bounds[2]) / 2, (bounds[1] + bounds[3]) / 2, 0.0]
+    half = [(bounds[2] - bounds[0]) / 2 + FLOOR_MARGIN, (bounds[3] - bounds[1]) / 2 + FLOOR_MARGIN]
+    world.add_light(name="sun", pos=[centre[0], centre[1], 3 * height], dir=[0, 0, -1])
+    world.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        pos=centre,
+        size=[half[0], half[1], 0.1],
+        rgba=[0.35, 0.4, 0.45, 1.0],
+        contype=ENVIRONMENT_CONTYPE,
+        conaffinity=ENVIRONMENT_CONAFFINITY,
+    )
+    for index, (x, y, radius) in enumerate(obstacles):
+        world.add_geom(
+            name=f"obstacle{index}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            pos=[x, y, height / 2],
+            size=[radius, height / 2, 0.0],
+            rgba=[0.55, 0.5, 0.45, 1.0],
+            contype=ENVIRONMENT_CONTYPE,
+            conaffinity=ENVIRONMENT_CONAFFINITY,
+        )
+
+
+def _attach_drone(
+    spec: mujoco.MjSpec,
+    robot: mujoco.MjSpec,
+    index: int,
+    position: tuple[float, float, float],
+    with_actuators: bool,
+) -> None:
+    child = robot.copy()
+    for key in list(child.keys):  # the robot's keyframes describe the robot alone
+        child.delete(key)
+    if not with_actuators:
+        for actuator in list(child.actuators):
+            child.delete(actuator)
+    frame = spec.worldbody.add_frame()
+    spec.attach(child, frame=frame, prefix=f"uav{index}/")
+    body = spec.body(f"uav{index}/{DRONE_BODY}")
+    body.pos = list(position)
+    body.quat = [1.0, 0.0, 0.0, 0.0]
+
+
+def _add_target(spec: mujoco.MjSpec, target: np.ndarray, altitude: float) -> None:
+    body = spec.worldbody.add_body(name="target", mocap=True, pos=[target[0], target[1], altitude])
+    body.add_geom(
+        name="target_marker",
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[TARGET_MARKER_RADIUS, 0.0, 0.0],
+        rgba=[1.0, 0.85, 0.1, 0.9],
+        contype=0,
+        conaffinity=0,
+        group=1,
+    )
+
+
+def _index_world(
+    model: mujoco.MjModel,
+    model_xfrc: mujoco.MjModel,
+    bounds: np.ndarray,
+    altitude: float,
+    obstacles: np.ndarray,
+    height: float,
+    starts: np.ndarray,
+    target: np.ndarray,
+) -> World:
+    n = len(starts)
+    names = tuple(f"uav{i}" for i in range(n))
+    body_ids = np.array([model.body(f"{name}/{DRONE_BODY}").id for name in names], dtype=int)
+    geom_drone = np.full(model.ngeom, -1, dtype=int)
+    drone_geoms = []
+    for i, body_id in enumerate(body_ids):
+        colliding = (model.geom_bodyid == body_id) & (
+            (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        )
+        ids = np.flatnonzero(colliding)
+        geom_drone[ids] = i
+        drone_geoms.append(ids)
+    obstacle_ids = np.array([model.geom(f"obstacle{j}").id for j in range(len(obstacles))], int)
+    geom_obstacle = np.full(model.ngeom, -1, dtype=int)
+    geom_obstacle[obstacle_ids] = np.arange(len(obstacles))
+    joint_ids = model.body_jntadr[body_ids]
+    rotor = [[f"{name}/thrust{k + 1}" for k in range(ROTOR_COUNT)] for name in names]
+    motor = [[f"{name}/motor{k + 1}" for k in range(ROTOR_COUNT)] for name in names]
+    target_body = model.body("target").id
+    return World(
+        model=model,
+        model_xfrc=model_xfrc,
+        bounds=tuple(float(v) for v in bounds),
+        altitude=altitude,
+        obstacles=obstacles,
+        obstacle_height=height,
+        drone_starts=starts,
+        target_xy=target,
+        drone_names=names,
+        drone_body_ids=body_ids,
+        drone_geom_ids=tuple(drone_geoms),
+        drone_qpos_adr=model.jnt_qposadr[joint_ids].astype(int),
+        drone_qvel_adr=model.jnt_dofadr[joint_ids].astype(int),
+        rotor_site_ids=np.array([[model.site(s).id for s in row] for row in rotor], dtype=int),
+        actuator_ids=np.array([[model.actuator(a).id for a in row] for row in motor], dtype=int),
+        obstacle_geom_ids=obstacle_ids,
+        floor_geom_id=int(model.geom("floor").id),
+        target_body_id=int(target_body),
+        target_mocap_id=int(model.body_mocapid[target_body]),
+        geom_drone=geom_drone,
+        geom_obstacle=geom_obstacle,
+        geom_names=tuple(model.geom(g).name for g in range(model.ngeom)),
+    )
+
+
+def _finite_array(name: str, value, shape_tail: tuple[int, ...]) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numeric, got {value!r}") from None
+    if array.size == 0 and len(shape_tail) == 1:
+        array = array.reshape(0, *shape_tail)
+    expected_ndim = len(shape_tail) + 1
+    if array.ndim != expected_ndim or array.shape[1:] != shape_tail:
+        raise ValueError(f"{name} must have shape (k, {shape_tail[0]}), got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite")
+    return array
+
+
+def _check_bounds(bounds) -> np.ndarray:
+    array = np.array(bounds, dtype=float)
+    if array.shape != (4,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"bounds must be 4 finite numbers (xmin, ymin, xmax, ymax): {bounds!r}")
+    if not (array[2] > array[0] and array[3] > array[1]):
+        raise ValueError(f"bounds must have xmax > xmin and ymax > ymin, got {bounds!r}")
+    return array
+
+
+def _check_positive(name: str, value) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not (np.isfinite(number) and number > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return number
+
+
+def _check_obstacles(obstacles) -> np.ndarray:
+    array = _finite_array("obstacles", obstacles, (3,))
+    if np.any(array[:, 2] <= 0):
+        raise ValueError("obstacle radii must be > 0")
+    return array
+
+
+def _check_starts(starts, bounds: np.ndarray) -> np.ndarray:
+    array = _finite_array("drone_starts", starts, (2,))
+    if len(array) == 0:
+        raise ValueError("drone_starts must hold at least one drone")
+    inside = (array >= bounds[:2]) & (array <= bounds[2:])
+    if not np.all(inside):
+        bad = int(np.flatnonzero(~inside.all(axis=1))[0])
+        raise ValueError(f"drone_starts[{bad}] = {array[bad].tolist()} is outside the bounds")
+    return array
+
+
+def _check_point(name: str, point) -> np.ndarray:
+    array = np.array(point, dtype=float)
+    if array.shape != (2,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be 2 finite numbers (x, y), got {point!r}")
+    return array
+
+
+def _check_height(obstacle_height, altitude: float) -> float:
+    if obstacle_height is None:
+        return max(3.0 * altitude, 3.0)
+    height = _check_positive("obstacle_height", obstacle_height)
+    if height < altitude + 0.5:
+        raise ValueError(
+            f"obstacle_height {height} m must exceed the altitude {altitude} m by >= 0.5 m"
+        )
+    return height

@@ -1,0 +1,404 @@
+"""RerunRecorder and inspect_rrd: recordings are read back headless with rerun.chunk.RrdReader."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from oavc.errors import InputError
+from oavc.inspect_rrd import format_report, inspect, replay
+from oavc.recording import Frame
+from oavc.rerun_recorder import RerunRecorder, covariance_ellipses, wxyz_to_xyzw
+
+RERUN_CLI = Path(sys.executable).parent / "rerun"
+N_AGENTS = 4
+INFO = {
+    "scenario": "unit_square",
+    "seed": 17,
+    "planner": "oavc",
+    "controller": "mpc",
+    "scenario_text": 'name = "unit_square"\nseed = 17\n',
+}
+OBSTACLES = np.array([[2.0, 2.0, 0.5], [6.0, 3.0, 0.8], [4.0, 7.0, 0.3]])
+BOUNDS = (0.0, 0.0, 10.0, 10.0)
+CONTACTS = [
+    {
+        "time": 0.52,
+        "kind": "drone_obstacle",
+        "geom1": "uav1/arm2",
+        "geom2": "obstacle0",
+        "position": [2.4, 2.1, 1.0],
+        "penetration": 0.002,
+    },
+    {
+        "time": 1.28,
+        "kind": "drone_drone",
+        "geom1": "uav0/rotor1",
+        "geom2": "uav3/rotor0",
+        "position": [5.0, 5.0, 1.0],
+        "penetration": 0.001,
+    },
+]
+
+
+def synthetic_frames(rng: np.random.Generator, count: int, n: int = N_AGENTS, dt: float = 0.04):
+    """Frames of realistic shapes; cells, plans and measurements on every other frame."""
+    positions = np.column_stack([rng.uniform(1, 9, (n, 2)), np.ones(n)])
+    for k in range(count):
+        positions[:, :2] += rng.normal(0, 0.01, (n, 2))
+        quaternions = rng.normal(size=(n, 4))
+        quaternions /= np.linalg.norm(quaternions, axis=1, keepdims=True)
+        planned = k % 2 == 0
+        cells = None
+        if planned:
+            cells = [
+                positions[i, :2] + np.array([[-0.4, -0.4], [0.4, -0.4], [0.5, 0.3], [-0.4, 0.4]])
+                for i in range(n)
+            ]
+            if k % 6 == 0:
+                cells[1] = np.zeros((0, 2))  # an agent without a free cell
+        yield Frame(
+            time=k * dt,
+            positions=positions,  # the same array every frame: the recorder must copy
+            quaternions=quaternions,
+            target=np.array([5.0, 5.0]) + 0.01 * k,
+            estimate_mean=np.array([5.1, 4.9]),
+            estimate_cov=np.array([[0.04, 0.01], [0.01, 0.09]]),
+            measurements=rng.normal(5, 0.2, (n, 2)) if k % 3 == 0 else None,
+            cells=cells,
+            centroids=positions[:, :2] + 0.1 if planned else None,
+            waypoints=positions[:, :2] + 0.05 if planned else None,
+            predicted_paths=rng.uniform(0, 10, (n, 11, 2)) if planned else None,
+            scalars={
+                "cost": 1.0 / (k + 1),
+                "min_obstacle_clearance": 0.3,
+                "min_agent_clearance": 0.25,
+                "tracking_error": 1.2,
+                "mpc_solve_time": 3e-4,
+                "mpc_fallbacks": 0.0,
+            },
+        )
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[Path, list[Frame]]:
+    """A finished recording of 100 frames with two contacts (flushes every 0.5 s)."""
+    path = tmp_path_factory.mktemp("rec") / "run.rrd"
+    handed_over = []  # the frames as they were at hand-over (the generator reuses arrays)
+    pending = list(CONTACTS)
+    recorder = RerunRecorder(path, flush_every=0.5)
+    recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
+    for frame in synthetic_frames(np.random.default_rng(3), 100):
+        handed_over.append(Frame(**{**frame.__dict__, "positions": frame.positions.copy()}))
+        recorder.frame(frame)
+        while pending and pending[0]["time"] <= frame.time:
+            recorder.contact(pending.pop(0))
+    recorder.end({"status": "collision", "contacts": len(CONTACTS)})
+    return path, handed_over
+
+
+def chunks_of(path: Path, entity: str, *, static: bool = False):
+    return RrdReader(path).stream().filter(content=entity, is_static=static).to_chunks()
+
+
+def rows_of(path: Path, entity: str) -> list[dict]:
+    """Data rows of an entity's temporal chunks (index columns dropped: Arrow ns timestamps
+    do not convert to Python datetimes)."""
+    rows = []
+    for chunk in chunks_of(path, entity):
+        batch = chunk.to_record_batch()
+        index = [
+            name for name in batch.schema.names if name in ("sim_time", "log_time", "log_tick")
+        ]
+        rows.extend(batch.drop_columns(index).to_pylist())
+    return rows
+
+
+def cli_env(tmp_path: Path) -> dict[str, str]:
+    """Environment for the rerun CLI: a private HOME so analytics files stay out of the real one."""
+    home = tmp_path / "home"
+    home.mkdir(exist_ok=True)
+    return {**os.environ, "HOME": str(home)}
+
+
+def test_expected_entities_exist(recorded):
+    path, _ = recorded
+    entities = set(inspect(path)["entities"])
+    expected = {
+        "/world/bounds",
+        "/world/obstacles",
+        "/world/drones",
+        *(f"/world/drones/{i}" for i in range(N_AGENTS)),
+        *(f"/world/drones/{i}/body" for i in range(N_AGENTS)),
+        "/world/cells",
+        "/world/centroids",
+        "/world/waypoints",
+        "/world/mpc_paths",
+        "/world/target/truth",
+        "/world/target/measurements",
+        "/world/target/estimate",
+        "/world/target/covariance",
+        "/world/contacts",
+        "/top/cells",
+        "/top/drones",
+        "/top/obstacles",
+        "/log/events",
+        "/plots/cost",
+        "/plots/clearance/obstacle",
+        "/plots/clearance/agent",
+        "/plots/tracking_error",
+        "/plots/mpc/solve_time_ms",
+        "/plots/mpc/fallbacks",
+    }
+    assert expected <= entities, sorted(expected - entities)
+
+
+def test_cell_frames_match_frames_with_cells(recorded):
+    path, frames = recorded
+    with_cells = [f for f in frames if f.cells is not None]
+    rows = rows_of(path, "/world/cells")
+    assert len(rows) == len(with_cells)
+    for row, frame in zip(rows, with_cells, strict=True):
+        strips = row["LineStrips3D:strips"]
+        assert len(strips) == N_AGENTS
+        for strip, cell in zip(strips, frame.cells, strict=True):
+            if len(cell) == 0:
+                assert strip == []
+            else:  # closed outline at flight altitude
+                assert len(strip) == len(cell) + 1
+                np.testing.assert_allclose(np.array(strip)[:-1, :2], cell, atol=1e-5)
+                np.testing.assert_allclose(strip[-1], strip[0])
+                assert all(abs(p[2] - 1.0) < 1e-6 for p in strip)
+    assert len(rows_of(path, "/top/cells")) == len(with_cells)
+    assert len(rows_of(path, "/world/mpc_paths")) == len(with_cells)
+
+
+def test_every_frame_is_recorded_with_its_time(recorded):
+    path, frames = recorded
+    report = inspect(path)
+    assert report["entities"]["/world/drones"]["frames"] == len(frames)
+    assert report["entities"]["/plots/cost"]["frames"] == len(frames)
+    measured = sum(f.measurements is not None for f in frames)
+    assert report["entities"]["/world/target/measurements"]["frames"] == measured
+    assert report["time_range"] == pytest.approx((frames[0].time, frames[-1].time))
+    points = [row["Points3D:positions"] for row in rows_of(path, "/world/drones")]
+    for recorded_points, frame in zip(points, frames, strict=True):
+        np.testing.assert_allclose(np.array(recorded_points), frame.positions, atol=1e-5)
+
+
+def test_drone_pose_quaternion_is_stored_xyzw(recorded):
+    path, _ = recorded
+    frames = list(synthetic_frames(np.random.default_rng(3), 100))  # same stream of attitudes
+    rows = rows_of(path, "/world/drones/2")
+    assert len(rows) == len(frames)
+    stored = np.array([row["Transform3D:quaternion"][0] for row in rows])
+    expected = np.array([f.quaternions[2][[1, 2, 3, 0]] for f in frames])
+    np.testing.assert_allclose(stored, expected, atol=1e-6)
+
+
+def test_contacts_logged_equal_contacts_passed(recorded):
+    path, _ = recorded
+    report = inspect(path)
+    logged = [(round(c["time"], 6), c["kind"], c["geom1"], c["geom2"]) for c in report["contacts"]]
+    passed = [(round(c["time"], 6), c["kind"], c["geom1"], c["geom2"]) for c in CONTACTS]
+    assert logged == passed
+    np.testing.assert_allclose(report["contacts"][0]["position"], CONTACTS[0]["position"])
+    warnings = [r for r in rows_of(path, "/log/events") if r["TextLog:level"] == ["WARN"]]
+    texts = " ".join(r["TextLog:text"][0] for r in warnings)
+    for event in CONTACTS:
+        assert event["geom1"] in texts and event["geom2"] in texts and event["kind"] in texts
+
+
+def test_identity_and_summary_are_stored(recorded):
+    import rerun
+
+    path, _ = recorded
+    report = inspect(path)
+    assert report["rerun_version"] == rerun.__version__
+    assert (report["scenario"], report["seed"], report["planner"]) == ("unit_square", 17, "oavc")
+    assert report["scenario_text"] == INFO["scenario_text"]
+    assert report["complete"] and report["summary"]["status"] == "collision"
+    text = format_report(report)
+    assert "unit_square" in text and "uav1/arm2" in text and "/world/cells" in text
+
+
+def test_rerun_cli_verifies_the_recording(recorded, tmp_path):
+    path, _ = recorded
+    done = subprocess.run(
+        [str(RERUN_CLI), "rrd", "verify", str(path)],
+        env=cli_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+
+
+def test_obstacles_are_cylinders_of_the_given_radii(recorded):
+    path, _ = recorded
+    (row,) = [
+        r
+        for c in chunks_of(path, "/world/obstacles", static=True)
+        for r in c.to_record_batch().to_pylist()
+    ]
+    np.testing.assert_allclose(row["Cylinders3D:radii"], OBSTACLES[:, 2])
+    np.testing.assert_allclose(np.array(row["Cylinders3D:centers"])[:, :2], OBSTACLES[:, :2])
+
+
+CHILD = textwrap.dedent(
+    """
+    import sys, time
+    from pathlib import Path
+    import numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_recording import INFO, OBSTACLES, BOUNDS, synthetic_frames
+    from oavc.rerun_recorder import RerunRecorder
+
+    recorder = RerunRecorder(Path({path!r}), flush_every=0.2)
+    recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
+    try:
+        for k, frame in enumerate(synthetic_frames(np.random.default_rng(0), 10**6)):
+            recorder.frame(frame)
+            if k == 60:
+                print("ready", flush=True)
+            if k >= 60:
+                time.sleep(0.002)
+    finally:
+        recorder.end(None)
+    """
+)
+
+
+def run_child_until_ready(tmp_path: Path, path: Path) -> subprocess.Popen:
+    script = tmp_path / "child.py"
+    script.write_text(CHILD.format(tests=str(Path(__file__).parent), path=str(path)))
+    child = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env(tmp_path),
+    )
+    assert child.stdout.readline().strip() == "ready"
+    time.sleep(0.3)  # let it record (and flush) a little more
+    return child
+
+
+def test_recording_survives_sigint(tmp_path):
+    path = tmp_path / "interrupted.rrd"
+    child = run_child_until_ready(tmp_path, path)
+    child.send_signal(signal.SIGINT)
+    _, err = child.communicate(timeout=30)
+    assert "KeyboardInterrupt" in err  # it really was interrupted mid-run
+    report = inspect(path)
+    assert not report["complete"] and not report["salvaged"]
+    assert report["entities"]["/world/drones"]["frames"] > 61  # everything up to the stop
+    done = subprocess.run(
+        [str(RERUN_CLI), "rrd", "verify", str(path)], env=cli_env(tmp_path), capture_output=True
+    )
+    assert done.returncode == 0
+
+
+def test_killed_run_keeps_frames_up_to_last_flush(tmp_path):
+    """SIGKILL: no cleanup at all; the periodic flushes still left readable data."""
+    path = tmp_path / "killed.rrd"
+    child = run_child_until_ready(tmp_path, path)
+    child.kill()
+    child.communicate(timeout=30)
+    report = inspect(path)
+    assert not report["complete"]
+    assert report["entities"]["/world/drones"]["frames"] >= 50  # flushes every 0.2 s = 5 frames
+    assert report["scenario"] == "unit_square"
+
+
+def test_end_is_idempotent_and_later_frames_are_ignored(tmp_path):
+    path = tmp_path / "twice.rrd"
+    frames = list(synthetic_frames(np.random.default_rng(1), 5))
+    recorder = RerunRecorder(path)
+    recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
+    for frame in frames[:3]:
+        recorder.frame(frame)
+    recorder.end({"status": "ok"})
+    recorder.end(None)
+    recorder.frame(frames[3])
+    report = inspect(path)
+    assert report["entities"]["/world/drones"]["frames"] == 3
+    assert report["summary"] == {"status": "ok"}
+
+
+def test_bad_input_is_rejected(tmp_path):
+    with pytest.raises(ValueError, match="flush_every"):
+        RerunRecorder(tmp_path / "a.rrd", flush_every=0.0)
+    with pytest.raises(ValueError, match="does not exist"):
+        RerunRecorder(tmp_path / "missing_dir" / "a.rrd")
+    recorder = RerunRecorder(tmp_path / "b.rrd")
+    with pytest.raises(ValueError, match="bounds"):
+        recorder.begin(INFO, OBSTACLES, (0.0, 0.0, -1.0, 5.0), 1.0)
+    recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
+    frame = next(synthetic_frames(np.random.default_rng(0), 1))
+    with pytest.raises(ValueError, match="quaternions"):
+        recorder.frame(Frame(**{**frame.__dict__, "quaternions": np.zeros((N_AGENTS, 3))}))
+    with pytest.raises(ValueError, match="contact event lacks"):
+        recorder.contact({"time": 1.0, "kind": "drone_drone"})
+    recorder.frame(frame)
+    with pytest.raises(ValueError, match="positions"):  # the agent count is fixed
+        recorder.frame(Frame(**{**frame.__dict__, "positions": np.zeros((N_AGENTS + 1, 3))}))
+    recorder.end(None)
+
+
+def test_inspect_rejects_missing_and_corrupt_files(tmp_path):
+    with pytest.raises(InputError, match="no such"):
+        inspect(tmp_path / "nope.rrd")
+    corrupt = tmp_path / "corrupt.rrd"
+    corrupt.write_bytes(b"this is not a rerun recording" * 10)
+    with pytest.raises(InputError, match="not a readable Rerun recording"):
+        inspect(corrupt)
+
+
+def test_inspect_salvages_a_file_cut_mid_write(recorded, tmp_path, monkeypatch):
+    path, _ = recorded
+    cut = tmp_path / "cut.rrd"
+    data = path.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    monkeypatch.setenv("HOME", str(tmp_path))  # the salvage runs the rerun CLI
+    report = inspect(cut)
+    assert report["salvaged"] and not report["complete"]
+    assert report["scenario"] == "unit_square"
+    assert 0 < report["entities"]["/world/drones"]["frames"] < 100
+
+
+def test_replay_without_display_explains_and_returns_2(recorded, monkeypatch, capsys):
+    path, _ = recorded
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert replay(path) == 2
+    assert "oavc inspect" in capsys.readouterr().err
+    with pytest.raises(InputError):
+        replay(path.with_name("absent.rrd"))
+
+
+def test_covariance_ellipse_is_the_two_sigma_contour():
+    means = np.array([[1.0, 2.0], [0.0, 0.0]])
+    covs = np.array([[[0.5, 0.2], [0.2, 0.3]], [[4.0, 0.0], [0.0, 0.01]]])
+    outlines = covariance_ellipses(means, covs)
+    for mean, cov, outline in zip(means, covs, outlines, strict=True):
+        d = outline - mean
+        mahalanobis_sq = np.einsum("pi,ij,pj->p", d, np.linalg.inv(cov), d)
+        np.testing.assert_allclose(mahalanobis_sq, 4.0, rtol=1e-9)
+        np.testing.assert_allclose(outline[0], outline[-1], atol=1e-12)
+
+
+def test_quaternion_order_conversion():
+    wxyz = np.array([[1.0, 0.0, 0.0, 0.0], [0.5, 0.1, 0.2, 0.3]])
+    np.testing.assert_array_equal(wxyz_to_xyzw(wxyz), [[0, 0, 0, 1.0], [0.1, 0.2, 0.3, 0.5]])
+    with pytest.raises(ValueError):
+        wxyz_to_xyzw(np.zeros(3))

@@ -1,0 +1,155 @@
+"""Scenes built with MjSpec: drones attached under prefixes, obstacles, floor and target marker."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from oavc.world import build_world
+
+BOUNDS = (0.0, 0.0, 6.0, 6.0)
+ALTITUDE = 1.0
+OVERLAPPING = np.array([[3.0, 3.0, 0.4], [3.5, 3.0, 0.4], [3.2, 3.4, 0.3], [1.0, 5.0, 0.25]])
+STARTS = np.array([[0.5, 0.5], [1.5, 0.5], [2.5, 0.5], [0.5, 1.5], [5.0, 5.0]])
+
+
+@pytest.fixture(scope="module")
+def world():
+    return build_world(BOUNDS, ALTITUDE, OVERLAPPING, STARTS, (4.0, 4.0))
+
+
+def _hover_data(model: mujoco.MjModel) -> mujoco.MjData:
+    data = mujoco.MjData(model)
+    data.ctrl[:] = 0.027 * 9.81 / 4
+    data.act[:] = data.ctrl
+    return data
+
+
+def _environment_pair(world, geom1: np.ndarray, geom2: np.ndarray) -> np.ndarray:
+    return (world.geom_drone[geom1] < 0) & (world.geom_drone[geom2] < 0)
+
+
+def _step_with_noise(world, data, seconds: float, rng) -> list[np.ndarray]:
+    """Step under hover + noise; return the contact geom pairs of every step."""
+    model = world.model
+    pairs = []
+    for _ in range(round(seconds / model.opt.timestep)):
+        data.ctrl[:] = np.clip(0.0662 + rng.normal(0, 0.03, model.nu), 0.0, 0.15)
+        mujoco.mj_step(model, data)
+        pairs.append(data.contact.geom[: data.ncon].copy())
+    return pairs
+
+
+def test_drones_are_attached_under_prefixes_at_their_starts(world):
+    model = world.model
+    assert world.n_drones == 5 and world.n_obstacles == 4
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for i, (x, y) in enumerate(STARTS):
+        body = model.body(f"uav{i}/cf2")
+        assert body.id == world.drone_body_ids[i]
+        np.testing.assert_allclose(data.xpos[body.id], [x, y, ALTITUDE])
+        assert model.site(f"uav{i}/thrust1").bodyid == body.id
+        assert model.sensor(f"uav{i}/gyro") is not None
+        assert len(world.drone_geom_ids[i]) == 5
+        assert np.all(world.geom_drone[world.drone_geom_ids[i]] == i)
+    assert model.nu == 4 * world.n_drones and world.model_xfrc.nu == 0
+    assert model.nkey == 0
+
+
+def test_ids_agree_between_the_actuated_and_the_xfrc_models(world):
+    a, b = world.model, world.model_xfrc
+    assert (a.nbody, a.ngeom, a.nq, a.nv, a.nsite) == (b.nbody, b.ngeom, b.nq, b.nv, b.nsite)
+    for g in range(a.ngeom):
+        assert a.geom(g).name == b.geom(g).name
+    assert a.opt.timestep == b.opt.timestep == 0.002
+
+
+def test_obstacles_are_tall_cylinders_indexed_in_order(world):
+    model = world.model
+    for j, (x, y, radius) in enumerate(OVERLAPPING):
+        geom = world.obstacle_geom_ids[j]
+        assert model.geom(geom).name == f"obstacle{j}" and world.geom_obstacle[geom] == j
+        assert model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_CYLINDER
+        np.testing.assert_allclose(model.geom_size[geom][0], radius)
+        top = model.geom_pos[geom][2] + model.geom_size[geom][1]
+        np.testing.assert_allclose(model.geom_pos[geom][:2], [x, y])
+        assert top >= 3 * ALTITUDE and model.geom_pos[geom][2] - model.geom_size[geom][1] == 0
+
+
+def test_scene_steps_one_second_under_noise_without_warnings_or_environment_contacts(world):
+    data = _hover_data(world.model)
+    pairs = _step_with_noise(world, data, 1.0, np.random.default_rng(3))
+    assert [w.number for w in data.warning] == [0] * len(data.warning)
+    assert np.all(np.isfinite(data.qpos))
+    for step_pairs in pairs:
+        assert not np.any(_environment_pair(world, step_pairs[:, 0], step_pairs[:, 1]))
+
+
+def test_overlapping_obstacles_and_floor_never_form_contact_pairs():
+    # many overlapping cylinders, all standing on the floor, no drone near them
+    rng = np.random.default_rng(11)
+    obstacles = np.column_stack([rng.uniform(2, 4, (40, 2)), rng.uniform(0.2, 0.8, 40)])
+    world = build_world((0, 0, 6, 6), 1.0, obstacles, [[0.3, 0.3]], (5.0, 5.0))
+    data = _hover_data(world.model)
+    for _ in range(50):
+        mujoco.mj_step(world.model, data)
+        pairs = data.contact.geom[: data.ncon]
+        assert not np.any(_environment_pair(world, pairs[:, 0], pairs[:, 1]))
+    assert data.ncon == 0
+
+
+def test_drones_do_collide_with_obstacles_floor_and_each_other(world):
+    model = world.model
+    drone = world.drone_geom_ids[0][0]
+    for other in (world.obstacle_geom_ids[0], world.floor_geom_id, world.drone_geom_ids[1][0]):
+        collides = (model.geom_contype[drone] & model.geom_conaffinity[other]) or (
+            model.geom_contype[other] & model.geom_conaffinity[drone]
+        )
+        assert collides
+
+
+@pytest.mark.parametrize("where", ["inside_drone", "inside_obstacle"])
+def test_target_marker_never_produces_a_contact(where):
+    target = (0.5, 0.5) if where == "inside_drone" else (3.0, 3.0)
+    world = build_world(BOUNDS, ALTITUDE, OVERLAPPING, STARTS, target)
+    marker = world.model.geom("target_marker").id
+    assert world.model.body_mocapid[world.target_body_id] == world.target_mocap_id >= 0
+    data = _hover_data(world.model)
+    pairs = _step_with_noise(world, data, 0.2, np.random.default_rng(5))
+    for step_pairs in pairs:
+        assert marker not in step_pairs
+
+
+def test_zero_obstacles_are_allowed():
+    world = build_world(BOUNDS, ALTITUDE, np.zeros((0, 3)), [[1.0, 1.0]], (2.0, 2.0))
+    assert world.n_obstacles == 0 and len(world.obstacle_geom_ids) == 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"bounds": (0, 0, -1, 5)}, "bounds"),
+        ({"bounds": (0, 0, 5)}, "bounds"),
+        ({"altitude": 0.0}, "altitude"),
+        ({"altitude": float("nan")}, "altitude"),
+        ({"obstacles": [[1, 1, -0.2]]}, "radii"),
+        ({"obstacles": [[1, 1]]}, "obstacles"),
+        ({"drone_starts": [[7.0, 1.0]]}, "outside"),
+        ({"drone_starts": np.zeros((0, 2))}, "at least one"),
+        ({"target_xy": (1.0, np.inf)}, "target_xy"),
+        ({"obstacle_height": 1.2}, "obstacle_height"),
+    ],
+)
+def test_bad_input_raises_value_error(kwargs, match):
+    args = {
+        "bounds": BOUNDS,
+        "altitude": ALTITUDE,
+        "obstacles": OVERLAPPING,
+        "drone_starts": STARTS,
+        "target_xy": (4.0, 4.0),
+    }
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        build_world(**args)
