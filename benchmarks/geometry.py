@@ -64,9 +64,13 @@ def main() -> None:
         centroid_ms = tick_ms = float("nan")
         if gaussian_mass_centroids is not None:
             vertices = cells_only().vertices
-            centroid_ms = median_ms(lambda v=vertices: gaussian_mass_centroids(v, mean, cov))
+            centroid_ms = median_ms(
+                lambda v=vertices, mean=mean, cov=cov: gaussian_mass_centroids(v, mean, cov)
+            )
             tick_ms = median_ms(
-                lambda f=cells_only: gaussian_mass_centroids(f().vertices, mean, cov)
+                lambda f=cells_only, mean=mean, cov=cov: gaussian_mass_centroids(
+                    f().vertices, mean, cov
+                )
             )
         label = "global" if sensing is None else f"{sensing:g} m"
         print(

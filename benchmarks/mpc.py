@@ -139,8 +139,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=400, help="MPC ticks per run (50 Hz)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--skip-slow", action="store_true", help="time daqp only")
     args = parser.parse_args()
     candidates = [("daqp", "map"), ("daqp", "loop"), ("qpoases", "map"), ("osqp", "map")]
+    if args.skip_slow:
+        candidates = candidates[:2]
     print(f"{'solver':>8} {'batch':>5} {'n':>3} {'ms/call':>8} {'ms/agent':>9} {'fallback':>9}")
     problems = []
     for n_agents in (10, 50):
@@ -159,16 +162,23 @@ def main() -> None:
                 f" {fallbacks / solves:9.2%}  (run {time.perf_counter() - start:.1f} s,"
                 f" worst exit {worst_exit * 1e3:.3f} mm)"
             )
-    print("\ndaqp fallback rate with a tracking error (position noise std per tick):")
-    for noise in (0.002, 0.005):
-        for n_agents in (10, 50):
-            _, fallbacks, solves, worst_exit, _ = closed_loop(
-                MPCConfig(), n_agents, args.ticks, args.seed, tracking_noise=noise
-            )
-            print(
-                f"  noise {noise * 1e3:.0f} mm, n = {n_agents:>2}: fallbacks {fallbacks}/{solves}"
-                f" = {fallbacks / solves:.2%}, worst exit {worst_exit * 1e3:.2f} mm"
-            )
+    print("\ndaqp fallback rate with a tracking error (position noise std per tick),")
+    print("R = recovery_steps (0: hard cell from p_1 on):")
+    for recovery in (0, 5):
+        for noise in (0.002, 0.005):
+            for n_agents in (10, 50):
+                _, fallbacks, solves, worst_exit, _ = closed_loop(
+                    MPCConfig(recovery_steps=recovery),
+                    n_agents,
+                    args.ticks,
+                    args.seed,
+                    tracking_noise=noise,
+                )
+                print(
+                    f"  R {recovery}, noise {noise * 1e3:.0f} mm, n = {n_agents:>2}: fallbacks"
+                    f" {fallbacks}/{solves} = {fallbacks / solves:.2%},"
+                    f" worst exit {worst_exit * 1e3:.2f} mm"
+                )
     errors = accuracy_against_ipopt(MPCConfig(), problems, ["daqp", "qpoases", "osqp"])
     n_problems = sum(p[0].shape[0] for p in problems)
     print(f"\naccuracy vs ipopt on {n_problems} closed-loop problems (max abs, m/s^2):")

@@ -22,7 +22,10 @@ tracking control of a quadrotor UAV on SE(3)", CDC 2010, restricted to what the 
   angular-acceleration gains that do not depend on the vehicle);
 * mixer: ``[T, Mx, My, Mz] = B f`` with ``B`` built from the rotor positions and spin directions
   (:func:`allocation_matrix`), inverted once; then saturation to ``[0, thrust_max]`` with roll/pitch
-  priority (:func:`saturate_thrusts`).
+  priority (:func:`saturate_thrusts`);
+* motor-lag compensation: the command leads the current rotor thrusts (``state.thrust``) so that
+  they reach the demand with ``thrust_time_constant`` instead of the motor's 30 ms, clipped to
+  ``[0, thrust_max]``.
 
 No mujoco import: the vehicle comes in as :class:`~controllers.vehicle.VehicleParams`.
 """
@@ -37,12 +40,14 @@ import numpy as np
 
 from controllers.vehicle import VehicleParams
 
-#: Worst horizontal tracking error (m) of this controller with its default gains, following
-#: double-integrator references at the MPC's limits (|v| <= 1.0 m/s, |a| <= 2.0 m/s^2, a fresh
-#: random acceleration every 0.1 s), measured in MuJoCo by ``benchmarks/tracking.py``, times 1.5,
-#: rounded up to the centimetre. It is part of the cell margin r_s (see DESIGN.md). Measured
-#: value and conditions: see the benchmark's output and the model README.
-TRACKING_MARGIN = 0.05
+#: Cell-margin share for tracking, m: the worst horizontal tracking error of this controller with
+#: its default gains, times 1.5, rounded up to the centimetre. Measured by
+#: ``benchmarks/tracking.py`` in MuJoCo (both actuation modes, wind off): double-integrator
+#: references at the MPC's limits (|v| <= 1.0 m/s, |a| <= 2.0 m/s^2, a new random acceleration
+#: every 0.1 s), 5 seeds x 6 drones x 20 s, fed at 500 Hz: worst 2.53 cm, p99 1.93 cm, median
+#: 0.89 cm (worst vertical 0.52 cm). 2.53 x 1.5 = 3.8 -> 0.04 m. With wind the error grows (no
+#: integral action): steady 1 m/s wind, worst 4.6 cm; add a wind term to the margin then.
+TRACKING_MARGIN = 0.04
 
 
 class DroneStateLike(Protocol):
@@ -58,12 +63,15 @@ class DroneStateLike(Protocol):
         Body-to-world rotation matrices, shape (n, 3, 3).
     angular_velocity : np.ndarray
         Angular velocity in the BODY frame, rad/s, shape (n, 3).
+    thrust : np.ndarray
+        Current (lagged) rotor thrusts, N, shape (n, 4).
     """
 
     position: np.ndarray
     velocity: np.ndarray
     rotation: np.ndarray
     angular_velocity: np.ndarray
+    thrust: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,12 @@ class FlightGains:
         Body-rate damping gains, 1/s.
     tilt_max : float
         Largest tilt of the demanded thrust from the vertical, rad, in (0, pi/2).
+    thrust_time_constant : float
+        Time constant, s, with which the rotor thrusts approach the mixer's demand when the
+        motor lag is compensated (``f_cmd = f + (tau_motor / tau) (f_demand - f)``, ``f`` the current
+        rotor thrusts from the state). At or above the vehicle's motor time constant: no lead.
+        Without it the 30 ms motor lag leaves the fast attitude loop lightly damped (linear
+        damping ratio 0.17 with the default attitude gains).
     """
 
     kp_xy: float = 16.0
@@ -95,6 +109,7 @@ class FlightGains:
     kOmega_roll_pitch: float = 60.0
     kOmega_yaw: float = 25.0
     tilt_max: float = math.radians(35.0)
+    thrust_time_constant: float = 0.015
 
     def __post_init__(self) -> None:
         for field in fields(self):
@@ -271,6 +286,7 @@ class FlightController:
         jx, jy, jz = inertia
         self._gyro = np.array([jz - jy, jx - jz, jy - jx])
         self._thrust_max = float(self.params.thrust_max)
+        self._thrust_lead = max(1.0, self.params.motor_time_constant / gains.thrust_time_constant)
 
     def _setup_buffers(self) -> None:
         n = self.n_drones
@@ -302,7 +318,9 @@ class FlightController:
         g = np.zeros((_N_FEATURES, 4))
         g[_BODY[2, 3], 0] = 1.0  # T = F . R e3 = (R^T F)_z
         # e_R = 0.5 vee(E - E^T) with E = R_d^T R = (R^T R_d)^T, so E_ij = body_ji.
-        for axis, (plus, minus) in enumerate((((1, 2), (2, 1)), ((2, 0), (0, 2)), ((0, 1), (1, 0)))):
+        for axis, (plus, minus) in enumerate(
+            (((1, 2), (2, 1)), ((2, 0), (0, 2)), ((0, 1), (1, 0)))
+        ):
             g[_BODY[plus], axis + 1] = 0.5 * ka[axis]
             g[_BODY[minus], axis + 1] = -0.5 * ka[axis]
             g[12 + axis, axis + 1] = kw[axis]
@@ -424,7 +442,9 @@ class FlightController:
         Returns
         -------
         np.ndarray
-            Rotor thrust commands, N, shape (n, 4), each in ``[0, thrust_max]``.
+            Rotor thrust commands, N, shape (n, 4), each in ``[0, thrust_max]``: the mixer's
+            demand (saturated by priority), then led to compensate the motor lag
+            (``FlightGains.thrust_time_constant``) and clipped.
         """
         self._fill_features(state, targets)
         thrusts = self._features @ self._thrust_map  # = mixer @ wrench, per drone
@@ -433,6 +453,13 @@ class FlightController:
             raise ValueError("non-finite rotor thrusts: check the state and the references")
         if lowest < 0.0 or highest > self._thrust_max:
             thrusts = self._saturate(self._features @ self._wrench_map)
+        if self._thrust_lead > 1.0:  # motor-lag compensation, then back into [0, thrust_max]
+            produced = state.thrust
+            thrusts -= produced
+            thrusts *= self._thrust_lead
+            thrusts += produced
+            np.maximum(thrusts, 0.0, out=thrusts)
+            np.minimum(thrusts, self._thrust_max, out=thrusts)
         return thrusts
 
     def _saturate(self, wrench: np.ndarray) -> np.ndarray:

@@ -15,8 +15,11 @@ Problem solved every MPC tick for every agent (one QP per agent)::
            |a_k| <= a_max             k = 0..N-1 (inner octagon, 8 rows)
 
 ``a_{-1}`` is the input applied just before the solve (the previous plan at time t).
-The current position p_0 is not constrained: it is whatever tracking made it, and p_1 must be
-inside the cell. A position slightly outside its cell is thus recovered in one step if it can be.
+The current position p_0 is not constrained: it is whatever tracking made it. If it is outside a
+row of its cell by e > 0 (tracking error), that row's bound at step k is relaxed to
+``b + e max(0, 1 - (k-1)/R)`` (R = ``recovery_steps``): the plan never goes farther out than the
+drone already is and is back inside from step R+1 on. With p_0 inside (e = 0) every p_1..p_N is
+hard-constrained to the cell.
 
 The norm limits are replaced by the regular octagon inscribed in the disc (vertices on the circle,
 facets at distance ``limit cos(pi/8)``): an INNER approximation, so every feasible plan respects the
@@ -144,6 +147,11 @@ class MPCConfig:
         r_da, weight of ``||a_k - a_{k-1}||^2``, s^4/m^2.
     batching : str
         "map": one CasADi Function mapped over all agents (one call); "loop": one call per agent.
+    recovery_steps : int
+        R. Where the current position is outside a cell row by e (tracking error), the predicted
+        position p_k may exceed that row by at most ``e max(0, 1 - (k-1)/R)``: never farther out
+        than now, back inside from step R+1 on. Inside the cell (e = 0) the constraints are the
+        hard ones. R = 0 makes p_1..p_N hard (infeasible whenever p_1 cannot be brought inside).
     """
 
     horizon: int = 20
@@ -157,6 +165,7 @@ class MPCConfig:
     accel_weight: float = 0.05
     accel_change_weight: float = 0.2
     batching: str = "map"
+    recovery_steps: int = 5
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 2):
@@ -171,6 +180,10 @@ class MPCConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if not (isinstance(self.recovery_steps, int) and 0 <= self.recovery_steps <= self.horizon):
+            raise ValueError(
+                f"recovery_steps must be an int in [0, horizon], got {self.recovery_steps!r}"
+            )
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.batching not in ("map", "loop"):
@@ -461,6 +474,14 @@ def build_condensed_qp(config: MPCConfig, solver: str | None = None) -> ca.Funct
     )
 
 
+def recovery_profile(config: MPCConfig) -> np.ndarray:
+    """Fraction ``max(0, 1 - (k-1)/R)`` of the current excursion allowed at k = 1..N, shape (N,)."""
+    if config.recovery_steps == 0:
+        return np.zeros(config.horizon)
+    steps = np.arange(1, config.horizon + 1)
+    return np.maximum(0.0, 1.0 - (steps - 1) / config.recovery_steps)
+
+
 def _condensed_data(config: MPCConfig, x0, cell_a, cell_b, goal, a_prev):
     """Gradient, constraint matrix and row bounds of the condensed QP (symbolic, SX).
 
@@ -485,10 +506,13 @@ def _condensed_data(config: MPCConfig, x0, cell_a, cell_b, goal, a_prev):
     a_mat = ca.densify(
         ca.vertcat(rows_cell, ca.DM(rows_speed), ca.DM(pred.velocity_gain[-2:]), ca.DM(rows_accel))
     )
-    # A (p0 + k dt v0 + G_p,k U) <= b  ->  A G_p,k U <= b - A p0 - k dt A v0
+    # A (p0 + k dt v0 + G_p,k U) <= b + r_k e  ->  A G_p,k U <= b - A p0 - k dt A v0 + r_k e,
+    # e = max(A p0 - b, 0) the current excursion, r_k the recovery profile
+    excursion = ca.fmax(ca.mtimes(cell_a, p0) - cell_b, 0)
     ub_cell = ca.repmat(cell_b - ca.mtimes(cell_a, p0), n_steps, 1) - ca.kron(
         times, ca.mtimes(cell_a, v0)
     )
+    ub_cell += ca.kron(ca.DM(recovery_profile(config)), excursion)
     speed_shift = ca.repmat(ca.mtimes(ca.DM(normals_v[:4]), v0), n_steps - 1, 1)
     n_cell, n_accel = rows_cell.shape[0], rows_accel.shape[0]
     upper = ca.vertcat(ub_cell, bound_v - speed_shift, -v0, ca.DM.ones(n_accel) * bound_a)
@@ -524,6 +548,8 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
         ca.SX.sym("ap", 2),
     )
     p_prev, v_prev, u_prev = x0[:2], x0[2:], a_prev
+    excursion = ca.fmax(ca.mtimes(cell_a, p_prev) - cell_b, 0)
+    recovery = recovery_profile(config)
     cost, dynamics, inequalities = 0, [], []
     normals_v, bound_v = octagon_rows(config.max_speed)
     normals_a, bound_a = octagon_rows(config.max_accel)
@@ -538,7 +564,7 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
         cost += weight * ca.sumsqr(p[:, k] - goal) + config.accel_weight * ca.sumsqr(a_k)
         cost += config.accel_change_weight * ca.sumsqr(a_k - u_prev)
         inequalities += [
-            ca.mtimes(cell_a, p[:, k]) - cell_b,
+            ca.mtimes(cell_a, p[:, k]) - cell_b - recovery[k] * excursion,
             ca.mtimes(ca.DM(normals_a), a_k) - bound_a,
         ]
         if k < n_steps - 1:
@@ -621,6 +647,42 @@ def normalize_cells(
     return unit_a, unit_b, valid
 
 
+def halfplanes_from_vertices(cells: list[np.ndarray], n_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Half-plane rows ``A q <= b`` of convex polygons given by counter-clockwise vertices.
+
+    Parameters
+    ----------
+    cells : list of np.ndarray
+        One (k, 2) array of counter-clockwise vertices per agent, m (as ``oavc.cells`` returns);
+        a (0, 2) array (no free cell) gives the empty-cell row ``0.q <= -1``.
+    n_rows : int
+        Rows per agent K; unused rows are padded with ``0.q <= 1``.
+
+    Returns
+    -------
+    A : np.ndarray
+        Unit outward edge normals, shape (n, K, 2).
+    b : np.ndarray
+        Offsets, m, shape (n, K).
+    """
+    cell_a = np.zeros((len(cells), n_rows, 2))
+    cell_b = np.ones((len(cells), n_rows))
+    for i, vertices in enumerate(cells):
+        vertices = np.asarray(vertices, dtype=float).reshape(-1, 2)
+        edges = np.roll(vertices, -1, axis=0) - vertices
+        lengths = np.linalg.norm(edges, axis=1)
+        keep = lengths > 1e-12
+        if len(vertices) < 3 or keep.sum() < 3:
+            cell_b[i, 0] = -1.0  # no free cell (or a degenerate one): empty
+            continue
+        if keep.sum() > n_rows:
+            raise ValueError(f"cell {i} has {keep.sum()} edges, more than the {n_rows} rows")
+        normals = np.column_stack([edges[keep, 1], -edges[keep, 0]]) / lengths[keep, None]
+        cell_a[i, : keep.sum()] = normals
+        cell_b[i, : keep.sum()] = np.einsum("kd,kd->k", normals, vertices[keep])
+    return cell_a, cell_b
+
+
 def verify_plans(
     config: MPCConfig,
     unit_a: np.ndarray,
@@ -648,14 +710,17 @@ def verify_plans(
     Returns
     -------
     np.ndarray
-        Shape (n,), bool: True where every predicted position p_1..p_N satisfies A p <= b + tol,
+        Shape (n,), bool: True where every predicted position p_1..p_N satisfies A p <= b + tol
+        (plus the decaying excursion allowance of `MPCConfig.recovery_steps` when p_0 is outside),
         |v_N| <= tol, the speed octagon holds for v_1..v_{N-1} and the acceleration octagon for
         every a_k.
     """
     normals_v, bound_v = octagon_rows(config.max_speed)
     normals_a, bound_a = octagon_rows(config.max_accel)
+    excursion = np.maximum(np.einsum("nkd,nd->nk", unit_a, positions[:, 0]) - unit_b, 0.0)
+    allowed = recovery_profile(config)[None, :, None] * excursion[:, None, :]
     slack = np.einsum("nkd,ntd->ntk", unit_a, positions[:, 1:]) - unit_b[:, None, :]
-    inside = (slack <= tol).all(axis=(1, 2))
+    inside = (slack <= allowed + tol).all(axis=(1, 2))
     speed_ok = (velocities[:, 1:-1] @ normals_v.T <= bound_v + tol).all(axis=(1, 2))
     accel_ok = (accel @ normals_a.T <= bound_a + tol).all(axis=(1, 2))
     rest = np.linalg.norm(velocities[:, -1], axis=1) <= tol

@@ -117,57 +117,74 @@ def _cholesky(covs: np.ndarray) -> np.ndarray:
 
 
 class _Edges:
-    """All edges of all cells, whitened, flattened into one array per quantity."""
+    """All edges of all cells, whitened, flattened into one array per quantity.
 
-    def __init__(self, cells, means, chol):
-        polys = [_as_polygon(c, i) for i, c in enumerate(cells)]
-        n = len(polys)
-        counts = np.fromiter((len(p) for p in polys), dtype=np.intp, count=n)
-        self.n, self.counts = n, counts
-        self.cell = np.repeat(np.arange(n), counts)
+    ``a`` and ``b`` (E, 2) are the edge start and end points, ``cell`` (E,) the owning cell,
+    ``starts`` the first edge of every non-empty cell (``np.add.reduceat`` offsets).
+    """
+
+    def __init__(self, cells, means, chol, shared: bool):
+        counts = np.array([len(c) for c in cells], dtype=np.intp)
+        self.n, self.counts = len(cells), counts
+        self.nonempty = counts > 0
         total = int(counts.sum())
+        self.cell = np.repeat(np.arange(self.n), counts)
+        self.a = self.b = np.zeros((0, 2))
+        self.nxt = self.starts = np.zeros(0, dtype=np.intp)
         if total == 0:
-            self.a = self.b = np.zeros((0, 2))
             return
-        q = np.concatenate(polys) - means[self.cell]
-        l00, l10, l11 = (chol[self.cell, i, j] for i, j in ((0, 0), (1, 0), (1, 1)))
-        wx = q[:, 0] / l00
-        w = np.stack([wx, (q[:, 1] - l10 * wx) / l11], axis=1)
-        starts = np.cumsum(counts) - counts
-        nxt = np.arange(1, total + 1)
-        nonempty = counts > 0
-        nxt[(starts + counts - 1)[nonempty]] = starts[nonempty]
-        self.a = w
-        self.b = w[nxt]
-        self._orient(starts)
+        verts = _concatenate(cells, total)
+        if shared:
+            inv = np.linalg.inv(chol[0])
+            w = (verts - means[0]) @ inv.T
+        else:
+            q = verts - means[self.cell]
+            ch = chol[self.cell]
+            wx = q[:, 0] / ch[:, 0, 0]
+            w = np.stack([wx, (q[:, 1] - ch[:, 1, 0] * wx) / ch[:, 1, 1]], axis=1)
+        self.starts = (np.cumsum(counts) - counts)[self.nonempty]
+        self.nxt = np.arange(1, total + 1)
+        self.nxt[self.starts + counts[self.nonempty] - 1] = self.starts
+        self.a, self.b = w, w[self.nxt]
+        area2 = self.sum(_cross(self.a, self.b))
+        if np.any(area2 < 0.0):
+            self._reverse(area2 < 0.0)
 
-    def _orient(self, starts):
-        """Reverse clockwise cells so every polygon is counter-clockwise."""
-        area2 = np.bincount(self.cell, _cross(self.a, self.b), minlength=self.n)
-        clockwise = area2 < 0.0
-        if np.any(clockwise[self.cell]):
-            idx = np.arange(len(self.a))
-            flip = clockwise[self.cell]
-            local = idx - starts[self.cell]
-            idx = np.where(flip, starts[self.cell] + self.counts[self.cell] - 1 - local, idx)
-            w = self.a[idx]
-            self.a = w
-            nxt = np.arange(1, len(w) + 1)
-            nonempty = self.counts > 0
-            nxt[(starts + self.counts - 1)[nonempty]] = starts[nonempty]
-            self.b = w[nxt]
+    def _reverse(self, clockwise):
+        """Reverse the vertex order of clockwise cells so every polygon is counter-clockwise."""
+        starts = np.cumsum(self.counts) - self.counts
+        idx = np.arange(len(self.a))
+        flip = clockwise[self.cell]
+        first, count = starts[self.cell], self.counts[self.cell]
+        idx = np.where(flip, 2 * first + count - 1 - idx, idx)
+        self.a = self.a[idx]
+        self.b = self.a[self.nxt]
 
     def sum(self, values: np.ndarray) -> np.ndarray:
         """Sum per-edge values (E,) or (E, d) into per-cell values (n,) or (n, d)."""
-        if values.ndim == 1:
-            return np.bincount(self.cell, values, minlength=self.n)
-        return np.stack(
-            [
-                np.bincount(self.cell, values[:, j], minlength=self.n)
-                for j in range(values.shape[1])
-            ],
-            axis=1,
-        )
+        out = np.zeros((self.n,) + values.shape[1:])
+        if len(values):
+            out[self.nonempty] = np.add.reduceat(values, self.starts, axis=0)
+        return out
+
+    def min(self, values: np.ndarray) -> np.ndarray:
+        """Per-cell minimum of per-edge values (E,) or (E, d); +inf for empty cells."""
+        out = np.full((self.n,) + values.shape[1:], np.inf)
+        if len(values):
+            out[self.nonempty] = np.minimum.reduceat(values, self.starts, axis=0)
+        return out
+
+
+def _concatenate(cells, total: int) -> np.ndarray:
+    """Stack all polygons' vertices into one finite (total, 2) float array, or raise ValueError."""
+    arrays = [np.asarray(c, dtype=float) for c in cells]
+    for i, x in enumerate(arrays):
+        if x.size and (x.ndim != 2 or x.shape[1] != 2):
+            raise ValueError(f"cells[{i}] must have shape (k, 2), got {x.shape}")
+    verts = np.concatenate([x for x in arrays if x.size])
+    if not np.all(np.isfinite(verts)):
+        raise ValueError("cells contain non-finite coordinates")
+    return verts
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -226,61 +243,85 @@ def _closest_points(edges: _Edges, query: np.ndarray, cells: np.ndarray):
     return closest, inside
 
 
+def _keep_inside(edges: _Edges, points: np.ndarray) -> np.ndarray:
+    """Points (n, 2) moved onto their cell when rounding left them (slightly) outside."""
+    if len(edges.a) == 0:
+        return points
+    rel = points[edges.cell] - edges.a
+    side = _cross(edges.b - edges.a, rel)
+    outside = edges.nonempty & (edges.min(side) < 0.0)
+    if np.any(outside):
+        moved, _ = _closest_points(edges, np.nan_to_num(points), outside)
+        points = points.copy()
+        points[outside] = moved[outside]
+    return points
+
+
 # ----------------------------------------------------------------------------------------------
 # closed-form moments (near path)
 # ----------------------------------------------------------------------------------------------
 
 
-def _delta_ndtr(t_a: np.ndarray, t_b: np.ndarray) -> np.ndarray:
-    """Phi(t_b) - Phi(t_a) for t_a <= t_b without cancellation in either tail."""
-    ea, eb = erfc(t_a * _SQRT_HALF), erfc(t_b * _SQRT_HALF)
-    na, nb = erfc(-t_a * _SQRT_HALF), erfc(-t_b * _SQRT_HALF)
-    mixed = 1.0 - 0.5 * (eb + na)
-    return np.where(t_a > 0.0, 0.5 * (ea - eb), np.where(t_b < 0.0, 0.5 * (nb - na), mixed))
-
-
 def _near_moments(edges: _Edges):
-    """Exact mass M (n,), first moment S1 (n, 2) and second moment S2 (n, 2, 2) of N(0, I)."""
-    a, b = edges.a, edges.b
-    e = b - a
-    length = np.hypot(e[:, 0], e[:, 1])
-    u = e / np.where(length > 0.0, length, 1.0)[:, None]
-    t_a = np.einsum("ij,ij->i", a, u)
-    t_b = np.einsum("ij,ij->i", b, u)
-    h_signed = _cross(a, u)
+    """Exact moments of N(0, I) over every whitened cell, plus what picks the path.
+
+    Returns
+    -------
+    mass : ndarray, shape (n,)
+    first : ndarray, shape (n, 2)
+    second : ndarray, shape (n, 2, 2)
+    dist2 : ndarray, shape (n,)
+        Squared distance from the origin to the cell (0 inside; inf for empty cells).
+    """
+    ax, ay, bx, by = edges.a[:, 0], edges.a[:, 1], edges.b[:, 0], edges.b[:, 1]
+    ex, ey = bx - ax, by - ay
+    length = np.sqrt(ex * ex + ey * ey)
+    safe_len = length + (length == 0.0)
+    ux, uy = ex / safe_len, ey / safe_len
+    t_a = ax * ux + ay * uy
+    t_b = t_a + length
+    h_signed = ax * uy - ay * ux  # > 0: origin left of the edge (inside side)
     h = np.abs(h_signed)
-    mass = _winding(edges, a, b, h_signed, length) - edges.sum(
-        np.sign(h_signed) * _owen_dt(h, t_a, t_b)
+    safe_h = np.maximum(h, 1e-300)
+    # M = winding - sum sign * (T(h, t_b / h) - T(h, t_a / h))
+    mass_e = np.sign(h_signed) * (owens_t(h, t_a / safe_h) - owens_t(h, t_b / safe_h))
+    # Phi(t_b) - Phi(t_a), evaluated in the upper tail to avoid cancellation
+    flip = t_b <= 0.0
+    lo, hi = np.where(flip, -t_b, t_a), np.where(flip, -t_a, t_b)
+    g = (
+        np.exp(-0.5 * h * h)
+        * (_INV_SQRT_2PI * 0.5)
+        * (erfc(lo * _SQRT_HALF) - erfc(hi * _SQRT_HALF))
     )
-    g = np.exp(-0.5 * h * h) * _INV_SQRT_2PI * _delta_ndtr(t_a, t_b)
-    normal = np.stack([u[:, 1], -u[:, 0]], axis=1)
-    first = -edges.sum(normal * g[:, None])
-    foot = a - t_a[:, None] * u
-    phi_a = np.exp(-0.5 * np.einsum("ij,ij->i", a, a)) / _TWO_PI
-    phi_b = np.exp(-0.5 * np.einsum("ij,ij->i", b, b)) / _TWO_PI
-    line = foot * g[:, None] + u * (phi_a - phi_b)[:, None]
-    flux = edges.sum((normal[:, :, None] * line[:, None, :]).reshape(-1, 4)).reshape(-1, 2, 2)
-    second = mass[:, None, None] * np.eye(2) - flux
-    return mass, first, 0.5 * (second + second.transpose(0, 2, 1))
+    # int_edge w phi ds = foot * g + u * (phi(a) - phi(b)); flux via the outward normal (uy, -ux)
+    phi_v = np.exp(-0.5 * (ax * ax + ay * ay)) / _TWO_PI
+    dphi = phi_v - phi_v[edges.nxt]
+    line_x = (ax - t_a * ux) * g + ux * dphi
+    line_y = (ay - t_a * uy) * g + uy * dphi
+    t_c = np.clip(-t_a, 0.0, length)
+    cx, cy = ax + t_c * ux, ay + t_c * uy
+    sums = edges.sum(
+        np.stack([mass_e, -uy * g, ux * g, uy * line_x, uy * line_y, -ux * line_x, -ux * line_y], 1)
+    )
+    mins = edges.min(np.stack([h_signed + (length == 0.0), cx * cx + cy * cy], 1))
+    inside = mins[:, 0] > 0.0
+    winding = inside.astype(float)
+    boundary = (mins[:, 0] == 0.0) & edges.nonempty
+    if np.any(boundary):
+        winding[boundary] = _boundary_winding(edges, h_signed, boundary)
+    mass = winding + sums[:, 0]
+    second = mass[:, None, None] * np.eye(2) - sums[:, 3:].reshape(-1, 2, 2)
+    second = 0.5 * (second + second.transpose(0, 2, 1))
+    dist2 = np.where(inside, 0.0, mins[:, 1])
+    return mass, sums[:, 1:3], second, dist2
 
 
-def _owen_dt(h: np.ndarray, t_a: np.ndarray, t_b: np.ndarray) -> np.ndarray:
-    """T(h, t_b / h) - T(h, t_a / h), zero where h == 0 (edge line through the origin)."""
-    safe = np.where(h > 0.0, h, 1.0)
-    ra = np.clip(t_a / safe, -1e300, 1e300)
-    rb = np.clip(t_b / safe, -1e300, 1e300)
-    return np.where(h > 0.0, owens_t(h, rb) - owens_t(h, ra), 0.0)
-
-
-def _winding(edges: _Edges, a, b, h_signed, length) -> np.ndarray:
-    """Winding number of each polygon about the origin (1 inside, 0 outside, angle/2pi on it)."""
-    proper = length > 0.0
-    right = edges.sum((h_signed < 0.0) & proper) > 0
-    on_or_right = edges.sum((h_signed <= 0.0) & proper) > 0
+def _boundary_winding(edges: _Edges, h_signed, boundary) -> np.ndarray:
+    """Winding angle / 2 pi for cells whose boundary passes through the origin (0 if outside)."""
+    a, b = edges.a, edges.b
     angle = np.where(h_signed != 0.0, np.arctan2(_cross(a, b), np.einsum("ij,ij->i", a, b)), 0.0)
-    boundary = edges.sum(angle) / _TWO_PI
-    degenerate = edges.sum(proper) == 0
-    return np.where(right | degenerate, 0.0, np.where(on_or_right, boundary, 1.0))
+    outside = edges.sum((h_signed < 0.0).astype(float)) > 0.0
+    return np.where(outside, 0.0, edges.sum(angle) / _TWO_PI)[boundary]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -396,28 +437,32 @@ class _Moments:
             raise ValueError("cells must be a list of (k, 2) arrays, not a single array")
         cells = list(cells)
         n = len(cells)
+        shared = np.shape(mean) == (2,) and np.shape(cov) == (2, 2)
         self.means = _as_means(mean, n)
-        self.chol = _cholesky(_as_covs(cov, n))
-        edges = _Edges(cells, self.means, self.chol)
-        self.nonempty = edges.counts > 0
-        nearest, _ = _closest_points(edges, np.zeros((n, 2)), self.nonempty)
-        dist2 = np.einsum("ij,ij->i", nearest, nearest)
+        self.chol = _cholesky(_as_covs(cov, 1 if shared else n))
+        if shared:
+            self.chol = np.broadcast_to(self.chol, (n, 2, 2))
+        edges = _Edges(cells, self.means, self.chol, shared)
+        self.nonempty = edges.nonempty
+        mass, first, second, dist2 = _near_moments(edges)
         far = self.nonempty & (dist2 > FAR_DISTANCE**2)
-        mass, first, second = _near_moments(edges)
+        self.log_scale = np.where(far, -0.5 * dist2, 0.0)
+        degenerate = self.nonempty & ~(mass > 0.0)
+        nearest = None
+        if np.any(far | degenerate):
+            nearest, _ = _closest_points(edges, np.zeros((n, 2)), far | degenerate)
         if np.any(far):
             far_m, far_s1, far_s2 = _far_moments(edges, nearest, far)
-            mass = np.where(far, far_m, mass)
-            first = np.where(far[:, None], far_s1, first)
-            second = np.where(far[:, None, None], far_s2, second)
-        self.log_scale = np.where(far, -0.5 * dist2, 0.0)
+            mass[far], first[far], second[far] = far_m[far], far_s1[far], far_s2[far]
         self.mass_s = np.where(self.nonempty, np.maximum(mass, 0.0), 0.0)
         self.first_s, self.second_s = first, second
         usable = self.mass_s > 0.0
-        raw = np.where(
-            usable[:, None], first / np.where(usable, self.mass_s, 1.0)[:, None], nearest
-        )
-        raw = np.where(np.isfinite(raw), raw, nearest)
-        self.centroid_w, _ = _closest_points(edges, np.nan_to_num(raw), self.nonempty)
+        centroid = first / np.where(usable, self.mass_s, 1.0)[:, None]
+        if nearest is not None:
+            bad = self.nonempty & ~(usable & np.all(np.isfinite(centroid), axis=1))
+            centroid[bad] = nearest[bad]
+        centroid[~self.nonempty] = np.nan
+        self.centroid_w = _keep_inside(edges, centroid)
 
     def mass(self) -> np.ndarray:
         """Probability mass per cell, shape (n,)."""
@@ -474,7 +519,7 @@ def gaussian_mass_centroids(cells: list[np.ndarray], mean, cov) -> tuple[np.ndar
     >>> square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
     >>> masses, centroids = gaussian_mass_centroids([square, square + 1.0], [0.0, 0.0], np.eye(2))
     >>> np.round(masses, 6).tolist()
-    [0.466065, 0.333507]
+    [0.466065, 0.227767]
     """
     moments = _Moments(cells, mean, cov)
     return moments.mass(), moments.centroid()
@@ -504,7 +549,7 @@ def gaussian_mass_centroid(vertices, mean, cov) -> tuple[float, np.ndarray]:
     --------
     >>> mass, centroid = gaussian_mass_centroid([[0, 0], [1, 0], [1, 1], [0, 1]], [0, 0], np.eye(2))
     >>> round(mass, 10), np.round(centroid, 6).tolist()
-    (0.1165162909, [0.4599, 0.4599])
+    (0.1165162357, [0.459862, 0.459862])
     """
     if np.shape(mean) != (2,) or np.shape(cov) != (2, 2):
         raise ValueError("mean must have shape (2,) and cov shape (2, 2)")

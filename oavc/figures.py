@@ -80,7 +80,9 @@ def cell_comparison_figure(
     voronoi = cells(agents, obstacles, bounds, kind="voronoi_obstacles")
     area_oavc = np.array([shapely.Polygon(v).area if len(v) else 0.0 for v in oavc])
     area_voronoi = np.array([shapely.Polygon(v).area if len(v) else 0.0 for v in voronoi])
-    ratio = np.divide(area_oavc, area_voronoi, out=np.full(n_agents, np.nan), where=area_voronoi > 0)
+    ratio = np.divide(
+        area_oavc, area_voronoi, out=np.full(n_agents, np.nan), where=area_voronoi > 0
+    )
     oavc_hits = _cells_meeting_obstacles(oavc, obstacles)
     voronoi_hits = _cells_meeting_obstacles(voronoi, obstacles)
 

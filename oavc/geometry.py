@@ -44,7 +44,10 @@ ARENA_SOURCE = -1
 COINCIDENCE_TOLERANCE = 1e-12  # m: agents closer than this are the same point
 _EDGE_TOLERANCE = 1e-9  # relative to the arena size: shorter edges are merged
 _PARALLEL_TOLERANCE = 1e-13  # |sin| of the angle below which two lines are parallel
-_INITIAL_CANDIDATES = 12
+_INITIAL_CANDIDATES = 12  # candidates per agent in the first pass
+_DENSE_LIMIT = 20_000  # n (n + m) above which candidates come from k-d trees
+_TREE_AGENTS = 10  # nearest agents per agent from the tree
+_TREE_OBSTACLES = 20  # nearest obstacle centres per agent from the tree
 _ARENA_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
 
@@ -112,8 +115,9 @@ def cells(
 
     Examples
     --------
-    >>> [v.tolist() for v in cells([[1.0, 1.0], [3.0, 1.0]], [], (0, 0, 4, 2), kind="voronoi")]
-    [[[2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]], [[4.0, 0.0], [4.0, 2.0], [2.0, 2.0], [2.0, 0.0]]]
+    >>> left, right = cells([[1.0, 1.0], [3.0, 1.0]], [], (0, 0, 4, 2), kind="voronoi")
+    >>> left.tolist()
+    [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]
     """
     return compute_cells(positions, obstacles, bounds, kind, agent_radius, sensing_radius).vertices
 
@@ -162,11 +166,13 @@ def compute_cells(
     n = len(p)
     if n == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
-    sites, dist, h = _candidate_distances(p, obs, kind, r_s, s)
+    world = _World(p, obs, np.concatenate([obs[:, :2], p]), kind, r_s, s)
+    use_tree = n * (n + len(obs)) > _DENSE_LIMIT
+    table = _tree_table(world) if use_tree else _dense_table(world, np.arange(n))
     arena_h = _arena_offsets(p, box, r_s)
-    empty = (arena_h.min(axis=1) < 0.0) | (h.min(axis=1, initial=np.inf) <= 0.0)
+    empty = (arena_h.min(axis=1) < 0.0) | (table.h.min(axis=1, initial=np.inf) <= 0.0)
     scale = max(box[2] - box[0], box[3] - box[1])
-    result = _certified_cells(p, sites, dist, h, arena_h, ~empty, scale)
+    result = _certified_cells(world, table, arena_h, ~empty, scale)
     return _assemble(n, result, empty)
 
 
@@ -205,43 +211,128 @@ def _validate(positions, obstacles, bounds, kind, agent_radius, sensing_radius):
     return p, obs, box, r_s, s
 
 
-def _candidate_distances(p, obs, kind, r_s, s):
-    """Sites, distances and boundary offsets of every candidate half-plane of every agent.
+@dataclass(frozen=True)
+class _World:
+    """Validated inputs shared by the candidate builders (internal)."""
 
-    Returns
-    -------
-    sites : (m + n, 2) obstacle centres then agent positions (m).
-    dist : (n, m + n) distance from p_i to each site (m).
-    h : (n, m + n) distance from p_i to each boundary line (m); ``inf`` for the agent itself
-        and for whatever is beyond the sensing radius.
+    p: np.ndarray  # (n, 2) agents
+    obs: np.ndarray  # (m, 3) obstacles
+    sites: np.ndarray  # (m + n, 2) obstacle centres then agents
+    kind: str
+    r_s: float
+    s: float | None
+
+
+@dataclass(frozen=True)
+class _Table:
+    """Candidate half-planes per agent (internal).
+
+    ids (b, M) site index (0..m-1 obstacle, m + k agent); dist (b, M) distance to the site (m);
+    h (b, M) offset of the boundary line (m), inf for unusable entries; outside (b,) a lower
+    bound on h of every site missing from the row.
     """
-    n, m = len(p), len(obs)
-    sites = np.concatenate([obs[:, :2], p])
-    dist = np.hypot(sites[None, :, 0] - p[:, None, 0], sites[None, :, 1] - p[:, None, 1])
-    agent_dist = dist[:, m:]
-    _check_coincident(p, agent_dist)
-    shift = 0.0 if kind in ("voronoi", "voronoi_obstacles") else r_s
-    h = np.empty_like(dist)
-    h[:, m:] = 0.5 * agent_dist - shift
-    if kind == "voronoi":
-        h[:, :m] = np.inf
-    elif kind == "oavc":
-        h[:, :m] = dist[:, :m] - obs[None, :, 2] - r_s
+
+    ids: np.ndarray
+    dist: np.ndarray
+    h: np.ndarray
+    outside: np.ndarray
+
+    def rows(self, index):
+        return _Table(self.ids[index], self.dist[index], self.h[index], self.outside[index])
+
+
+def _offsets(world, agents, ids, dist):
+    """Boundary offsets h (b, M) of the half-planes of ``agents`` towards sites ``ids``."""
+    m = len(world.obs)
+    shift = 0.0 if world.kind in ("voronoi", "voronoi_obstacles") else world.r_s
+    is_agent = ids >= m
+    radius = world.obs[np.minimum(ids, max(m - 1, 0)), 2] if m else np.zeros(ids.shape)
+    if world.kind == "voronoi":
+        obstacle_h = np.full(ids.shape, np.inf)
+    elif world.kind == "oavc":
+        obstacle_h = dist - radius - world.r_s
     else:
-        h[:, :m] = 0.5 * dist[:, :m] - shift
-    h[:, m:][np.arange(n), np.arange(n)] = np.inf
-    if s is not None:
-        unseen = np.concatenate([dist[:, :m] - obs[None, :, 2], agent_dist], axis=1) > s
-        h[unseen] = np.inf
-    return sites, dist, h
+        obstacle_h = 0.5 * dist - shift
+    h = np.where(is_agent, 0.5 * dist - shift, obstacle_h)
+    h[ids == m + agents[:, None]] = np.inf
+    if world.s is not None:
+        reach = np.where(is_agent, dist, dist - radius)
+        h[reach > world.s] = np.inf
+    return h
 
 
-def _check_coincident(p, agent_dist):
+def _dense_table(world, agents):
+    """Every site as a candidate of every agent in ``agents`` (exact, O(b (n + m)))."""
+    p = world.p[agents]
+    sites = world.sites
+    dist = np.hypot(sites[None, :, 0] - p[:, None, 0], sites[None, :, 1] - p[:, None, 1])
+    m = len(world.obs)
+    _check_coincident(world.p, agents, dist[:, m:])
+    ids = np.broadcast_to(np.arange(len(sites)), dist.shape)
+    h = _offsets(world, agents, ids, dist)
+    return _Table(ids, dist, h, np.full(len(agents), np.inf))
+
+
+def _tree_table(world):
+    """Nearest agents and obstacle centres from k-d trees, plus every large obstacle."""
+    from scipy.spatial import cKDTree
+
+    p, obs, m, n = world.p, world.obs, len(world.obs), len(world.p)
+    shift = 0.0 if world.kind in ("voronoi", "voronoi_obstacles") else world.r_s
+    reach = np.inf if world.s is None else world.s * (1 + 1e-12) + 1e-12
+    k_agents = min(n, _TREE_AGENTS + 1)
+    d_a, i_a = cKDTree(p).query(p, k=k_agents, distance_upper_bound=reach)
+    _check_coincident_tree(p, d_a, i_a)
+    outside = _tree_bound(d_a, k_agents < n, 0.5, shift)
+    ids = [np.where(np.isfinite(d_a), i_a + m, m + np.arange(n)[:, None])]
+    if m and world.kind != "voronoi":
+        radius = obs[:, 2]
+        large = radius > 2.0 * np.median(radius)
+        small = np.flatnonzero(~large)
+        if small.size:
+            r_max = radius[small].max()
+            k_obs = min(small.size, _TREE_OBSTACLES)
+            query_reach = reach + r_max if world.s is not None else np.inf
+            d_o, i_o = cKDTree(obs[small, :2]).query(
+                p, k=[k_obs] if k_obs == 1 else k_obs, distance_upper_bound=query_reach
+            )
+            d_o, i_o = d_o.reshape(n, -1), i_o.reshape(n, -1)
+            alpha, beta = (1.0, r_max + world.r_s) if world.kind == "oavc" else (0.5, shift)
+            outside = np.minimum(outside, _tree_bound(d_o, k_obs < small.size, alpha, beta))
+            seen = np.isfinite(d_o)
+            ids.append(np.where(seen, small[np.minimum(i_o, small.size - 1)], small[0]))
+        ids.append(np.broadcast_to(np.flatnonzero(large), (n, int(large.sum()))))
+    ids = np.concatenate(ids, axis=1)
+    sites = world.sites[ids]
+    dist = np.hypot(sites[..., 0] - p[:, None, 0], sites[..., 1] - p[:, None, 1])
+    h = _offsets(world, np.arange(n), ids, dist)
+    return _Table(ids, dist, h, outside)
+
+
+def _tree_bound(distances, truncated, alpha, beta):
+    """Lower bound alpha d - beta on h of the sites a k-nearest query did not return."""
+    last = distances[:, -1]
+    if not truncated:
+        return np.full(len(distances), np.inf)
+    return np.where(np.isfinite(last), alpha * last - beta, np.inf)
+
+
+def _check_coincident_tree(p, d_a, i_a):
+    """Coincident agents from a k-d tree query (self included in column 0)."""
+    if d_a.shape[1] > 1 and np.any(d_a[:, 1] <= COINCIDENCE_TOLERANCE):
+        i = int(np.flatnonzero(d_a[:, 1] <= COINCIDENCE_TOLERANCE)[0])
+        k = int(i_a[i, 1] if i_a[i, 1] != i else i_a[i, 0])
+        i, k = sorted((i, k))
+        raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
+
+
+def _check_coincident(p, agents, agent_dist):
     """Raise ValueError naming the first pair of agents closer than COINCIDENCE_TOLERANCE."""
     close = agent_dist <= COINCIDENCE_TOLERANCE
-    close[np.diag_indices(len(p))] = False
+    close[np.arange(len(agents)), agents] = False
     if close.any():
-        i, k = np.argwhere(close)[0]
+        row, k = np.argwhere(close)[0]
+        i = agents[row]
         x, y = p[i]
         raise ValueError(f"agents {i} and {k} coincide at ({x:.6g}, {y:.6g})")
 
@@ -259,27 +350,44 @@ def _arena_offsets(p, box, r_s):
     )
 
 
-def _certified_cells(p, sites, dist, h, arena_h, todo, scale):
+def _certified_cells(world, table, arena_h, todo, scale):
     """Cut the cells of the agents in ``todo`` with growing candidate sets until certified.
 
-    Returns a dict agent -> (vertices (k, 2), normals (k, 2), offsets b (k,), columns (k,)),
-    global coordinates, edges counter-clockwise; columns are candidate ids, -1 for the arena.
+    A cell cut from the arena and the k nearest candidates is exact once its rho (farthest
+    vertex distance) is at most the smallest offset h left out. Uncertified cells are redone with
+    2 k candidates, and from all sites if the table itself was truncated (k-d tree path).
+
+    Returns a dict agent -> (vertices (k, 2), normals (k, 2), offsets b (k,), site ids (k,)),
+    global coordinates, edges counter-clockwise; site id -1 marks an arena side.
     """
     result = {}
     agents = np.flatnonzero(todo)
-    n_candidates = h.shape[1]
-    k = min(_INITIAL_CANDIDATES, n_candidates)
+    if agents.size < len(todo):
+        table = table.rows(agents)
+    k = min(_INITIAL_CANDIDATES, table.h.shape[1])
     while agents.size:
-        columns, bound = _nearest_candidates(h[agents], k)
-        rows = _stack_rows(p[agents], sites, dist[agents], h[agents], arena_h[agents], columns)
+        columns, bound = _nearest_candidates(table.h, k)
+        bound = np.minimum(bound, table.outside)
+        batch = np.arange(len(agents))[:, None]
+        ids = table.ids[batch, columns]
+        rows = _stack_rows(
+            world.p[agents],
+            world.sites,
+            table.dist[batch, columns],
+            table.h[batch, columns],
+            arena_h[agents],
+            ids,
+        )
         active, starts, rho = _intersect_halfplanes(*rows[:3], _EDGE_TOLERANCE * scale)
         certified = rho <= bound
         done = np.flatnonzero(certified)
         if done.size:
             chosen = [array[done] for array in (active, starts, rows[0], rows[1], rows[3])]
-            result.update(_sorted_polygons(agents[done], p, *chosen))
-        agents = agents[~certified]
-        k = min(2 * k, n_candidates)
+            result.update(_sorted_polygons(agents[done], world.p, *chosen))
+        agents, table = agents[~certified], table.rows(~certified)
+        if k >= table.h.shape[1] and agents.size:
+            table = _dense_table(world, agents)  # the truncated table was not enough
+        k = min(2 * k, table.h.shape[1])
     return result
 
 
@@ -299,26 +407,24 @@ def _nearest_candidates(h, k):
     if k >= total:
         return np.broadcast_to(np.arange(total), (b, total)), np.full(b, np.inf)
     part = np.argpartition(h, k, axis=1)
-    bound = np.take_along_axis(h, part[:, k : k + 1], axis=1)[:, 0]
+    bound = h[np.arange(b), part[:, k]]
     return part[:, :k], bound
 
 
-def _stack_rows(p, sites, dist, h, arena_h, columns):
-    """Normals, offsets, validity and column ids of the arena rows plus the chosen candidates.
+def _stack_rows(p, sites, chosen_d, chosen_h, arena_h, ids):
+    """Normals, offsets, validity and site ids of the arena rows plus the chosen candidates.
 
     All rows are in coordinates local to each agent: ``normal . (q - p_i) <= offset``. Rows
     beyond the sensing radius (``h = inf``) are invalid and get a zero normal and offset 1, which
     constrains nothing.
     """
     b = len(p)
-    chosen_h = np.take_along_axis(h, columns, axis=1)
-    chosen_d = np.take_along_axis(dist, columns, axis=1)
     valid = np.isfinite(chosen_h)
-    normals = (sites[columns] - p[:, None, :]) / np.where(valid, chosen_d, np.inf)[..., None]
+    normals = (sites[ids] - p[:, None, :]) / np.where(valid, chosen_d, np.inf)[..., None]
     normals = np.concatenate([np.broadcast_to(_ARENA_NORMALS, (b, 4, 2)), normals], axis=1)
     offsets = np.concatenate([arena_h, np.where(valid, chosen_h, 1.0)], axis=1)
     valid = np.concatenate([np.ones((b, 4), dtype=bool), valid], axis=1)
-    column_ids = np.concatenate([np.full((b, 4), -1), columns], axis=1)
+    column_ids = np.concatenate([np.full((b, 4), -1), ids], axis=1)
     return normals, offsets, valid, column_ids
 
 
@@ -380,11 +486,12 @@ def _sorted_polygons(agents, p, active, starts, normals, offsets, column_ids):
     angle = np.where(active, np.arctan2(normals[..., 1], normals[..., 0]), np.inf)
     order = np.argsort(angle, axis=1, kind="stable")[:, : int(count.max())]
     origin = p[agents]
-    vertices = np.take_along_axis(starts, order[..., None], axis=1) + origin[:, None, :]
-    rows = np.take_along_axis(normals, order[..., None], axis=1)
-    b = np.take_along_axis(offsets, order, axis=1)
+    batch = np.arange(len(agents))[:, None]
+    vertices = starts[batch, order] + origin[:, None, :]
+    rows = normals[batch, order]
+    b = offsets[batch, order]
     b = b + rows[..., 0] * origin[:, None, 0] + rows[..., 1] * origin[:, None, 1]
-    ids = np.take_along_axis(column_ids, order, axis=1)
+    ids = column_ids[batch, order]
     return {
         agent: (vertices[j, :c], rows[j, :c], b[j, :c], ids[j, :c])
         for j, (agent, c) in enumerate(zip(agents.tolist(), count.tolist(), strict=True))

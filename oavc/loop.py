@@ -31,6 +31,8 @@ from oavc.world import build_world
 
 MAX_HALFPLANES = 16  # rows of the MPC's cell constraint; cells have ~5 edges, at most 8 seen
 N_SNAPSHOTS = 4  # cells kept for Fig. 3
+CONTACT_SEPARATION = 0.1  # s apart before touching the same thing again is a new contact event
+MAX_CONTACT_EVENTS = 1000  # events listed in summary.json (all are counted)
 
 
 class Status(str, Enum):
@@ -210,7 +212,9 @@ class _Simulation:
             "scenario_text": sc.text,
         }
         self.recorder.begin(recorder_info, self.obstacles, self.bounds, sc.arena.altitude)
-        snapshot_steps = set(np.linspace(0, self.n_steps - 1, N_SNAPSHOTS).round().astype(int))
+        plan_steps = np.arange(0, self.n_steps, self.every_plan)
+        wanted = np.linspace(0, plan_steps[-1], N_SNAPSHOTS)
+        snapshot_steps = set(plan_steps[np.searchsorted(plan_steps, wanted)].tolist())
         status = Status.OK
         plan_out: PlannerOutput | None = None
         A = np.zeros((n, MAX_HALFPLANES, 2))
@@ -257,8 +261,7 @@ class _Simulation:
                     mean, cov = self.estimator.estimate()
                     log.cost(t, configuration_cost(xy, self.bounds, mean, cov))
                     timers["plan"] += time.perf_counter() - c0
-                    if step in snapshot_steps or (step + self.every_plan > self.n_steps - 1
-                                                  and len(log.snapshots) < N_SNAPSHOTS):
+                    if step in snapshot_steps:
                         log.snapshot(t, xy, target_xy, mean, plan_out)
                 if step % self.every_mpc == 0:
                     c0 = time.perf_counter()
@@ -361,7 +364,7 @@ class _Simulation:
             "status": status.value,
             "contacts": log.n_contacts,
             "contacts_by_kind": log.contacts_by_kind,
-            "contact_events": log.contact_events[:1000],
+            "contact_events": log.contact_events,
             "min_obstacle_clearance": log.min_obstacle_clearance,
             "min_agent_clearance": log.min_agent_clearance,
             "cell_exits": log.cell_exits,
@@ -403,7 +406,7 @@ class _Log:
         self.n_contacts = 0
         self.contacts_by_kind: dict[str, int] = {}
         self.contact_events: list[dict] = []
-        self._touching: set[tuple[str, str]] = set()
+        self._last_touch: dict[tuple, float] = {}
         self.cost_times: list[float] = []
         self.cost_values: list[float] = []
         self.snapshots: list[dict] = []
@@ -422,29 +425,34 @@ class _Log:
         self.max_excursion = max(self.max_excursion, excursion)
 
     def contacts(self, contacts) -> list[dict]:
-        """Count contact onsets (a geom pair touching now that did not touch the step before).
+        """Count contact events and return this step's new ones.
 
-        Returns the onset events of this step.
+        An event is a drone starting to touch one thing (an obstacle, another drone, the floor)
+        after at least ``CONTACT_SEPARATION`` s apart from it: a drone scraping along a pillar is one
+        event, not one per geom pair per step.
         """
-        touching = set()
         onsets = []
         for c in contacts:
-            pair = (c.geom1, c.geom2) if c.geom1 < c.geom2 else (c.geom2, c.geom1)
-            touching.add(pair)
-            if pair not in self._touching:
-                self.n_contacts += 1
-                self.contacts_by_kind[c.kind] = self.contacts_by_kind.get(c.kind, 0) + 1
-                event = {
-                    "time": float(c.time),
-                    "kind": c.kind,
-                    "geom1": pair[0],
-                    "geom2": pair[1],
-                    "position": [float(v) for v in c.position],
-                    "penetration": float(c.penetration),
-                }
+            key = (c.kind, c.drones, c.obstacle)
+            last = self._last_touch.get(key)
+            self._last_touch[key] = c.time
+            if last is not None and c.time - last <= CONTACT_SEPARATION:
+                continue
+            self.n_contacts += 1
+            self.contacts_by_kind[c.kind] = self.contacts_by_kind.get(c.kind, 0) + 1
+            event = {
+                "time": float(c.time),
+                "kind": c.kind,
+                "geom1": c.geom1,
+                "geom2": c.geom2,
+                "drones": list(c.drones),
+                "obstacle": c.obstacle,
+                "position": [float(v) for v in c.position],
+                "penetration": float(c.penetration),
+            }
+            if len(self.contact_events) < MAX_CONTACT_EVENTS:
                 self.contact_events.append(event)
-                onsets.append(event)
-        self._touching = touching
+            onsets.append(event)
         return onsets
 
     def mpc(self, mpc_step) -> None:

@@ -13,7 +13,7 @@ Entity layout (all temporal data on the ``sim_time`` timeline, a duration in sec
 - ``world/target/{truth,measurements,estimate,covariance}`` (covariance: 2-sigma ellipse).
 - ``world/contacts``: a marker per contact onset, with ``kind``, ``geom1``, ``geom2`` and
   ``penetration`` stored alongside; ``log/events``: the matching warning text log.
-- ``top/...``: the same scene in 2D for the top-down view.
+- ``top/map/...``: the same scene in 2D for the top-down view (``top/map`` flips y up).
 - ``plots/...``: time series of the frame scalars.
 - Recording property ``oavc``: scenario, seed, planner, controller, scenario text, rerun version,
   recording id; property ``summary``: the run summary as JSON (absent if the run died first).
@@ -159,7 +159,10 @@ def default_blueprint() -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(origin="/world", name="3D"),
-                rrb.TextLogView(origin="/log", name="events"),
+                rrb.Tabs(
+                    rrb.TextLogView(origin="/log", name="events"),
+                    rrb.TextDocumentView(origin="/scenario", name="scenario file"),
+                ),
                 row_shares=[3, 1],
             ),
             rrb.Vertical(
@@ -177,8 +180,20 @@ def _as_float_array(value: Any, shape: tuple, name: str) -> np.ndarray:
     """Copy ``value`` to a float32 array of ``shape`` (-1 = any length), or raise ValueError."""
     array = np.array(value, dtype=np.float32)
     actual = array.shape
-    if len(actual) != len(shape) or not all(s == -1 or s == a for s, a in zip(shape, actual)):  # noqa: B905
+    if actual != shape and (
+        len(actual) != len(shape) or any(s not in (-1, a) for s, a in zip(shape, actual))  # noqa: B905
+    ):
         raise ValueError(f"{name} must have shape {shape} (-1: any), got {actual}")
+    return array
+
+
+def _as_polygon(value: Any, name: str) -> np.ndarray:
+    """Copy cell vertices to float32 (k, 2), or raise ValueError."""
+    array = np.array(value, dtype=np.float32)
+    if array.ndim != 2 or array.shape[1] != 2:
+        if array.size == 0:
+            return np.zeros((0, 2), dtype=np.float32)
+        raise ValueError(f"{name} must have shape (k, 2), got {array.shape}")
     return array
 
 
@@ -207,7 +222,7 @@ class RerunRecorder:
     Parameters
     ----------
     path : Path
-        Output file; its directory must exist. Opened (created) at construction.
+        Output file, created (with its folder) at construction; an existing file is replaced.
     application_id : str
         Rerun application id (viewer layouts are remembered per application id).
     flush_every : float
@@ -227,8 +242,12 @@ class RerunRecorder:
             raise ValueError(f"flush_every must be a finite number of seconds, got {flush_every!r}")
         if flush_every <= 0:
             raise ValueError(f"flush_every must be > 0 s, got {flush_every}")
-        if not path.parent.is_dir():
-            raise ValueError(f"cannot record to {path}: directory {path.parent} does not exist")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise ValueError(f"cannot record to {path}: {error}") from None
+        if path.is_dir():
+            raise ValueError(f"cannot record to {path}: it is a directory")
         self.path = path
         self.flush_every = float(flush_every)
         self.recording_id = uuid.uuid4().hex
@@ -266,7 +285,11 @@ class RerunRecorder:
         missing = {"scenario", "seed", "planner"} - set(info)
         if missing:
             raise ValueError(f"info lacks {sorted(missing)}")
-        obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        obstacles = np.asarray(obstacles, dtype=float)
+        if obstacles.size == 0:
+            obstacles = obstacles.reshape(0, 3)
+        if obstacles.ndim != 2 or obstacles.shape[1] != 3:
+            raise ValueError(f"obstacles must have shape (m, 3) (x, y, R), got {obstacles.shape}")
         xmin, ymin, xmax, ymax = (float(v) for v in bounds)
         if not (xmin < xmax and ymin < ymax):
             raise ValueError(f"bounds must be (xmin, ymin, xmax, ymax) with min < max: {bounds}")
@@ -371,9 +394,13 @@ class RerunRecorder:
         xmin, ymin, xmax, ymax = bounds
         corners = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax], [xmin, ymin]])
         ground = np.column_stack([corners, np.zeros(5)])
+        stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         stream.log("world/bounds", rr.LineStrips3D([ground, ground + [0, 0, z]]), static=True)
-        stream.log("top", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
-        stream.log("top/bounds", rr.LineStrips2D([corners], colors=[(200, 200, 200)]), static=True)
+        # y up in the 2D view (its default is y down, image style)
+        stream.log("top/map", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
+        stream.log(
+            "top/map/bounds", rr.LineStrips2D([corners], colors=[(200, 200, 200)]), static=True
+        )
         if len(obstacles):
             stream.log(
                 "world/obstacles",
@@ -390,7 +417,7 @@ class RerunRecorder:
             )
             outlines = [_circle_outline(o[:2], o[2]) for o in obstacles]
             stream.log(
-                "top/obstacles", rr.LineStrips2D(outlines, colors=_OBSTACLE_COLOR), static=True
+                "top/map/obstacles", rr.LineStrips2D(outlines, colors=_OBSTACLE_COLOR), static=True
             )
         for entity in SCALAR_PATHS.values():
             stream.log(entity, rr.SeriesLines(names=entity.rsplit("/", 1)[-1]), static=True)
@@ -400,9 +427,11 @@ class RerunRecorder:
             static=True,
         )
         stream.log(
-            "top/contacts", rr.Points2D.from_fields(colors=_CONTACT_COLOR, radii=0.08), static=True
+            "top/map/contacts",
+            rr.Points2D.from_fields(colors=_CONTACT_COLOR, radii=0.08),
+            static=True,
         )
-        for prefix in ("world/target", "top/target"):
+        for prefix in ("world/target", "top/map/target"):
             self._log_target_styles(prefix)
 
     def _log_target_styles(self, prefix: str) -> None:
@@ -432,7 +461,7 @@ class RerunRecorder:
             log(f"world/drones/{i}/body", rr.LineStrips3D(body, colors=colors[i]), static=True)
         for prefix, points, lines in (
             ("world", rr.Points3D, rr.LineStrips3D),
-            ("top", rr.Points2D, rr.LineStrips2D),
+            ("top/map", rr.Points2D, rr.LineStrips2D),
         ):
             log(f"{prefix}/drones", points.from_fields(colors=colors, radii=0.04), static=True)
             log(f"{prefix}/cells", lines.from_fields(colors=colors), static=True)
@@ -472,7 +501,7 @@ class RerunRecorder:
         if frame.cells is not None:
             if len(frame.cells) != n:
                 raise ValueError(f"cells must hold {n} vertex arrays, got {len(frame.cells)}")
-            cells = [_as_float_array(c, (-1, 2), f"cells[{i}]") for i, c in enumerate(frame.cells)]
+            cells = [_as_polygon(c, f"cells[{i}]") for i, c in enumerate(frame.cells)]
         return Frame(
             time=float(frame.time),
             positions=positions,
@@ -506,16 +535,16 @@ class RerunRecorder:
         )
 
     def _send_points(self, name: str, times: np.ndarray, xy: np.ndarray, per_frame: int) -> None:
-        """Points (T * per_frame, 2) to ``world/{name}`` (at altitude) and ``top/{name}``."""
+        """Points (T * per_frame, 2) to ``world/{name}`` (at altitude) and ``top/map/{name}``."""
         lengths = np.full(len(times), per_frame)
         xyz = np.column_stack([xy, np.full(len(xy), self._altitude, dtype=np.float32)])
         self._send(f"world/{name}", times, rr.Points3D.columns(positions=xyz).partition(lengths))
-        self._send(f"top/{name}", times, rr.Points2D.columns(positions=xy).partition(lengths))
+        self._send(f"top/map/{name}", times, rr.Points2D.columns(positions=xy).partition(lengths))
 
     def _send_strips(
         self, name: str, times: np.ndarray, xy: np.ndarray, strip_lengths: np.ndarray, per_frame
     ) -> None:
-        """Line strips to ``world/{name}`` (at altitude) and ``top/{name}``.
+        """Line strips to ``world/{name}`` (at altitude) and ``top/map/{name}``.
 
         ``xy`` holds all strips' points back to back, m, shape (P, 2); ``strip_lengths`` (S,)
         the points per strip; ``per_frame`` (T,) the strips per frame.
@@ -528,7 +557,7 @@ class RerunRecorder:
             f"world/{name}", times, rr.LineStrips3D.columns(strips=strips3).partition(per_frame)
         )
         self._send(
-            f"top/{name}", times, rr.LineStrips2D.columns(strips=strips2).partition(per_frame)
+            f"top/map/{name}", times, rr.LineStrips2D.columns(strips=strips2).partition(per_frame)
         )
 
     def _send_frames(self, frames: list[Frame]) -> None:
@@ -549,7 +578,7 @@ class RerunRecorder:
             rr.Points3D.columns(positions=positions.reshape(-1, 3)).partition(lengths),
         )
         self._send(
-            "top/drones",
+            "top/map/drones",
             times,
             rr.Points2D.columns(positions=positions[..., :2].reshape(-1, 2)).partition(lengths),
         )
@@ -583,7 +612,7 @@ class RerunRecorder:
         flat = np.concatenate(xy).reshape(-1, 2)
         xyz = np.column_stack([flat, np.full(len(flat), self._altitude, dtype=np.float32)])
         self._send(f"world/{name}", times, rr.Points3D.columns(positions=xyz).partition(lengths))
-        self._send(f"top/{name}", times, rr.Points2D.columns(positions=flat).partition(lengths))
+        self._send(f"top/map/{name}", times, rr.Points2D.columns(positions=flat).partition(lengths))
 
     def _send_plans(self, frames: list[Frame]) -> None:
         n = self._n_agents
@@ -632,7 +661,7 @@ class RerunRecorder:
             penetration=[c["penetration"] for c in contacts],
         )
         self._send("world/contacts", times, [*rr.Points3D.columns(positions=positions), *details])
-        self._send("top/contacts", times, rr.Points2D.columns(positions=positions[:, :2]))
+        self._send("top/map/contacts", times, rr.Points2D.columns(positions=positions[:, :2]))
         texts = [
             f"t = {c['time']:.3f} s: contact {c['kind']}: {c['geom1']} - {c['geom2']}"
             f" (penetration {1e3 * c['penetration']:.2f} mm)"

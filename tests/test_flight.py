@@ -56,6 +56,7 @@ def random_state(rng: np.random.Generator, n: int, tilt: float = 0.3) -> SimpleN
         velocity=0.5 * rng.normal(size=(n, 3)),
         rotation=random_rotations(rng, n, tilt),
         angular_velocity=2.0 * rng.normal(size=(n, 3)),
+        thrust=rng.uniform(0.05, 0.08, size=(n, 4)),
     )
 
 
@@ -164,6 +165,7 @@ def test_hover_at_the_reference_gives_equal_hover_thrusts():
         velocity=np.zeros((n, 3)),
         rotation=np.tile(np.eye(3), (n, 1, 1)),
         angular_velocity=np.zeros((n, 3)),
+        thrust=np.full((n, 4), params.hover_thrust),
     )
     zeros = np.zeros((n, 2))
     thrusts = controller(state, state.position[:, :2], zeros, zeros)
@@ -349,3 +351,24 @@ def test_tracking_error_at_the_mpc_limits_stays_within_the_margin():
     error = np.linalg.norm(flown[:-1, :, :2] - (position + starts), axis=2)
     assert error.max() < TRACKING_MARGIN
     assert error.max() > 0.1 * TRACKING_MARGIN  # the references do exercise the controller
+
+
+def test_motor_lag_lead_and_its_opt_out():
+    params = crazyflie_params()
+    rng = np.random.default_rng(8)
+    n = 4
+    state = random_state(rng, n, tilt=0.02)
+    state.position[:, 2] = ALTITUDE
+    state.velocity[:] = 0.0
+    state.angular_velocity *= 0.01  # small moments: no saturation
+    p_ref = state.position[:, :2] + 0.05
+    zeros = np.zeros((n, 2))
+    plain = FlightController(params, n, ALTITUDE, FlightGains(thrust_time_constant=0.03))
+    demand = plain(state, p_ref, zeros, zeros)
+    targets = plain.position_loop(state, p_ref, zeros, zeros)
+    mixed = plain.wrench(state, targets) @ plain.mixer.T  # no lead: the mixer's demand itself
+    assert np.all((mixed > 0) & (mixed < params.thrust_max))
+    np.testing.assert_allclose(demand, mixed, rtol=1e-12)
+    led = FlightController(params, n, ALTITUDE, FlightGains(thrust_time_constant=0.015))
+    expected = np.clip(state.thrust + 2.0 * (demand - state.thrust), 0.0, params.thrust_max)
+    np.testing.assert_allclose(led(state, p_ref, zeros, zeros), expected, rtol=1e-12)

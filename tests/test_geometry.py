@@ -8,6 +8,7 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from oavc import geometry
 from oavc.geometry import KINDS, cell_halfplanes, cells, compute_cells
 
 BOUNDS = (0.0, 0.0, 8.0, 6.0)
@@ -122,7 +123,7 @@ def test_overlapping_and_tangent_obstacles_are_kept_at_their_inflated_distance(g
     for vertices, (a, b), sources in zip(
         cell_set.vertices, cell_set.halfplanes, cell_set.sources, strict=True
     ):
-        for j, (x, y, radius) in enumerate(obstacles):
+        for x, y, radius in obstacles:
             assert polygon(vertices).distance(shapely.Point(x, y)) >= radius + r_s - TOL
         for row in np.flatnonzero((sources >= 0) & (sources < len(obstacles))):
             x, y, radius = obstacles[sources[row]]
@@ -366,3 +367,40 @@ def test_cell_comparison_figure(tmp_path):
     assert result["voronoi_cells_intersecting_obstacles"] >= 1
     ratios = np.asarray(result["area_ratio"])
     assert ratios.shape == (8,) and np.all(ratios > 0)
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    kind=st.sampled_from(KINDS),
+    agent_radius=st.sampled_from([0.0, 0.1]),
+    sensing_radius=st.sampled_from([None, 1.5, 4.0]),
+)
+def test_many_agents_via_kd_trees_equal_the_all_pairs_cells(
+    seed, kind, agent_radius, sensing_radius, monkeypatch_module
+):
+    """Above the all-pairs size limit candidates come from k-d trees: same cells, exactly."""
+    rng = np.random.default_rng(seed)
+    bounds = (0.0, 0.0, 30.0, 30.0)
+    p, obstacles = random_world(rng, 130, 220, agent_radius, bounds=bounds)
+    large = np.array([[15.0, -18.0, 20.0], [45.0, 15.0, 16.0]])  # far centres, near surfaces
+    keep = np.all(np.hypot(*(p[:, None, :] - large[None, :, :2]).transpose(2, 0, 1)) > 20.3, 1)
+    p, obstacles = p[keep], np.concatenate([obstacles, large])
+    args = (p, obstacles, bounds, kind, agent_radius, sensing_radius)
+    assert len(p) * (len(p) + len(obstacles)) > geometry._DENSE_LIMIT
+    via_trees = compute_cells(*args)
+    with monkeypatch_module.context() as patch:
+        patch.setattr(geometry, "_DENSE_LIMIT", 10**12)
+        all_pairs = compute_cells(*args)
+    np.testing.assert_array_equal(via_trees.empty, all_pairs.empty)
+    for a, b, s_a, s_b in zip(
+        via_trees.vertices, all_pairs.vertices, via_trees.sources, all_pairs.sources, strict=True
+    ):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(s_a, s_b)
+
+
+@pytest.fixture(scope="module")
+def monkeypatch_module():
+    with pytest.MonkeyPatch.context() as patch:
+        yield patch

@@ -16,9 +16,7 @@ BOUNDS = (0.0, 0.0, SIDE, SIDE)
 def world_with_large_obstacles(rng, n_agents, n_small, n_large, agent_radius):
     """Small obstacles inside the arena plus huge circles (R = 20 m) whose centres lie far
     outside but whose surfaces cut into the arena; agents placed clear of everything."""
-    small = np.column_stack(
-        [rng.uniform(0, SIDE, (n_small, 2)), rng.uniform(0.2, 0.7, n_small)]
-    )
+    small = np.column_stack([rng.uniform(0, SIDE, (n_small, 2)), rng.uniform(0.2, 0.7, n_small)])
     angles = rng.uniform(0, 2 * np.pi, n_large)
     centre_distance = 20.0 + rng.uniform(2.0, 5.0, n_large)  # surface 2-5 m from the middle
     large = np.column_stack(
@@ -64,8 +62,9 @@ def global_and_local(world, sensing_radius_of):
     for i, vertices in enumerate(full.vertices):
         s = sensing_radius_of(vertices, p[i], r_s)
         local.append(
-            compute_cells(p, obstacles, BOUNDS, kind=kind, agent_radius=r_s, sensing_radius=s)
-            .vertices[i]
+            compute_cells(
+                p, obstacles, BOUNDS, kind=kind, agent_radius=r_s, sensing_radius=s
+            ).vertices[i]
         )
     return full.vertices, local
 

@@ -14,6 +14,7 @@ from controllers.mpc import (
     Plan,
     build_condensed_qp,
     build_sparse_qp,
+    halfplanes_from_vertices,
     limits_from_vehicle,
     normalize_cells,
     rollout,
@@ -303,3 +304,39 @@ def test_direct_controller_follows_the_paper_law_clipped():
     assert not rest_v.any()
     with pytest.raises(ValueError):
         DirectController(gain=0.0, max_speed=1.0)
+
+
+def test_halfplanes_from_vertices_describe_the_polygon():
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 1.0], [0.0, 1.0]])  # counter-clockwise
+    cell_a, cell_b = halfplanes_from_vertices([square, np.zeros((0, 2))], 16)
+    inside, outside = np.array([1.0, 0.5]), np.array([2.1, 0.5])
+    assert (cell_a[0] @ inside <= cell_b[0]).all()
+    assert not (cell_a[0] @ outside <= cell_b[0]).all()
+    np.testing.assert_allclose(cell_a[0] @ square.T - cell_b[0][:, None] <= 1e-12, True)
+    _, _, valid = normalize_cells(cell_a, cell_b, 16)
+    assert valid.tolist() == [True, False]
+    with pytest.raises(ValueError, match="edges"):
+        halfplanes_from_vertices([square], 3)
+
+
+def test_start_outside_the_cell_recovers_within_the_funnel_and_matches_ipopt():
+    config = MPCConfig()
+    cell_a, cell_b = SQUARE_A[None], np.ones((1, 4))
+    position, velocity = np.array([[1.02, 0.3]]), np.array([[0.05, 0.2]])  # 2 cm out, moving out
+    goal = np.array([[2.0, 0.0]])
+    strict = CellMPC(MPCConfig(recovery_steps=0), 1)
+    assert strict.solve(0.0, position, velocity, cell_a, cell_b, goal).status == ["failed"]
+    step = CellMPC(config, 1).solve(0.0, position, velocity, cell_a, cell_b, goal)
+    assert step.ok.all()
+    x_out = step.plan.position[0, 1:, 0] - 1.0
+    allowed = 0.02 * np.maximum(0.0, 1 - np.arange(config.horizon) / config.recovery_steps)
+    assert (x_out <= allowed + 1e-6).all()
+    assert (x_out[config.recovery_steps :] <= 1e-6).all()  # inside from step R + 1 on
+    assert x_out.max() > 1e-3  # the relaxation was needed
+    unit_a, unit_b, _ = normalize_cells(cell_a, cell_b, config.n_halfplanes)
+    args = (np.r_[position[0], velocity[0]], unit_a[0], unit_b[0], goal[0], np.zeros(2))
+    guess = np.zeros(2 * config.horizon)
+    u_dense = np.asarray(build_condensed_qp(config)(*args, guess)).ravel()
+    u_ref = np.asarray(build_sparse_qp(config, "ipopt")(*args, guess)).ravel()
+    np.testing.assert_allclose(u_dense, u_ref, atol=1e-4)
+    np.testing.assert_allclose(u_dense, step.plan.accel[0].ravel(), atol=1e-9)

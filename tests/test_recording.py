@@ -148,9 +148,9 @@ def test_expected_entities_exist(recorded):
         "/world/target/estimate",
         "/world/target/covariance",
         "/world/contacts",
-        "/top/cells",
-        "/top/drones",
-        "/top/obstacles",
+        "/top/map/cells",
+        "/top/map/drones",
+        "/top/map/obstacles",
         "/log/events",
         "/plots/cost",
         "/plots/clearance/obstacle",
@@ -178,7 +178,7 @@ def test_cell_frames_match_frames_with_cells(recorded):
                 np.testing.assert_allclose(np.array(strip)[:-1, :2], cell, atol=1e-5)
                 np.testing.assert_allclose(strip[-1], strip[0])
                 assert all(abs(p[2] - 1.0) < 1e-6 for p in strip)
-    assert len(rows_of(path, "/top/cells")) == len(with_cells)
+    assert len(rows_of(path, "/top/map/cells")) == len(with_cells)
     assert len(rows_of(path, "/world/mpc_paths")) == len(with_cells)
 
 
@@ -256,13 +256,15 @@ def test_obstacles_are_cylinders_of_the_given_radii(recorded):
 
 CHILD = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     from pathlib import Path
     import numpy as np
     sys.path.insert(0, {tests!r})
     from test_recording import INFO, OBSTACLES, BOUNDS, synthetic_frames
     from oavc.rerun_recorder import RerunRecorder
 
+    if {sigterm_raises!r}:  # what the CLI does: SIGTERM unwinds like Ctrl-C
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     recorder = RerunRecorder(Path({path!r}), flush_every=0.2)
     recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
     try:
@@ -278,9 +280,12 @@ CHILD = textwrap.dedent(
 )
 
 
-def run_child_until_ready(tmp_path: Path, path: Path) -> subprocess.Popen:
+def run_child_until_ready(
+    tmp_path: Path, path: Path, *, sigterm_raises: bool = False
+) -> subprocess.Popen:
     script = tmp_path / "child.py"
-    script.write_text(CHILD.format(tests=str(Path(__file__).parent), path=str(path)))
+    tests = str(Path(__file__).parent)
+    script.write_text(CHILD.format(tests=tests, path=str(path), sigterm_raises=sigterm_raises))
     child = subprocess.Popen(
         [sys.executable, str(script)],
         stdout=subprocess.PIPE,
@@ -293,10 +298,11 @@ def run_child_until_ready(tmp_path: Path, path: Path) -> subprocess.Popen:
     return child
 
 
-def test_recording_survives_sigint(tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_recording_survives_interruption(tmp_path, stop):
     path = tmp_path / "interrupted.rrd"
-    child = run_child_until_ready(tmp_path, path)
-    child.send_signal(signal.SIGINT)
+    child = run_child_until_ready(tmp_path, path, sigterm_raises=True)
+    child.send_signal(stop)
     _, err = child.communicate(timeout=30)
     assert "KeyboardInterrupt" in err  # it really was interrupted mid-run
     report = inspect(path)
@@ -338,11 +344,16 @@ def test_end_is_idempotent_and_later_frames_are_ignored(tmp_path):
 def test_bad_input_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="flush_every"):
         RerunRecorder(tmp_path / "a.rrd", flush_every=0.0)
-    with pytest.raises(ValueError, match="does not exist"):
-        RerunRecorder(tmp_path / "missing_dir" / "a.rrd")
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(ValueError, match="cannot record"):
+        RerunRecorder(tmp_path / "a_file" / "a.rrd")
+    with pytest.raises(ValueError, match="directory"):
+        RerunRecorder(tmp_path)
     recorder = RerunRecorder(tmp_path / "b.rrd")
     with pytest.raises(ValueError, match="bounds"):
         recorder.begin(INFO, OBSTACLES, (0.0, 0.0, -1.0, 5.0), 1.0)
+    with pytest.raises(ValueError, match="obstacles"):
+        recorder.begin(INFO, OBSTACLES[:, :2], BOUNDS, 1.0)
     recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
     frame = next(synthetic_frames(np.random.default_rng(0), 1))
     with pytest.raises(ValueError, match="quaternions"):
@@ -353,6 +364,26 @@ def test_bad_input_is_rejected(tmp_path):
     with pytest.raises(ValueError, match="positions"):  # the agent count is fixed
         recorder.frame(Frame(**{**frame.__dict__, "positions": np.zeros((N_AGENTS + 1, 3))}))
     recorder.end(None)
+
+
+def test_two_recorders_in_one_process_write_separate_files(tmp_path):
+    """Each recorder has its own stream (what batch workers rely on)."""
+    paths = [tmp_path / "one.rrd", tmp_path / "two.rrd"]
+    recorders = [RerunRecorder(p) for p in paths]
+    for seed, recorder in enumerate(recorders):
+        recorder.begin({**INFO, "seed": seed}, OBSTACLES, BOUNDS, 1.0)
+    frames = list(synthetic_frames(np.random.default_rng(2), 6))
+    for frame in frames[:2]:
+        recorders[0].frame(frame)
+    for frame in frames:
+        recorders[1].frame(frame)
+    for recorder in recorders:
+        recorder.end(None)
+    one, two = (inspect(p) for p in paths)
+    assert (one["seed"], two["seed"]) == (0, 1)
+    assert one["recording_id"] != two["recording_id"]
+    assert one["entities"]["/world/drones"]["frames"] == 2
+    assert two["entities"]["/world/drones"]["frames"] == 6
 
 
 def test_inspect_rejects_missing_and_corrupt_files(tmp_path):

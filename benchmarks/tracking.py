@@ -1,0 +1,151 @@
+"""Measure the flight controller: its tracking error at the MPC's limits, and its cost per call.
+
+The worst horizontal tracking error |p - p_ref| printed here, times 1.5 and rounded up to the
+centimetre, is ``controllers.flight.TRACKING_MARGIN`` (part of the cell margin r_s). References:
+random double-integrator trajectories (|v| <= 1 m/s, |a| <= 2 m/s^2, a new acceleration every
+0.1 s, :func:`controllers.flight.random_reference`), fed as position, velocity and acceleration
+at every physics step (500 Hz), flown in MuJoCo through ``oavc.plant.Plant``.
+
+Run: ``.venv/bin/python benchmarks/tracking.py [--seeds 5] [--drones 6] [--duration 20]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from controllers.flight import TRACKING_MARGIN, FlightController, random_reference
+from oavc.plant import Plant
+from oavc.world import build_world
+
+ALTITUDE = 1.0
+SPACING = 45.0  # m between drone starts: references drift at most 20 m in 20 s
+
+
+def open_arena_plant(n_drones: int, actuation: str = "xfrc", **disturbances) -> Plant:
+    """``n_drones`` in a line, far apart, with one obstacle far away."""
+    starts = np.column_stack([SPACING * np.arange(n_drones), np.zeros(n_drones)])
+    half = SPACING * n_drones + 50.0
+    world = build_world(
+        (-half, -half, half, half),
+        ALTITUDE,
+        np.array([[half - 5.0, half - 5.0, 0.3]]),
+        starts,
+        np.array([-half + 5.0, -half + 5.0]),
+    )
+    return Plant(world, actuation=actuation, **disturbances)
+
+
+def tracking_errors(plant: Plant, seed: int, duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fly seeded random references; return horizontal and vertical errors, m, shape (T, n)."""
+    n = plant.n_drones
+    starts = plant.state().position[:, :2].copy()
+    controller = FlightController(plant.params, n, ALTITUDE)
+    position, velocity, accel = random_reference(
+        np.random.default_rng(seed), n, duration, plant.timestep
+    )
+    position = position + starts
+    horizontal = np.empty((len(position), n))
+    vertical = np.empty((len(position), n))
+    for k in range(len(position)):
+        state = plant.state()
+        horizontal[k] = np.linalg.norm(state.position[:, :2] - position[k], axis=1)
+        vertical[k] = np.abs(state.position[:, 2] - ALTITUDE)
+        plant.command(controller(state, position[k], velocity[k], accel[k]))
+        plant.step()
+    if plant.new_contacts():
+        raise RuntimeError("contact during the tracking benchmark: the arena is too small")
+    return horizontal, vertical
+
+
+def report_tracking(label: str, seeds: int, drones: int, duration: float, **plant_options) -> float:
+    worst_per_seed, all_errors, worst_vertical = [], [], 0.0
+    for seed in range(seeds):
+        plant = open_arena_plant(drones, **plant_options)
+        horizontal, vertical = tracking_errors(plant, seed, duration)
+        worst_per_seed.append(horizontal.max())
+        all_errors.append(horizontal.ravel())
+        worst_vertical = max(worst_vertical, vertical.max())
+    errors = np.concatenate(all_errors)
+    worst = max(worst_per_seed)
+    print(
+        f"{label}: {seeds} seeds x {drones} drones x {duration:g} s: horizontal error "
+        f"worst {worst * 100:.2f} cm, p99 {np.percentile(errors, 99) * 100:.2f} cm, "
+        f"median {np.median(errors) * 100:.2f} cm; worst per seed "
+        f"{', '.join(f'{w * 100:.2f}' for w in worst_per_seed)} cm; "
+        f"worst vertical {worst_vertical * 100:.2f} cm"
+    )
+    return worst
+
+
+def median_microseconds(function, calls: int = 2000, repeats: int = 7) -> float:
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            function()
+        samples.append((time.perf_counter() - start) / calls * 1e6)
+    return float(np.median(samples))
+
+
+def report_cost(drones: int = 10, obstacles: int = 30) -> None:
+    """Controller call vs one physics step, 10 drones and 30 cylinders, hovering clear."""
+    rng = np.random.default_rng(0)
+    starts = np.column_stack([np.arange(drones) * 1.0, np.zeros(drones)])
+    cylinders = np.column_stack(
+        [rng.uniform(0, 10, obstacles), rng.uniform(5, 15, obstacles), np.full(obstacles, 0.2)]
+    )
+    world = build_world((-5.0, -5.0, 20.0, 20.0), ALTITUDE, cylinders, starts, np.array([0.0, -3]))
+    plant = Plant(world)
+    controller = FlightController(plant.params, drones, ALTITUDE)
+    state = plant.state()
+    p_ref = starts + 0.01
+    zeros = np.zeros((drones, 2))
+    targets = controller.position_loop(state, p_ref, zeros, zeros)
+    physics = median_microseconds(plant.step)
+    full = median_microseconds(lambda: controller(state, p_ref, zeros, zeros))
+    position = median_microseconds(lambda: controller.position_loop(state, p_ref, zeros, zeros))
+    attitude = median_microseconds(lambda: controller.attitude_loop(state, targets))
+    read = median_microseconds(plant.state)
+    print(
+        f"cost, {drones} drones + {obstacles} cylinders (median us): physics step {physics:.1f}, "
+        f"controller call {full:.1f} ({full / physics:.2f}x physics; position stage "
+        f"{position:.1f}, attitude stage {attitude:.1f}), plant.state() {read:.1f}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--drones", type=int, default=6)
+    parser.add_argument("--duration", type=float, default=20.0)
+    parser.add_argument("--wind", action="store_true", help="also fly with wind and gusts")
+    args = parser.parse_args()
+    report_cost()
+    worst = report_tracking("wind off (default)", args.seeds, args.drones, args.duration)
+    suggested = math.ceil(worst * 1.5 * 100) / 100
+    print(
+        f"TRACKING_MARGIN = {TRACKING_MARGIN} m; measured worst x 1.5 rounded up to cm = "
+        f"{suggested:.2f} m" + ("" if suggested <= TRACKING_MARGIN else "  <-- EXCEEDS THE MARGIN")
+    )
+    report_tracking(
+        "actuators mode", max(1, args.seeds // 2), args.drones, args.duration, actuation="actuators"
+    )
+    if args.wind:
+        for wind, gust in ((1.0, 0.0), (1.0, 0.5), (3.0, 0.5)):
+            report_tracking(
+                f"wind {wind:g} m/s + gusts std {gust:g} m/s",
+                max(1, args.seeds // 2),
+                args.drones,
+                args.duration,
+                wind=(wind, 0.0),
+                gust_std=gust,
+                rng=np.random.default_rng(99),
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,53 @@
+"""End-to-end runs of real scenarios in MuJoCo (short), determinism, interruption."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import SCENARIOS, scenario_path
+
+from oavc.loop import run
+from oavc.scenario import load_scenario
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])
+def test_every_scenario_flies_a_few_seconds_without_contact(path):
+    result = run(load_scenario(path, duration=3.0))
+    s = result.summary
+    assert s["status"] == "ok", s["contact_events"]
+    assert s["contacts"] == 0
+    assert s["min_obstacle_clearance"] > 0 and s["min_agent_clearance"] > 0
+    assert s["cell_exits"] == 0
+    traj = result.trajectory
+    n = s["n_agents"]
+    assert traj["agents"].shape[1:] == (n, 3) and len(traj["t"]) == len(traj["agents"])
+    assert np.all(np.isfinite(traj["agents"]))
+    # the drones hold the flight altitude
+    altitude = load_scenario(path).arena.altitude
+    assert np.abs(traj["agents"][:, :, 2] - altitude).max() < 0.05
+
+
+def test_same_scenario_and_seed_give_the_same_trajectory():
+    scenario = load_scenario(scenario_path("paper_moving_target"), duration=1.5)
+    a, b = run(scenario).trajectory, run(scenario).trajectory
+    for key in ("agents", "target", "estimate", "cost"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_another_seed_gives_another_world():
+    path = scenario_path("paper_moving_target")
+    a = run(load_scenario(path, duration=0.5, seed=1)).trajectory
+    b = run(load_scenario(path, duration=0.5, seed=2)).trajectory
+    assert not np.array_equal(a["obstacles"], b["obstacles"])
+
+
+def test_the_voronoi_planner_hits_obstacles_and_the_counter_sees_it():
+    """Plain Voronoi cells ignore the obstacles: in clutter the drones fly into them."""
+    result = run(
+        load_scenario(scenario_path("dense_forest"), planner="voronoi", duration=20.0)
+    )
+    s = result.summary
+    assert s["status"] == "collision"
+    assert s["contacts_by_kind"].get("drone-obstacle", 0) > 0
+    assert s["min_obstacle_clearance"] < 0
+    assert len(s["contact_events"]) == min(s["contacts"], 1000)
