@@ -94,8 +94,8 @@ class FlightGains:
         Largest tilt of the demanded thrust from the vertical, rad, in (0, pi/2).
     thrust_time_constant : float
         Time constant, s, with which the rotor thrusts approach the mixer's demand when the
-        motor lag is compensated (``f_cmd = f + (tau_motor / tau) (f_demand - f)``, ``f`` the current
-        rotor thrusts from the state). At or above the vehicle's motor time constant: no lead.
+        motor lag is compensated (``f_cmd = f + (tau_motor / tau) (f_demand - f)``, ``f`` the
+        current rotor thrusts from the state). At or above the motor time constant: no lead.
         Without it the 30 ms motor lag leaves the fast attitude loop lightly damped (linear
         damping ratio 0.17 with the default attitude gains).
     """
@@ -168,7 +168,7 @@ def saturate_thrusts(
     amount in these units). Priority: the roll/pitch part is kept whole when any collective
     makes it fit (otherwise it alone is scaled down until it fits); then the yaw part is scaled by
     the largest ``s`` in [0, 1] that still fits; finally the total thrust ``T`` is clipped to the
-    interval that keeps every rotor in range (raised if needed: the moments win over the collective).
+    interval that keeps every rotor in range (raised if needed: moments win over the collective).
 
     Parameters
     ----------

@@ -19,7 +19,9 @@ The current position p_0 is not constrained: it is whatever tracking made it. If
 row of its cell by e > 0 (tracking error), that row's bound at step k is relaxed to
 ``b + e max(0, 1 - (k-1)/R)`` (R = ``recovery_steps``): the plan never goes farther out than the
 drone already is and is back inside from step R+1 on. With p_0 inside (e = 0) every p_1..p_N is
-hard-constrained to the cell.
+hard-constrained to the cell. Only the grid points are constrained: between them the constant-
+acceleration arc bulges at most ``a_max dt^2 / 8`` beyond its chord (2.5 mm at the defaults), which
+the cell margin must cover (DESIGN).
 
 The norm limits are replaced by the regular octagon inscribed in the disc (vertices on the circle,
 facets at distance ``limit cos(pi/8)``): an INNER approximation, so every feasible plan respects the
@@ -32,6 +34,10 @@ CasADi Function (mapped over agents) and solved with the ``daqp`` plugin: measur
 accuracy matching ipopt (benchmarks/mpc.py). Every answer is VERIFIED in numpy (cell, terminal
 rest, limits); an unverified answer is a fallback: the agent follows its previous plan (inside its
 previous cell, ending at rest), or, without one, brakes to rest as hard as the limits allow.
+
+Warm start: the previous inputs shifted by one step are passed as the initial guess ``x0``. The
+CasADi 3.8.2 daqp interface ignores it (it sets up and solves from scratch each call; measured: no
+change in solve time); qpOASES, OSQP and ipopt use it.
 """
 
 from __future__ import annotations
@@ -401,7 +407,9 @@ def cost_matrices(config: MPCConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray
 # ----------------------------------------------------------------------------- CasADi problems
 
 _QP_OPTIONS: dict[str, dict] = {
-    "daqp": {"error_on_fail": False},
+    # daqp's default primal tolerance (1e-6) let degenerate plans (resting against a wall) differ
+    # from ipopt by 1e-4 m/s^2; 1e-9 brings them to 2e-6 (tests/test_mpc.py)
+    "daqp": {"error_on_fail": False, "daqp": {"primal_tol": 1e-9}},
     "qpoases": {"error_on_fail": False, "printLevel": "none", "sparse": False},
     "osqp": {"error_on_fail": False, "osqp": {"verbose": False}},
     "ipopt": {

@@ -22,6 +22,8 @@ Near-singular covariances are regularized: ``cov + COV_REGULARIZATION * trace(co
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.special import erfc, erfcx, owens_t
 
@@ -48,24 +50,19 @@ _TAU_WEIGHTS = 0.5 * _TAU_WEIGHTS
 _R_NODES, _R_WEIGHTS = np.polynomial.legendre.leggauss(12)
 _R_NODES = 0.5 * (_R_NODES + 1.0)
 _R_WEIGHTS = 0.5 * _R_WEIGHTS
+#: (-1)^j (k + 2j)! / (k! j!), the asymptotic series of E_k in gamma / (2 beta^2).
+_ASYMPTOTIC = {
+    k: [
+        (-1) ** j * math.factorial(k + 2 * j) / (math.factorial(k) * math.factorial(j))
+        for j in range(8)
+    ]
+    for k in (1, 2, 3)
+}
 
 
 # ----------------------------------------------------------------------------------------------
 # input handling
 # ----------------------------------------------------------------------------------------------
-
-
-def _as_polygon(vertices, index: int | None = None) -> np.ndarray:
-    """Validate one polygon as a finite float (k, 2) array."""
-    where = "vertices" if index is None else f"cells[{index}]"
-    poly = np.asarray(vertices, dtype=float)
-    if poly.size == 0:
-        return np.zeros((0, 2))
-    if poly.ndim != 2 or poly.shape[1] != 2:
-        raise ValueError(f"{where} must have shape (k, 2), got {poly.shape}")
-    if not np.all(np.isfinite(poly)):
-        raise ValueError(f"{where} contains non-finite coordinates")
-    return poly
 
 
 def _as_means(mean, n: int) -> np.ndarray:
@@ -339,17 +336,32 @@ def _radial_moments(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
     """
     out = np.empty(beta.shape + (3,))
     small = beta + 0.5 * gamma <= 2.0
-    ratio_big = beta * beta > 100.0 * gamma
+    ratio_big = beta * beta > 400.0 * gamma
     rec = ~small & ~ratio_big
-    series = ~small & ratio_big
+    asymptotic = ~small & ratio_big & (beta >= 40.0)
+    series = ~small & ratio_big & (beta < 40.0)
     if np.any(small):
         b, g = beta[small][:, None], gamma[small][:, None]
         f = _R_WEIGHTS * np.exp(-_R_NODES * b - 0.5 * g * _R_NODES**2)
         out[small] = np.stack([(f * _R_NODES**k).sum(axis=1) for k in (1, 2, 3)], axis=1)
     if np.any(rec):
         out[rec] = _radial_recurrence(beta[rec], gamma[rec])
+    if np.any(asymptotic):
+        out[asymptotic] = _radial_asymptotic(beta[asymptotic], gamma[asymptotic])
     if np.any(series):
         out[series] = _radial_series(beta[series], gamma[series])
+    return out
+
+
+def _radial_asymptotic(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
+    """E_1..E_3 for beta >= 40, gamma <= beta^2 / 400: series in gamma / (2 beta^2)."""
+    x = 0.5 * gamma / (beta * beta)
+    out = np.empty(beta.shape + (3,))
+    for k in (1, 2, 3):
+        acc = np.full_like(x, _ASYMPTOTIC[k][-1])
+        for c in _ASYMPTOTIC[k][-2::-1]:
+            acc = acc * x + c
+        out[:, k - 1] = acc * math.factorial(k) / beta ** (k + 1)
     return out
 
 
@@ -364,7 +376,7 @@ def _radial_recurrence(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2, e3], axis=1)
 
 
-def _radial_series(beta: np.ndarray, gamma: np.ndarray, terms: int = 8) -> np.ndarray:
+def _radial_series(beta: np.ndarray, gamma: np.ndarray, terms: int = 6) -> np.ndarray:
     """E_1..E_3 as sum_j (-gamma/2)^j / j! F_{k+2j}(beta), F_m = int_0^1 r^m e^{-r beta} dr."""
     from scipy.special import gammainc, gammaln
 

@@ -166,6 +166,10 @@ def inspect(path: str | Path) -> dict[str, Any]:
     }
 
 
+def _short(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
 def format_report(report: dict[str, Any]) -> str:
     """Human-readable text of an :func:`inspect` result.
 
@@ -205,7 +209,8 @@ def format_report(report: dict[str, Any]) -> str:
             "min_agent_clearance",
             "mpc_fallbacks",
         )
-        lines.append("summary    " + "  ".join(f"{k}={summary[k]}" for k in keys if k in summary))
+        shown = [f"{k}={_short(summary[k])}" for k in keys if k in summary]
+        lines.append("summary    " + "  ".join(shown))
     lines.append(f"contacts   {len(report['contacts'])}")
     for c in report["contacts"]:
         lines.append(f"  t={c['time']:.3f} s  {c['kind']}  {c['geom1']} - {c['geom2']}")

@@ -304,8 +304,8 @@ def test_hover_holds_within_a_centimetre_for_ten_seconds():
     assert np.abs(positions - target).max() < 0.01
 
 
-STEP_OVERSHOOT_BOUND = 0.02  # m; measured about 0.0001 m (README / report)
-STEP_SETTLING_TIME = 2.5  # s, to within 2 cm; measured about 1.6 s
+STEP_OVERSHOOT_BOUND = 0.02  # m; measured: none (the response stays below 1 m)
+STEP_SETTLING_TIME = 2.5  # s, to within 2 cm; measured 1.62 s
 
 
 def test_lateral_step_settles_without_overshoot():

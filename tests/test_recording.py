@@ -89,6 +89,12 @@ def synthetic_frames(rng: np.random.Generator, count: int, n: int = N_AGENTS, dt
         )
 
 
+@pytest.fixture(autouse=True)
+def private_home(tmp_path, monkeypatch):
+    """The rerun CLI (verify, and inspect's salvage) writes analytics files under HOME."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+
+
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> tuple[Path, list[Frame]]:
     """A finished recording of 100 frames with two contacts (flushes every 0.5 s)."""
@@ -395,12 +401,11 @@ def test_inspect_rejects_missing_and_corrupt_files(tmp_path):
         inspect(corrupt)
 
 
-def test_inspect_salvages_a_file_cut_mid_write(recorded, tmp_path, monkeypatch):
+def test_inspect_salvages_a_file_cut_mid_write(recorded, tmp_path):
     path, _ = recorded
     cut = tmp_path / "cut.rrd"
     data = path.read_bytes()
     cut.write_bytes(data[: len(data) // 2])
-    monkeypatch.setenv("HOME", str(tmp_path))  # the salvage runs the rerun CLI
     report = inspect(cut)
     assert report["salvaged"] and not report["complete"]
     assert report["scenario"] == "unit_square"
