@@ -19,9 +19,10 @@ The current position p_0 is not constrained: it is whatever tracking made it. If
 row of its cell by e > 0 (tracking error), that row's bound at step k is relaxed to
 ``b + e max(0, 1 - (k-1)/R)`` (R = ``recovery_steps``): the plan never goes farther out than the
 drone already is and is back inside from step R+1 on. With p_0 inside (e = 0) every p_1..p_N is
-hard-constrained to the cell. Only the grid points are constrained: between them the constant-
-acceleration arc bulges at most ``a_max dt^2 / 8`` beyond its chord (2.5 mm at the defaults), which
-the cell margin must cover (DESIGN).
+hard-constrained to the cell. The speed rows are relaxed the same way when |v_0| exceeds the limit.
+Only the grid points are constrained: between them the constant-acceleration arc bulges at most
+``a_max dt^2 / 8`` beyond its chord (2.5 mm at the defaults), which the cell margin must cover
+(DESIGN).
 
 The norm limits are replaced by the regular octagon inscribed in the disc (vertices on the circle,
 facets at distance ``limit cos(pi/8)``): an INNER approximation, so every feasible plan respects the
@@ -51,6 +52,7 @@ import numpy as np
 
 SOLVERS = ("daqp", "qpoases", "osqp", "ipopt")
 STATUS_OK = "ok"
+STATUS_EMERGENCY = "emergency"  # solved and verified with the full acceleration limit
 STATUS_FAILED = "failed"  # the solver gave no plan that passed verification (infeasible or failed)
 STATUS_INVALID_CELL = "invalid_cell"  # empty cell (a zero row with b < 0) or non-finite rows
 STATUS_INACTIVE = "inactive"  # the caller flagged the agent inactive
@@ -158,6 +160,11 @@ class MPCConfig:
         position p_k may exceed that row by at most ``e max(0, 1 - (k-1)/R)``: never farther out
         than now, back inside from step R+1 on. Inside the cell (e = 0) the constraints are the
         hard ones. R = 0 makes p_1..p_N hard (infeasible whenever p_1 cannot be brought inside).
+        The speed octagon rows are relaxed the same way by the current speed excess.
+    nominal_accel_fraction : float
+        Plans are made with ``nominal_accel_fraction * max_accel``; an agent whose nominal QP fails
+        is re-solved with the full ``max_accel`` (the emergency tier), so the reserve can absorb a
+        cell that shrank or a tracking error. 1.0 disables the emergency tier.
     """
 
     horizon: int = 20
@@ -172,6 +179,7 @@ class MPCConfig:
     accel_change_weight: float = 0.2
     batching: str = "map"
     recovery_steps: int = 5
+    nominal_accel_fraction: float = 0.8
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon, int) and self.horizon >= 2):
@@ -189,6 +197,10 @@ class MPCConfig:
         if not (isinstance(self.recovery_steps, int) and 0 <= self.recovery_steps <= self.horizon):
             raise ValueError(
                 f"recovery_steps must be an int in [0, horizon], got {self.recovery_steps!r}"
+            )
+        if not 0 < self.nominal_accel_fraction <= 1:
+            raise ValueError(
+                f"nominal_accel_fraction must be in (0, 1], got {self.nominal_accel_fraction!r}"
             )
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
@@ -284,7 +296,10 @@ class MPCStep:
     solve_time : float
         Wall time of the call, s.
     status : list[str]
-        Per agent: "ok", "failed", "invalid_cell" or "inactive".
+        Per agent: "ok", "emergency" (nominal QP failed, the full-acceleration QP succeeded; also
+        ``ok``), "failed", "invalid_cell" or "inactive".
+    emergency : int
+        Number of agents solved by the emergency tier in this call.
     """
 
     plan: Plan
@@ -292,6 +307,7 @@ class MPCStep:
     fallbacks: int
     solve_time: float
     status: list[str] = field(default_factory=list)
+    emergency: int = 0
 
 
 # ----------------------------------------------------------------------------- prediction matrices
@@ -521,11 +537,21 @@ def _condensed_data(config: MPCConfig, x0, cell_a, cell_b, goal, a_prev):
         times, ca.mtimes(cell_a, v0)
     )
     ub_cell += ca.kron(ca.DM(recovery_profile(config)), excursion)
-    speed_shift = ca.repmat(ca.mtimes(ca.DM(normals_v[:4]), v0), n_steps - 1, 1)
+    # speed rows: -bound - r_k e_lo <= n.v_k <= bound + r_k e_hi (e: current excess over octagon)
+    speed_now = ca.mtimes(ca.DM(normals_v[:4]), v0)
+    speed_shift = ca.repmat(speed_now, n_steps - 1, 1)
+    speed_profile = ca.DM(recovery_profile(config)[:-1])
+    excess_hi = ca.kron(speed_profile, ca.fmax(speed_now - bound_v, 0))
+    excess_lo = ca.kron(speed_profile, ca.fmax(-speed_now - bound_v, 0))
     n_cell, n_accel = rows_cell.shape[0], rows_accel.shape[0]
-    upper = ca.vertcat(ub_cell, bound_v - speed_shift, -v0, ca.DM.ones(n_accel) * bound_a)
+    upper = ca.vertcat(
+        ub_cell, bound_v - speed_shift + excess_hi, -v0, ca.DM.ones(n_accel) * bound_a
+    )
     lower = ca.vertcat(
-        -ca.inf * ca.DM.ones(n_cell), -bound_v - speed_shift, -v0, -ca.DM.ones(n_accel) * bound_a
+        -ca.inf * ca.DM.ones(n_cell),
+        -bound_v - speed_shift - excess_lo,
+        -v0,
+        -ca.DM.ones(n_accel) * bound_a,
     )
     return gradient, a_mat, lower, upper
 
@@ -556,10 +582,11 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
         ca.SX.sym("ap", 2),
     )
     p_prev, v_prev, u_prev = x0[:2], x0[2:], a_prev
+    normals_v, bound_v = octagon_rows(config.max_speed)
     excursion = ca.fmax(ca.mtimes(cell_a, p_prev) - cell_b, 0)
+    speed_excess = ca.fmax(ca.mtimes(ca.DM(normals_v), v_prev) - bound_v, 0)
     recovery = recovery_profile(config)
     cost, dynamics, inequalities = 0, [], []
-    normals_v, bound_v = octagon_rows(config.max_speed)
     normals_a, bound_a = octagon_rows(config.max_accel)
     dt = config.dt
     for k in range(n_steps):
@@ -576,7 +603,9 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
             ca.mtimes(ca.DM(normals_a), a_k) - bound_a,
         ]
         if k < n_steps - 1:
-            inequalities.append(ca.mtimes(ca.DM(normals_v), v[:, k]) - bound_v)
+            inequalities.append(
+                ca.mtimes(ca.DM(normals_v), v[:, k]) - bound_v - recovery[k] * speed_excess
+            )
         p_prev, v_prev, u_prev = p[:, k], v[:, k], a_k
     dynamics.append(v[:, -1])
     decision = ca.vertcat(ca.vec(u), ca.vec(p), ca.vec(v))
@@ -729,7 +758,9 @@ def verify_plans(
     allowed = recovery_profile(config)[None, :, None] * excursion[:, None, :]
     slack = np.einsum("nkd,ntd->ntk", unit_a, positions[:, 1:]) - unit_b[:, None, :]
     inside = (slack <= allowed + tol).all(axis=(1, 2))
-    speed_ok = (velocities[:, 1:-1] @ normals_v.T <= bound_v + tol).all(axis=(1, 2))
+    speed_excess = np.maximum(velocities[:, 0] @ normals_v.T - bound_v, 0.0)  # (n, 8)
+    speed_allowed = recovery_profile(config)[None, :-1, None] * speed_excess[:, None, :]
+    speed_ok = (velocities[:, 1:-1] @ normals_v.T <= bound_v + speed_allowed + tol).all(axis=(1, 2))
     accel_ok = (accel @ normals_a.T <= bound_a + tol).all(axis=(1, 2))
     rest = np.linalg.norm(velocities[:, -1], axis=1) <= tol
     finite = np.isfinite(accel).all(axis=(1, 2)) & np.isfinite(positions).all(axis=(1, 2))
@@ -819,8 +850,8 @@ class CellMPC:
 
     Attributes
     ----------
-    total_solves, total_fallbacks : int
-        Active agent-solves and fallbacks since construction (fallback rate = ratio).
+    total_solves, total_fallbacks, total_emergency : int
+        Active agent-solves, fallbacks and emergency-tier solves since construction.
     """
 
     def __init__(self, config: MPCConfig, n_agents: int):
@@ -829,20 +860,25 @@ class CellMPC:
         self.config = config
         self.n_agents = int(n_agents)
         self.prediction = prediction_matrices(config.horizon, config.dt)
+        self.nominal = replace(config, max_accel=config.nominal_accel_fraction * config.max_accel)
         # One Function per row count (8 and K): a call uses the smallest that holds every agent's
         # rows (padding does not change the answer; fewer rows make daqp faster).
         self._functions: dict[int, tuple[ca.Function, ca.Function | None]] = {}
         for n_rows in sorted({min(ROW_VARIANT, config.n_halfplanes), config.n_halfplanes}):
-            variant = replace(config, n_halfplanes=n_rows)
-            if config.solver in ("daqp", "qpoases"):
-                single = build_condensed_qp(variant)
-            else:
-                single = build_sparse_qp(variant, config.solver)
+            single = self._build(replace(self.nominal, n_halfplanes=n_rows))
             mapped = single.map(self.n_agents) if config.batching == "map" else None
             self._functions[n_rows] = (single, mapped)
+        self._emergency = self._build(config) if config.nominal_accel_fraction < 1 else None
         self._plan: Plan | None = None
         self.total_solves = 0
         self.total_fallbacks = 0
+        self.total_emergency = 0
+
+    @staticmethod
+    def _build(config: MPCConfig) -> ca.Function:
+        if config.solver in ("daqp", "qpoases"):
+            return build_condensed_qp(config)
+        return build_sparse_qp(config, config.solver)
 
     @property
     def plan(self) -> Plan | None:
@@ -949,19 +985,44 @@ class CellMPC:
         state = np.hstack([position, velocity])
         accel = self._call_solver(state, unit_a, unit_b, goal, applied, guess)
         positions, velocities = rollout(position, velocity, accel, self.config.dt)
-        checked = verify_plans(self.config, unit_a, unit_b, positions, velocities, accel)
-        ok = to_solve & checked
+        ok = to_solve & verify_plans(self.nominal, unit_a, unit_b, positions, velocities, accel)
+        rescued = self._solve_emergency(to_solve & ~ok, state, unit_a, unit_b, goal, applied)
+        for i, agent_accel in rescued.items():
+            accel[i] = agent_accel
+        positions, velocities = rollout(position, velocity, accel, self.config.dt)
+        emergency = np.zeros(self.n_agents, bool)
+        emergency[list(rescued)] = True
+        ok |= emergency
         plan = Plan(t, accel, positions, velocities, self.config.dt)
         if not ok.all():
             plan = _merge_plans(ok, plan, self._fallback_plan(t, position, velocity))
         status = np.where(ok, STATUS_OK, STATUS_FAILED).astype(object)
+        status[emergency] = STATUS_EMERGENCY
         status[active & ~valid] = STATUS_INVALID_CELL
         status[~active] = STATUS_INACTIVE
         fallbacks = int((active & ~ok).sum())
         self.total_solves += int(active.sum())
         self.total_fallbacks += fallbacks
+        self.total_emergency += len(rescued)
         self._plan = plan
-        return MPCStep(plan, ok, fallbacks, time.perf_counter() - start, list(status))
+        elapsed = time.perf_counter() - start
+        return MPCStep(plan, ok, fallbacks, elapsed, list(status), len(rescued))
+
+    def _solve_emergency(self, agents, state, unit_a, unit_b, goal, applied) -> dict:
+        """Re-solve the given agents with the full acceleration limit; verified inputs by agent."""
+        if self._emergency is None or not agents.any():
+            return {}
+        cfg, rescued = self.config, {}
+        zero_guess = np.zeros(2 * cfg.horizon)
+        for i in np.flatnonzero(agents):
+            u = self._emergency(state[i], unit_a[i], unit_b[i], goal[i], applied[i], zero_guess)
+            accel = np.asarray(u).reshape(1, cfg.horizon, 2)
+            positions, velocities = rollout(state[None, i, :2], state[None, i, 2:], accel, cfg.dt)
+            if verify_plans(
+                cfg, unit_a[i : i + 1], unit_b[i : i + 1], positions, velocities, accel
+            )[0]:
+                rescued[int(i)] = accel[0]
+        return rescued
 
 
 def _merge_plans(use_first: np.ndarray, first: Plan, second: Plan) -> Plan:

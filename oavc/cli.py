@@ -45,6 +45,11 @@ def _parser() -> argparse.ArgumentParser:
     fig.add_argument("--seed", type=int, default=0, help="seed of the random layout")
 
     sub.add_parser("planners", help="list the registered planners")
+
+    replay = sub.add_parser("replay", help="open a recording in the Rerun viewer")
+    replay.add_argument("recording", type=Path, help="recording.rrd")
+    inspect = sub.add_parser("inspect", help="print what a recording holds (headless)")
+    inspect.add_argument("recording", type=Path, help="recording.rrd")
     return parser
 
 
@@ -58,6 +63,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_figure(args)
         if args.command == "planners":
             return _cmd_planners()
+        if args.command == "replay":
+            return _cmd_replay(args)
+        if args.command == "inspect":
+            return _cmd_inspect(args)
     except InputError as exc:
         print(f"oavc: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -72,6 +81,26 @@ def _cmd_planners() -> int:
         safe = "obstacle-safe" if planner.obstacle_safe else "not obstacle-safe"
         print(f"{name:20s} {safe}")
     return EXIT_OK
+
+
+def _cmd_replay(args) -> int:
+    from oavc.inspect_rrd import replay
+
+    _require_file(args.recording)
+    return replay(args.recording)
+
+
+def _cmd_inspect(args) -> int:
+    from oavc.inspect_rrd import format_report, inspect
+
+    _require_file(args.recording)
+    print(format_report(inspect(args.recording)))
+    return EXIT_OK
+
+
+def _require_file(path: Path) -> None:
+    if not path.is_file():
+        raise InputError(str(path), "<file>", "not found")
 
 
 def _cmd_figure(args) -> int:

@@ -1,0 +1,129 @@
+"""Median time of the density calls of one planner tick: mass centroids and configuration cost.
+
+Run ``python benchmarks/density.py [--compare PATH/TO/other_density.py]``. Prints a table of median
+microseconds per call; asserts nothing. With ``--compare`` the same cases are also timed with the
+module at that path (e.g. an older copy of ``oavc/density.py``), interleaved in the same run so a
+shared, loaded machine affects both alike.
+
+Worlds are random from a seeded Generator at the paper's density (10 agents and 30 obstacles in
+8 m x 8 m, the side scaled with sqrt(n)); cells are OAVC cells. Cases:
+
+* ``near``: a wide density (sigma 3 m) so every cell is within 5 sigma (closed-form path only);
+* ``far``: the tracking case, a sharp density (sigma 0.1 m) at the arena centre, so nearly every
+  cell is beyond 5 sigma (the scaled path);
+* ``per-agent``: the loop's form, one mean and covariance per agent (slightly different each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import statistics
+import time
+from collections.abc import Callable
+from types import ModuleType
+
+import numpy as np
+
+import oavc.density
+from oavc.geometry import compute_cells
+
+AGENT_RADIUS = 0.1
+REPEATS = {10: 400, 200: 60}
+
+
+def random_world(rng: np.random.Generator, n_agents: int, n_obstacles: int):
+    """Agents (n, 2), obstacles (m, 3) and bounds of a world of the paper's density (m)."""
+    side = 8.0 * np.sqrt(n_agents / 10)
+    obstacles = np.column_stack(
+        [rng.uniform(0, side, (n_obstacles, 2)), rng.uniform(0.2, 0.6, n_obstacles)]
+    )
+    agents: list[np.ndarray] = []
+    while len(agents) < n_agents:
+        q = rng.uniform(0.3, side - 0.3, 2)
+        surface = np.hypot(*(obstacles[:, :2] - q).T) - obstacles[:, 2]
+        if np.all(surface > 0.3) and all(np.hypot(*(q - a)) > 0.6 for a in agents):
+            agents.append(q)
+    return np.array(agents), obstacles, (0.0, 0.0, side, side)
+
+
+def median_us(function: Callable[[], object], repeats: int) -> float:
+    """Median wall time of ``function()`` in microseconds (after one warm-up call)."""
+    function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(times)
+
+
+def far_count(module: ModuleType, cells, means, covs) -> int:
+    """Number of cells beyond FAR_DISTANCE sigma (Mahalanobis), by a dense boundary sample."""
+    count = 0
+    for cell, mean, cov in zip(cells, means, covs, strict=True):
+        if len(cell) == 0:
+            continue
+        w = np.linalg.solve(np.linalg.cholesky(cov), (cell - mean).T).T
+        edges = np.roll(w, -1, axis=0) - w
+        t = np.linspace(0.0, 1.0, 200)[:, None, None]
+        boundary = (w[None] + t * edges[None]).reshape(-1, 2)
+        inside = np.all(edges[:, 0] * (-w[:, 1]) - edges[:, 1] * (-w[:, 0]) >= 0.0)
+        dist = 0.0 if inside else np.min(np.hypot(*boundary.T))
+        count += dist > module.FAR_DISTANCE
+    return count
+
+
+def cases(rng: np.random.Generator):
+    """(label, n, cells, positions, bounds, means, covs) for every timed case."""
+    out = []
+    for n_agents, n_obstacles in ((10, 30), (200, 600)):
+        agents, obstacles, bounds = random_world(rng, n_agents, n_obstacles)
+        cells = compute_cells(agents, obstacles, bounds, "oavc", AGENT_RADIUS).vertices
+        centre = np.array([bounds[2] / 2, bounds[3] / 2])
+        for label, sigma in (("near", 3.0), ("far", 0.1)):
+            cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
+            out.append((label, n_agents, cells, agents, bounds, centre, cov))
+        means = centre + 0.05 * rng.normal(size=(n_agents, 2))
+        covs = 0.01 * (np.eye(2) + 0.1 * rng.uniform(size=(n_agents, 1, 1)))
+        out.append(("per-agent far", n_agents, cells, agents, bounds, means, covs))
+    return out
+
+
+def load(path: str) -> ModuleType:
+    """Import a density module from a file path."""
+    spec = importlib.util.spec_from_file_location("density_compare", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--compare", help="another density module (file path) to time too")
+    args = parser.parse_args()
+    modules = {"current": oavc.density}
+    if args.compare:
+        modules["compare"] = load(args.compare)
+    rng = np.random.default_rng(2026)
+    header = f"{'case':>14} {'n':>4} {'far':>4} {'module':>8} {'centroids us':>13} {'H us':>9}"
+    print(header)
+    for label, n, cells, agents, bounds, means, covs in cases(rng):
+        shared = np.shape(means) == (2,)
+        all_means = np.broadcast_to(means, (n, 2))
+        all_covs = np.broadcast_to(covs, (n, 2, 2))
+        far = far_count(oavc.density, cells, all_means, all_covs)
+        for name, module in modules.items():
+            centroid_us = median_us(
+                lambda m=module: m.gaussian_mass_centroids(cells, means, covs), REPEATS[n]
+            )
+            cost_us = float("nan")
+            if shared:
+                cost_us = median_us(
+                    lambda m=module: m.configuration_cost(agents, bounds, means, covs), REPEATS[n]
+                )
+            print(f"{label:>14} {n:>4} {far:>4} {name:>8} {centroid_us:>13.1f} {cost_us:>9.1f}")
+
+
+if __name__ == "__main__":
+    main()
