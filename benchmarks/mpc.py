@@ -111,7 +111,8 @@ def closed_loop(
         if tracking_noise > 0:
             position = position + tracking_noise * rng.standard_normal(position.shape)
             velocity = velocity + tracking_noise / TICK / 5 * rng.standard_normal(position.shape)
-    return np.array(times), mpc.total_fallbacks, mpc.total_solves, worst_exit, problems
+    rates = (mpc.total_fallbacks, mpc.total_solves, mpc.total_emergency)
+    return np.array(times), rates, worst_exit, problems
 
 
 def accuracy_against_ipopt(config: MPCConfig, problems, solver_names) -> dict[str, tuple]:
@@ -152,7 +153,7 @@ def main() -> None:
             keep = 3 if (solver, batching, n_agents) == ("daqp", "map", 10) else 0
             start = time.perf_counter()
             ticks = args.ticks if solver == "daqp" else max(args.ticks // 4, 10)  # slow ones
-            times, fallbacks, solves, worst_exit, kept = closed_loop(
+            times, (fallbacks, solves, _), worst_exit, kept = closed_loop(
                 config, n_agents, ticks, args.seed, keep
             )
             problems += kept
@@ -162,22 +163,21 @@ def main() -> None:
                 f" {fallbacks / solves:9.2%}  (run {time.perf_counter() - start:.1f} s,"
                 f" worst exit {worst_exit * 1e3:.3f} mm)"
             )
-    print("\ndaqp fallback rate with a tracking error (position noise std per tick),")
-    print("R = recovery_steps (0: hard cell from p_1 on):")
-    for recovery in (0, 5):
+    print("\ndaqp fallback rate with a tracking error (position noise std per tick);")
+    print(
+        "R = recovery_steps (0: hard cell from p_1 on), f = nominal_accel_fraction (1: no reserve)"
+    )
+    for recovery, fraction in ((0, 1.0), (5, 1.0), (5, 0.8)):
         for noise in (0.002, 0.005):
             for n_agents in (10, 50):
-                _, fallbacks, solves, worst_exit, _ = closed_loop(
-                    MPCConfig(recovery_steps=recovery),
-                    n_agents,
-                    args.ticks,
-                    args.seed,
-                    tracking_noise=noise,
+                config = MPCConfig(recovery_steps=recovery, nominal_accel_fraction=fraction)
+                _, (fallbacks, solves, emergency), worst_exit, _ = closed_loop(
+                    config, n_agents, args.ticks, args.seed, tracking_noise=noise
                 )
                 print(
-                    f"  R {recovery}, noise {noise * 1e3:.0f} mm, n = {n_agents:>2}: fallbacks"
-                    f" {fallbacks}/{solves} = {fallbacks / solves:.2%},"
-                    f" worst exit {worst_exit * 1e3:.2f} mm"
+                    f"  R {recovery}, f {fraction}, noise {noise * 1e3:.0f} mm, n = {n_agents:>2}:"
+                    f" fallbacks {fallbacks}/{solves} = {fallbacks / solves:.2%},"
+                    f" emergency {emergency / solves:.2%}, worst exit {worst_exit * 1e3:.2f} mm"
                 )
     errors = accuracy_against_ipopt(MPCConfig(), problems, ["daqp", "qpoases", "osqp"])
     n_problems = sum(p[0].shape[0] for p in problems)

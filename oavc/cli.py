@@ -50,6 +50,7 @@ def _parser() -> argparse.ArgumentParser:
     replay.add_argument("recording", type=Path, help="recording.rrd")
     inspect = sub.add_parser("inspect", help="print what a recording holds (headless)")
     inspect.add_argument("recording", type=Path, help="recording.rrd")
+    _add_batch_parsers(sub)
     return parser
 
 
@@ -67,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_replay(args)
         if args.command == "inspect":
             return _cmd_inspect(args)
+        if args.command == "batch":
+            return _cmd_batch(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
     except InputError as exc:
         print(f"oavc: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -119,8 +124,9 @@ def _cmd_run(args) -> int:
 
     if args.planner is not None and args.planner not in registry.names():
         raise InputError(
-            "--planner", "planner", f"unknown planner {args.planner!r}; known: "
-            + ", ".join(registry.names())
+            "--planner",
+            "planner",
+            f"unknown planner {args.planner!r}; known: " + ", ".join(registry.names()),
         )
     scenario = load_scenario(
         args.scenario,
@@ -198,6 +204,88 @@ def _print_summary(summary: dict, out: Path) -> None:
         text = f"{value:.4g}" if isinstance(value, float) else str(value)
         print(f"{key:24s} {text}")
     print(f"outputs in {out}/ (summary.json, trajectory.npz)")
+
+
+def _add_batch_parsers(sub) -> None:
+    """``batch`` and ``compare`` (see :mod:`oavc.batch`)."""
+    batch = sub.add_parser("batch", help="run scenarios x planners x controllers x seeds headless")
+    batch.add_argument("scenarios", type=Path, nargs="+", help="scenario TOML files")
+    batch.add_argument("--planners", help="comma-separated planner names (default: the scenario's)")
+    batch.add_argument("--out", type=Path, default=Path("out/batch"), help="output folder")
+    compare = sub.add_parser("compare", help="run every registered planner on one scenario")
+    compare.add_argument("scenario", type=Path, help="scenario TOML file")
+    compare.add_argument("--out", type=Path, help="output folder (default out/compare/<name>)")
+    for p in (batch, compare):
+        p.add_argument("--seeds", type=int, default=1, help="number of seeds (default 1)")
+        p.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
+        p.add_argument("--controllers", help="comma-separated: mpc,direct (default: scenario.s)")
+        p.add_argument("--duration", type=float, help="override every run's duration, s")
+        p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+        p.add_argument("--backend", choices=["local", "dask"], default="local", help="executor")
+        p.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://HOST:PORT)")
+        p.add_argument("--capture-radius", type=float, default=0.5, help="for time to capture, m")
+        p.add_argument("--record", action="store_true", help="write each run's recording.rrd")
+        p.add_argument("--retry-errors", action="store_true", help="run failed runs again")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _names(text: str | None) -> list[str] | None:
+    if text is None:
+        return None
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    return names or None
+
+
+def _cmd_batch(args, planners: list[str] | None = None) -> int:
+    from oavc.batch import plan_batch, run_batch
+
+    scenarios = getattr(args, "scenarios", None) or [args.scenario]
+    if planners is None:
+        planners = _names(getattr(args, "planners", None))
+    out = args.out
+    specs = plan_batch(
+        scenarios,
+        seeds=args.seeds,
+        seed_start=args.seed_start,
+        planners=planners,
+        controllers=_names(args.controllers),
+        duration=args.duration,
+        capture_radius=args.capture_radius,
+        record_dir=(out / "runs") if args.record else None,
+    )
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        outcome = run_batch(
+            specs,
+            out,
+            workers=args.workers,
+            backend=args.backend,
+            scheduler=args.scheduler,
+            progress=not args.quiet,
+            retry_errors=args.retry_errors,
+        )
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    records = outcome.records.values()
+    bad = [r for r in records if r.get("status") != "ok"]
+    print(
+        f"{len(specs)} runs: {outcome.ran} run now, {outcome.skipped} already done, "
+        f"{sum(r.get('status') == 'collision' for r in bad)} with contacts, "
+        f"{sum(r.get('status') == 'error' for r in bad)} errors"
+    )
+    for record in bad[:10]:
+        print(f"  {record['run_id']}: {record.get('status')} {record.get('error', '')}".rstrip())
+    print(f"results in {out}/ (results.jsonl, summary.csv, report.md)")
+    return outcome.exit_code
+
+
+def _cmd_compare(args) -> int:
+    from oavc.planners import registry
+    from oavc.scenario import load_scenario
+
+    if args.out is None:
+        args.out = Path("out") / "compare" / load_scenario(args.scenario).name
+    return _cmd_batch(args, planners=registry.names())
 
 
 if __name__ == "__main__":

@@ -2,30 +2,39 @@
 
 Everything is computed in whitened coordinates: with the Cholesky factor ``cov = L L^T`` the map
 ``w = L^{-1} (q - mean)`` sends the cell to a convex polygon and the density to the standard
-normal ``phi(w) = exp(-|w|^2 / 2) / (2 pi)``. Two evaluation paths, chosen per cell by the
-whitened distance ``s`` from the mean to the cell (the Mahalanobis distance):
+normal ``phi(w) = exp(-|w|^2 / 2) / (2 pi)``. All cells are processed at once, their vertices
+padded to a common count ``K`` (the padding repeats the first vertex, so padded edges have zero
+length and contribute nothing). Every moment is a sum over edges; per edge, with ``u`` the unit
+direction, ``h`` the signed distance from the mean to the edge line (> 0 on the inside side) and
+``t`` the position along the line measured from the foot of the perpendicular:
+
+* first moment by the divergence theorem, ``int_A w phi = -oint phi n ds``;
+* second moment from ``int_A w_i w_j phi = delta_ij M - oint w_j phi n_i ds``.
+
+Two ways to get the mass and the edge integrals, chosen per cell by the whitened distance ``s``
+from the mean to the cell (the Mahalanobis distance):
 
 * ``s <= FAR_DISTANCE`` (closed form, exact to rounding). Mass by a signed triangle fan from the
-  mean: ``M = [winding] - sum_edges sign * (T(h, t_b / h) - T(h, t_a / h))`` with Owen's T function,
-  ``h`` the distance from the mean to the edge line and ``t_a, t_b`` the edge end points along it.
-  First moment by the divergence theorem, ``int_A w phi = -oint phi n ds`` (an erf integral per
-  edge); second moment from ``int_A w_i w_j phi = delta_ij M - oint w_j phi n_i ds``.
-* ``s > FAR_DISTANCE`` (scaled, robust where the closed form cancels or underflows). With ``w*``
-  the point of the polygon closest to the mean, the factor ``exp(-s^2 / 2)`` is taken out and the
-  bounded integrand ``exp(-(|w|^2 - s^2) / 2)`` is integrated on a triangle fan from ``w*``: the
-  radial integrals in closed form (erfcx), the angular ones by a graded Gauss-Legendre rule. The
-  centroid is computed from the scaled moments, so it stays finite and inside the cell and tends
-  to the Mahalanobis-closest point when the mass underflows (beyond about 38 sigma).
+  mean, ``M = [winding] - sum_edges sign * (T(h, t_b / h) - T(h, t_a / h))`` with Owen's T
+  function; edge integrals of ``phi`` with erfc.
+* ``s > FAR_DISTANCE`` (scaled, robust where the closed form cancels or underflows). The field
+  ``F = -w phi(w) / |w|^2`` has divergence ``phi`` away from the mean, which lies outside the
+  cell, so ``M = -sum_edges h int_edge phi / |w|^2 ds`` with no winding term and no cancellation
+  beyond a factor of about ``1 / (s * width)``. The factor ``exp(-s^2 / 2)`` is taken out and the
+  bounded edge integrals are done by Gauss-Legendre on each side of the foot: in ``t`` for pieces
+  starting within 3 of the foot, else in ``v = sqrt((t^2 - t_0^2) / 2)`` (which turns the
+  Gaussian decay along the edge into ``exp(-v^2)``), truncated where ``exp(-v^2) < 4e-18``.
+  Measured relative error of the edge integrals <= 2e-12. The centroid is computed from the
+  scaled moments, so it stays finite and inside the cell and tends to the Mahalanobis-closest
+  point when the mass underflows (beyond about 38 sigma).
 
 Near-singular covariances are regularized: ``cov + COV_REGULARIZATION * trace(cov) * I``.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from scipy.special import erfc, erfcx, owens_t
+from scipy.special import erfc, owens_t
 
 __all__ = [
     "COV_REGULARIZATION",
@@ -44,20 +53,13 @@ FAR_DISTANCE = 5.0
 _TWO_PI = 2.0 * np.pi
 _SQRT_HALF = np.sqrt(0.5)
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
-_TAU_NODES, _TAU_WEIGHTS = np.polynomial.legendre.leggauss(16)
-_TAU_NODES = 0.5 * (_TAU_NODES + 1.0)
-_TAU_WEIGHTS = 0.5 * _TAU_WEIGHTS
-_R_NODES, _R_WEIGHTS = np.polynomial.legendre.leggauss(12)
-_R_NODES = 0.5 * (_R_NODES + 1.0)
-_R_WEIGHTS = 0.5 * _R_WEIGHTS
-#: (-1)^j (k + 2j)! / (k! j!), the asymptotic series of E_k in gamma / (2 beta^2).
-_ASYMPTOTIC = {
-    k: [
-        (-1) ** j * math.factorial(k + 2 * j) / (math.factorial(k) * math.factorial(j))
-        for j in range(8)
-    ]
-    for k in (1, 2, 3)
-}
+_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(20)
+_NODES = 0.5 * (_NODES + 1.0)
+_WEIGHTS = 0.5 * _WEIGHTS
+#: Far path: pieces starting closer than this to the foot (sigma) integrate in t, others in v.
+_LINEAR_BELOW = 3.0
+#: Far path: the Gaussian decay along an edge is cut at exp(-_DECAY_CUT) (about 4e-18).
+_DECAY_CUT = 40.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -66,192 +68,139 @@ _ASYMPTOTIC = {
 
 
 def _as_means(mean, n: int) -> np.ndarray:
-    """Validate ``mean`` of shape (2,) or (n, 2); return (n, 2)."""
+    """Validate ``mean`` of shape (2,) or (n, 2); return it as (1, 2) or (n, 2)."""
     m = np.asarray(mean, dtype=float)
     if m.shape == (2,):
-        m = np.broadcast_to(m, (n, 2))
+        m = m[None]
     elif m.shape != (n, 2):
         raise ValueError(f"mean must have shape (2,) or ({n}, 2), got {m.shape}")
-    if not np.all(np.isfinite(m)):
+    if not np.isfinite(m).all():
         raise ValueError("mean contains non-finite values")
     return m
 
 
-def _as_covs(cov, n: int) -> np.ndarray:
-    """Validate a PSD ``cov`` (2, 2) or (n, 2, 2); return it regularized, shape (n, 2, 2)."""
+def _as_cholesky(cov, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validate a PSD ``cov`` (2, 2) or (n, 2, 2); regularize; return its Cholesky entries.
+
+    Returns ``l00, l10, l11`` of shape (1,) or (n,): ``cov + reg I = L L^T``, L lower triangular.
+    """
     c = np.asarray(cov, dtype=float)
     if c.shape == (2, 2):
-        c = np.broadcast_to(c, (n, 2, 2))
+        c = c[None]
     elif c.shape != (n, 2, 2):
         raise ValueError(f"cov must have shape (2, 2) or ({n}, 2, 2), got {c.shape}")
-    if not np.all(np.isfinite(c)):
+    if not np.isfinite(c).all():
         raise ValueError("cov contains non-finite values")
-    c00, c11 = c[:, 0, 0], c[:, 1, 1]
+    c00, c01, c10, c11 = c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1]
     trace = c00 + c11
-    off = 0.5 * (c[:, 0, 1] + c[:, 1, 0])
-    if np.any(np.abs(c[:, 0, 1] - c[:, 1, 0]) > 1e-9 * np.abs(trace)):
+    off = 0.5 * (c01 + c10)
+    if (np.abs(c01 - c10) > 1e-9 * np.abs(trace)).any():
         raise ValueError("cov must be symmetric")
-    if np.any(trace <= 0.0) or np.any(c00 < 0.0) or np.any(c11 < 0.0):
+    if (trace <= 0.0).any() or (c00 < 0.0).any() or (c11 < 0.0).any():
         raise ValueError("cov must be positive semidefinite with a positive trace")
-    if np.any(c00 * c11 - off * off < -1e-9 * trace * trace):
+    if (c00 * c11 - off * off < -1e-9 * trace * trace).any():
         raise ValueError("cov must be positive semidefinite")
     reg = COV_REGULARIZATION * trace
-    out = np.empty((n, 2, 2))
-    out[:, 0, 0] = c00 + reg
-    out[:, 1, 1] = c11 + reg
-    out[:, 0, 1] = out[:, 1, 0] = off
-    return out
+    l00 = np.sqrt(c00 + reg)
+    l10 = off / l00
+    d11 = c11 + reg
+    l11 = np.sqrt(np.maximum(d11 - l10 * l10, COV_REGULARIZATION * d11))
+    return l00, l10, l11
 
 
-def _cholesky(covs: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factors of (n, 2, 2) positive definite matrices (closed form)."""
-    l00 = np.sqrt(covs[:, 0, 0])
-    l10 = covs[:, 1, 0] / l00
-    l11 = np.sqrt(np.maximum(covs[:, 1, 1] - l10 * l10, COV_REGULARIZATION * covs[:, 1, 1]))
-    chol = np.zeros_like(covs)
-    chol[:, 0, 0], chol[:, 1, 0], chol[:, 1, 1] = l00, l10, l11
-    return chol
-
-
-class _Edges:
-    """All edges of all cells, whitened, flattened into one array per quantity.
-
-    ``a`` and ``b`` (E, 2) are the edge start and end points, ``cell`` (E,) the owning cell,
-    ``starts`` the first edge of every non-empty cell (``np.add.reduceat`` offsets).
-    """
-
-    def __init__(self, cells, means, chol, shared: bool):
-        counts = np.array([len(c) for c in cells], dtype=np.intp)
-        self.n, self.counts = len(cells), counts
-        self.nonempty = counts > 0
-        total = int(counts.sum())
-        self.cell = np.repeat(np.arange(self.n), counts)
-        self.a = self.b = np.zeros((0, 2))
-        self.nxt = self.starts = np.zeros(0, dtype=np.intp)
-        if total == 0:
-            return
-        verts = _concatenate(cells, total)
-        if shared:
-            inv = np.linalg.inv(chol[0])
-            w = (verts - means[0]) @ inv.T
-        else:
-            q = verts - means[self.cell]
-            ch = chol[self.cell]
-            wx = q[:, 0] / ch[:, 0, 0]
-            w = np.stack([wx, (q[:, 1] - ch[:, 1, 0] * wx) / ch[:, 1, 1]], axis=1)
-        self.starts = (np.cumsum(counts) - counts)[self.nonempty]
-        self.nxt = np.arange(1, total + 1)
-        self.nxt[self.starts + counts[self.nonempty] - 1] = self.starts
-        self.a, self.b = w, w[self.nxt]
-        area2 = self.sum(_cross(self.a, self.b))
-        if np.any(area2 < 0.0):
-            self._reverse(area2 < 0.0)
-
-    def _reverse(self, clockwise):
-        """Reverse the vertex order of clockwise cells so every polygon is counter-clockwise."""
-        starts = np.cumsum(self.counts) - self.counts
-        idx = np.arange(len(self.a))
-        flip = clockwise[self.cell]
-        first, count = starts[self.cell], self.counts[self.cell]
-        idx = np.where(flip, 2 * first + count - 1 - idx, idx)
-        self.a = self.a[idx]
-        self.b = self.a[self.nxt]
-
-    def sum(self, values: np.ndarray) -> np.ndarray:
-        """Sum per-edge values (E,) or (E, d) into per-cell values (n,) or (n, d)."""
-        out = np.zeros((self.n,) + values.shape[1:])
-        if len(values):
-            out[self.nonempty] = np.add.reduceat(values, self.starts, axis=0)
-        return out
-
-    def min(self, values: np.ndarray) -> np.ndarray:
-        """Per-cell minimum of per-edge values (E,) or (E, d); +inf for empty cells."""
-        out = np.full((self.n,) + values.shape[1:], np.inf)
-        if len(values):
-            out[self.nonempty] = np.minimum.reduceat(values, self.starts, axis=0)
-        return out
-
-
-def _concatenate(cells, total: int) -> np.ndarray:
-    """Stack all polygons' vertices into one finite (total, 2) float array, or raise ValueError."""
+def _padded_vertices(cells) -> tuple[np.ndarray, np.ndarray]:
+    """All polygons as one (n, K, 2) array padded with each first vertex, and the counts (n,)."""
     arrays = [np.asarray(c, dtype=float) for c in cells]
     for i, x in enumerate(arrays):
         if x.size and (x.ndim != 2 or x.shape[1] != 2):
             raise ValueError(f"cells[{i}] must have shape (k, 2), got {x.shape}")
-    verts = np.concatenate([x for x in arrays if x.size])
-    if not np.all(np.isfinite(verts)):
+    counts = np.array([len(x) if x.size else 0 for x in arrays], dtype=np.intp)
+    filled = [x for x in arrays if x.size]
+    if not filled:
+        return np.zeros((len(arrays), 1, 2)), counts
+    verts = np.concatenate(filled) if len(filled) > 1 else filled[0]
+    if not np.isfinite(verts).all():
         raise ValueError("cells contain non-finite coordinates")
-    return verts
+    starts = (np.cumsum(counts) - counts)[:, None]
+    j = np.arange(counts.max())
+    index = np.where(j < counts[:, None], starts + j, starts)
+    return verts[np.minimum(index, len(verts) - 1)], counts
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """z component of the cross product of rows of (E, 2) arrays."""
-    return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+def _reversed(padded: np.ndarray, counts: np.ndarray, flip: np.ndarray) -> np.ndarray:
+    """Padded polygons with the vertex order of the ``flip`` rows reversed (first vertex kept)."""
+    k = counts[:, None]
+    j = np.arange(padded.shape[1])
+    index = np.where(flip[:, None] & (j < k), (k - j) % np.maximum(k, 1), j)
+    index = np.where(j < k, index, 0)
+    return np.take_along_axis(padded, index[:, :, None], axis=1)
 
 
-# ----------------------------------------------------------------------------------------------
-# geometry helpers in whitened coordinates
-# ----------------------------------------------------------------------------------------------
+class _Edges:
+    """Whitened edges of all cells in the padded (n, K) layout, and per-cell distances.
 
-
-def _closest_points(edges: _Edges, query: np.ndarray, cells: np.ndarray):
-    """Closest point of each listed (whitened) polygon to its query point.
-
-    Parameters
-    ----------
-    edges : _Edges
-        All cells' whitened edges.
-    query : ndarray, shape (n, 2)
-        One query point per cell (whitened).
-    cells : ndarray of bool, shape (n,)
-        Cells to process (all must be non-empty).
-
-    Returns
-    -------
-    closest : ndarray, shape (n, 2)
-        Closest point (the query itself when inside); NaN for cells not processed.
-    inside : ndarray of bool, shape (n,)
-        Query inside or on the polygon.
+    Attributes: ``ax, ay, bx, by`` edge ends; ``ux, uy`` unit directions (0 for padded edges);
+    ``length``; ``t_a, t_b`` end positions along the line from the foot; ``h`` the signed
+    distance from the origin to the line (> 0: origin on the inside side); ``zero`` padded or
+    zero-length edges; per cell ``dist2`` the squared distance from the origin (0 inside),
+    ``inside`` and ``boundary`` (origin on the boundary), ``nonempty``.
     """
-    n = edges.n
-    closest = np.full((n, 2), np.nan)
-    inside = np.zeros(n, dtype=bool)
-    sel = np.flatnonzero(cells[edges.cell])
-    if sel.size == 0:
-        return closest, inside
-    cell = edges.cell[sel]
-    rel_a = edges.a[sel] - query[cell]
-    e = edges.b[sel] - edges.a[sel]
-    ee = np.einsum("ij,ij->i", e, e)
-    t = np.clip(-np.einsum("ij,ij->i", rel_a, e) / np.where(ee > 0.0, ee, 1.0), 0.0, 1.0)
-    p = rel_a + t[:, None] * e
-    d2 = np.einsum("ij,ij->i", p, p)
-    outside = np.bincount(cell, _cross(e, -rel_a) < 0.0, minlength=n) > 0
-    first = np.r_[0, np.flatnonzero(np.diff(cell)) + 1]
-    dmin = np.minimum.reduceat(d2, first)
-    owner = cell[first]
-    best = np.full(n, np.inf)
-    best[owner] = dmin
-    hit = np.flatnonzero(d2 <= best[cell])
-    hit = hit[np.r_[True, np.diff(cell[hit]) != 0]]
-    closest[cell[hit]] = query[cell[hit]] + p[hit]
-    inside[owner] = ~outside[owner]
-    closest[inside] = query[inside]
-    return closest, inside
 
+    def __init__(self, cells, means: np.ndarray, chol):
+        padded, counts = _padded_vertices(cells)
+        self.n = len(counts)
+        self.nonempty = counts > 0
+        self._whiten(padded, means, chol)
+        area2 = (self.ax * self.by - self.ay * self.bx).sum(axis=1)
+        clockwise = area2 < 0.0
+        if clockwise.any():
+            self._whiten(_reversed(padded, counts, clockwise), means, chol)
+        ax, ay = self.ax, self.ay
+        ex, ey = self.bx - ax, self.by - ay
+        length = np.sqrt(ex * ex + ey * ey)
+        self.zero = length == 0.0
+        safe = length + self.zero
+        self.ux, self.uy, self.length = ex / safe, ey / safe, length
+        self.t_a = ax * self.ux + ay * self.uy
+        self.t_b = self.t_a + length
+        self.h = ax * self.uy - ay * self.ux
+        self.a2 = ax * ax + ay * ay
+        t_c = np.maximum(self.t_a, np.minimum(self.t_b, 0.0))
+        d2 = np.where(self.zero, self.a2, self.h * self.h + t_c * t_c)
+        h_min = (self.h + self.zero).min(axis=1)
+        self.inside = h_min > 0.0
+        self.boundary = (h_min == 0.0) & self.nonempty
+        self.dist2 = np.where(self.inside | self.boundary, 0.0, d2.min(axis=1))
 
-def _keep_inside(edges: _Edges, points: np.ndarray) -> np.ndarray:
-    """Points (n, 2) moved onto their cell when rounding left them (slightly) outside."""
-    if len(edges.a) == 0:
-        return points
-    rel = points[edges.cell] - edges.a
-    side = _cross(edges.b - edges.a, rel)
-    outside = edges.nonempty & (edges.min(side) < 0.0)
-    if np.any(outside):
-        moved, _ = _closest_points(edges, np.nan_to_num(points), outside)
-        points = points.copy()
-        points[outside] = moved[outside]
-    return points
+    def _whiten(self, padded: np.ndarray, means: np.ndarray, chol) -> None:
+        """Set ``ax, ay, bx, by`` from padded world vertices (n, K, 2)."""
+        l00, l10, l11 = (c[:, None] for c in chol)
+        wx = (padded[:, :, 0] - means[:, :1]) / l00
+        wy = (padded[:, :, 1] - means[:, 1:] - l10 * wx) / l11
+        nxt = np.r_[1 : wx.shape[1], 0]
+        self.ax, self.ay, self.bx, self.by = wx, wy, wx[:, nxt], wy[:, nxt]
+
+    def closest(self, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+        """Closest polygon point (n, 2) to one query point per cell (qx, qy of shape (n,))."""
+        rx, ry = self.ax - qx[:, None], self.ay - qy[:, None]
+        t = np.clip(-(rx * self.ux + ry * self.uy), 0.0, self.length)
+        px, py = rx + t * self.ux, ry + t * self.uy
+        best = np.argmin(px * px + py * py, axis=1)[:, None]
+        near_x = qx + np.take_along_axis(px, best, axis=1)[:, 0]
+        near_y = qy + np.take_along_axis(py, best, axis=1)[:, 0]
+        inside = ((self.bx - self.ax) * ry - (self.by - self.ay) * rx).max(axis=1) <= 0.0
+        return np.stack([np.where(inside, qx, near_x), np.where(inside, qy, near_y)], axis=1)
+
+    def outside(self, points: np.ndarray) -> np.ndarray:
+        """Per cell: is ``points`` (n, 2) strictly outside the (non-empty) polygon?"""
+        rx, ry = points[:, :1] - self.ax, points[:, 1:] - self.ay
+        side = (self.bx - self.ax) * ry - (self.by - self.ay) * rx
+        return self.nonempty & (side.min(axis=1) < 0.0)
+
+    def subset(self, rows) -> dict:
+        """Edge quantities of the listed rows (index array or slice) as a dict of arrays."""
+        names = ("ax", "ay", "ux", "uy", "t_a", "t_b", "h", "a2", "zero")
+        return {name: getattr(self, name)[rows] for name in names}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -259,66 +208,58 @@ def _keep_inside(edges: _Edges, points: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
-def _near_moments(edges: _Edges):
-    """Exact moments of N(0, I) over every whitened cell, plus what picks the path.
+def _near_moments(e: dict, winding: np.ndarray, second: bool):
+    """Exact moments of N(0, I) over whitened cells (rows of the padded edge arrays).
+
+    Parameters
+    ----------
+    e : dict
+        Edge arrays of the rows (see :meth:`_Edges.subset`), each of shape (r, K).
+    winding : ndarray, shape (r,)
+        1 where the origin is inside, 0 outside, the winding fraction on the boundary.
+    second : bool
+        Also compute the second moments.
 
     Returns
     -------
-    mass : ndarray, shape (n,)
-    first : ndarray, shape (n, 2)
-    second : ndarray, shape (n, 2, 2)
-    dist2 : ndarray, shape (n,)
-        Squared distance from the origin to the cell (0 inside; inf for empty cells).
+    mass (r,), first (r, 2), second (r, 2, 2) or None.
     """
-    ax, ay, bx, by = edges.a[:, 0], edges.a[:, 1], edges.b[:, 0], edges.b[:, 1]
-    ex, ey = bx - ax, by - ay
-    length = np.sqrt(ex * ex + ey * ey)
-    safe_len = length + (length == 0.0)
-    ux, uy = ex / safe_len, ey / safe_len
-    t_a = ax * ux + ay * uy
-    t_b = t_a + length
-    h_signed = ax * uy - ay * ux  # > 0: origin left of the edge (inside side)
-    h = np.abs(h_signed)
-    safe_h = np.maximum(h, 1e-300)
+    h, t_a, t_b, ux, uy = e["h"], e["t_a"], e["t_b"], e["ux"], e["uy"]
+    h_abs = np.abs(h)
+    safe_h = np.maximum(h_abs, 1e-300)
     # M = winding - sum sign * (T(h, t_b / h) - T(h, t_a / h))
-    mass_e = np.sign(h_signed) * (owens_t(h, t_a / safe_h) - owens_t(h, t_b / safe_h))
-    # Phi(t_b) - Phi(t_a), evaluated in the upper tail to avoid cancellation
-    flip = t_b <= 0.0
-    lo, hi = np.where(flip, -t_b, t_a), np.where(flip, -t_a, t_b)
-    g = (
-        np.exp(-0.5 * h * h)
-        * (_INV_SQRT_2PI * 0.5)
-        * (erfc(lo * _SQRT_HALF) - erfc(hi * _SQRT_HALF))
-    )
-    # int_edge w phi ds = foot * g + u * (phi(a) - phi(b)); flux via the outward normal (uy, -ux)
-    phi_v = np.exp(-0.5 * (ax * ax + ay * ay)) / _TWO_PI
-    dphi = phi_v - phi_v[edges.nxt]
-    line_x = (ax - t_a * ux) * g + ux * dphi
-    line_y = (ay - t_a * uy) * g + uy * dphi
-    t_c = np.clip(-t_a, 0.0, length)
-    cx, cy = ax + t_c * ux, ay + t_c * uy
-    sums = edges.sum(
-        np.stack([mass_e, -uy * g, ux * g, uy * line_x, uy * line_y, -ux * line_x, -ux * line_y], 1)
-    )
-    mins = edges.min(np.stack([h_signed + (length == 0.0), cx * cx + cy * cy], 1))
-    inside = mins[:, 0] > 0.0
-    winding = inside.astype(float)
-    boundary = (mins[:, 0] == 0.0) & edges.nonempty
-    if np.any(boundary):
-        winding[boundary] = _boundary_winding(edges, h_signed, boundary)
-    mass = winding + sums[:, 0]
-    second = mass[:, None, None] * np.eye(2) - sums[:, 3:].reshape(-1, 2, 2)
-    second = 0.5 * (second + second.transpose(0, 2, 1))
-    dist2 = np.where(inside, 0.0, mins[:, 1])
-    return mass, sums[:, 1:3], second, dist2
+    mass_e = np.sign(h) * (owens_t(h_abs, t_a / safe_h) - owens_t(h_abs, t_b / safe_h))
+    # g = int_edge phi ds = phi(h) (Phi(t_b) - Phi(t_a)), in the upper tail (no cancellation)
+    sign = np.where(t_b <= 0.0, -_SQRT_HALF, _SQRT_HALF)
+    g = np.exp(-0.5 * h * h) * (0.5 * _INV_SQRT_2PI * sign / _SQRT_HALF)
+    g = g * (erfc(sign * t_a) - erfc(sign * t_b))
+    sums = np.stack([mass_e, -uy * g, ux * g]).sum(axis=2)
+    mass = winding + sums[0]
+    first = sums[1:].T
+    if not second:
+        return mass, first, None
+    # int_edge w phi ds = foot * g + u * (phi(a) - phi(b))
+    phi_a = np.exp(-0.5 * e["a2"]) / _TWO_PI
+    dphi = phi_a - np.roll(phi_a, -1, axis=1)
+    return mass, first, _second_from_edges(e, mass, g, dphi)
 
 
-def _boundary_winding(edges: _Edges, h_signed, boundary) -> np.ndarray:
+def _second_from_edges(e: dict, mass: np.ndarray, g: np.ndarray, tphi: np.ndarray) -> np.ndarray:
+    """S2 = M I - sum_edges n (foot g + u tphi)^T, n = (uy, -ux); edge arrays (r, K) -> (r, 2, 2)."""
+    ux, uy = e["ux"], e["uy"]
+    line_x = (e["ax"] - e["t_a"] * ux) * g + ux * tphi
+    line_y = (e["ay"] - e["t_a"] * uy) * g + uy * tphi
+    sums = np.stack([uy * line_x, uy * line_y, -ux * line_x, -ux * line_y]).sum(axis=2)
+    out = mass[:, None, None] * np.eye(2) - sums.T.reshape(-1, 2, 2)
+    return 0.5 * (out + out.transpose(0, 2, 1))
+
+
+def _boundary_winding(edges: _Edges, rows: np.ndarray) -> np.ndarray:
     """Winding angle / 2 pi for cells whose boundary passes through the origin (0 if outside)."""
-    a, b = edges.a, edges.b
-    angle = np.where(h_signed != 0.0, np.arctan2(_cross(a, b), np.einsum("ij,ij->i", a, b)), 0.0)
-    outside = edges.sum((h_signed < 0.0).astype(float)) > 0.0
-    return np.where(outside, 0.0, edges.sum(angle) / _TWO_PI)[boundary]
+    ax, ay, bx, by, h = (x[rows] for x in (edges.ax, edges.ay, edges.bx, edges.by, edges.h))
+    angle = np.where(h != 0.0, np.arctan2(ax * by - ay * bx, ax * bx + ay * by), 0.0)
+    outside = (h < 0.0).any(axis=1)
+    return np.where(outside, 0.0, angle.sum(axis=1) / _TWO_PI)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -326,155 +267,126 @@ def _boundary_winding(edges: _Edges, h_signed, boundary) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 
 
-def _radial_moments(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
-    """E_k = int_0^1 r^k exp(-r beta - r^2 gamma / 2) dr for k = 1, 2, 3; shape (..., 3).
+def _piece_integrals(t0, t1, h2, log_pref):
+    """Scaled integrals over ``t`` in [t0, t1] (0 <= t0 < t1) of an edge at distance^2 h2.
 
-    Three regimes: small exponent (Gauss-Legendre, the integrand is entire and mild), moderate
-    ``beta^2 / gamma`` (closed form E_0 with erfcx and the upward recurrence
-    ``gamma E_{k+1} = k E_{k-1} - beta E_k + [k = 0] - exp(-beta - gamma / 2)``), and
-    ``beta^2 >> gamma`` (series in gamma over incomplete gamma functions).
+    Returns ``(G, K)``: ``exp(log_pref) * int exp(-(t^2 - t0^2) / 2) * [1, 1 / (h2 + t^2)] dt``,
+    shapes (P,). Pieces with ``t0 < _LINEAR_BELOW`` use Gauss-Legendre in ``t`` (cut at
+    ``t^2 <= t0^2 + 2 _DECAY_CUT``), others in ``v = sqrt((t^2 - t0^2) / 2)``.
     """
-    out = np.empty(beta.shape + (3,))
-    small = beta + 0.5 * gamma <= 2.0
-    ratio_big = beta * beta > 400.0 * gamma
-    rec = ~small & ~ratio_big
-    asymptotic = ~small & ratio_big & (beta >= 40.0)
-    series = ~small & ratio_big & (beta < 40.0)
-    if np.any(small):
-        b, g = beta[small][:, None], gamma[small][:, None]
-        f = _R_WEIGHTS * np.exp(-_R_NODES * b - 0.5 * g * _R_NODES**2)
-        out[small] = np.stack([(f * _R_NODES**k).sum(axis=1) for k in (1, 2, 3)], axis=1)
-    if np.any(rec):
-        out[rec] = _radial_recurrence(beta[rec], gamma[rec])
-    if np.any(asymptotic):
-        out[asymptotic] = _radial_asymptotic(beta[asymptotic], gamma[asymptotic])
-    if np.any(series):
-        out[series] = _radial_series(beta[series], gamma[series])
-    return out
+    t0, t1 = t0[:, None], t1[:, None]
+    t0_sq = t0 * t0
+    span = 0.5 * (t1 - t0) * (t1 + t0)
+    linear = t0 < _LINEAR_BELOW
+    t_end = np.minimum(t1, np.sqrt(t0_sq + 2.0 * _DECAY_CUT))
+    v_end = np.sqrt(np.minimum(span, _DECAY_CUT))
+    v = v_end * _NODES
+    t_lin = t0 + (t_end - t0) * _NODES
+    t = np.where(linear, t_lin, np.sqrt(t0_sq + 2.0 * v * v))
+    decay = np.where(linear, 0.5 * (t_lin - t0) * (t_lin + t0), v * v)
+    jac = np.where(linear, t_end - t0, 2.0 * v_end * v / t)
+    f = (jac * _WEIGHTS) * np.exp(log_pref[:, None] - decay)
+    return f.sum(axis=1), (f / (h2[:, None] + t * t)).sum(axis=1)
 
 
-def _radial_asymptotic(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
-    """E_1..E_3 for beta >= 40, gamma <= beta^2 / 400: series in gamma / (2 beta^2)."""
-    x = 0.5 * gamma / (beta * beta)
-    out = np.empty(beta.shape + (3,))
-    for k in (1, 2, 3):
-        acc = np.full_like(x, _ASYMPTOTIC[k][-1])
-        for c in _ASYMPTOTIC[k][-2::-1]:
-            acc = acc * x + c
-        out[:, k - 1] = acc * math.factorial(k) / beta ** (k + 1)
-    return out
+def _far_moments(e: dict, dist2: np.ndarray, second: bool):
+    """Scaled moments ``exp(s^2 / 2) * (M, S1, S2)`` of N(0, I) over cells beyond the switch.
 
-
-def _radial_recurrence(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
-    """E_1..E_3 by the closed form E_0 and the upward recurrence (beta^2 <= 100 gamma)."""
-    root = np.sqrt(2.0 * gamma)
-    tail = np.exp(-beta - 0.5 * gamma)
-    e0 = np.sqrt(np.pi / (2.0 * gamma)) * (erfcx(beta / root) - tail * erfcx((beta + gamma) / root))
-    e1 = (1.0 - beta * e0 - tail) / gamma
-    e2 = (e0 - beta * e1 - tail) / gamma
-    e3 = (2.0 * e1 - beta * e2 - tail) / gamma
-    return np.stack([e1, e2, e3], axis=1)
-
-
-def _radial_series(beta: np.ndarray, gamma: np.ndarray, terms: int = 6) -> np.ndarray:
-    """E_1..E_3 as sum_j (-gamma/2)^j / j! F_{k+2j}(beta), F_m = int_0^1 r^m e^{-r beta} dr."""
-    from scipy.special import gammainc, gammaln
-
-    orders = np.arange(1, 4 + 2 * terms)
-    log_f = gammaln(orders + 1.0) - (orders + 1.0) * np.log(beta)[:, None]
-    f = np.exp(log_f) * gammainc(orders + 1.0, beta[:, None])
-    j = np.arange(terms)
-    coef = np.exp(j * np.log(0.5 * gamma)[:, None] - gammaln(j + 1.0)) * (-1.0) ** j
-    return np.stack([(coef * f[:, k - 1 + 2 * j]).sum(axis=1) for k in (1, 2, 3)], axis=1)
-
-
-def _far_moments(edges: _Edges, nearest: np.ndarray, far: np.ndarray):
-    """Scaled moments exp(s^2/2) * (M, S1, S2) of N(0, I) for the cells marked ``far``.
-
-    The fan from the closest point w* (``nearest``) over every edge: radial integrals exact,
-    the position along the edge by Gauss-Legendre, graded toward the end nearer to w* in the
-    direction of w*. Returns arrays over all n cells (zero where not far).
+    Parameters
+    ----------
+    e : dict
+        Edge arrays of the rows (see :meth:`_Edges.subset`), each of shape (r, K).
+    dist2 : ndarray, shape (r,)
+        Squared whitened distance s^2 from the origin to each cell (> 0).
+    second : bool
+        Also compute the second moments.
     """
-    n = edges.n
-    sel = np.flatnonzero(far[edges.cell])
-    mass, first, second = np.zeros(n), np.zeros((n, 2)), np.zeros((n, 2, 2))
-    if sel.size == 0:
-        return mass, first, second
-    cell = edges.cell[sel]
-    qs = nearest[cell]
-    da, db = edges.a[sel] - qs, edges.b[sel] - qs
-    area2 = np.maximum(_cross(da, db), 0.0)
-    beta_a, beta_b = np.einsum("ij,ij->i", qs, da), np.einsum("ij,ij->i", qs, db)
-    swap = (beta_b < beta_a)[:, None]
-    d0, d1 = np.where(swap, db, da), np.where(swap, da, db)
-    beta0 = np.maximum(np.minimum(beta_a, beta_b), 0.0)
-    scale0 = 1.0 + np.sqrt(np.einsum("ij,ij->i", d0, d0))
-    kappa = (np.abs(beta_b - beta_a) / (beta0 + scale0))[:, None]
-    graded = kappa > 1e-6
-    log1k = np.log1p(kappa)
-    safe_k = np.where(graded, kappa, 1.0)
-    tau = np.where(graded, np.expm1(_TAU_NODES * log1k) / safe_k, _TAU_NODES)
-    jac = np.where(graded, log1k * np.exp(_TAU_NODES * log1k) / safe_k, 1.0)
-    d = d0[:, None, :] + tau[:, :, None] * (d1 - d0)[:, None, :]
-    beta = np.maximum(np.einsum("ij,ikj->ik", qs, d), 0.0)
-    gamma = np.maximum(np.einsum("ikj,ikj->ik", d, d), 1e-300)
-    rad = _radial_moments(beta.ravel(), gamma.ravel()).reshape(beta.shape + (3,))
-    weight = (area2[:, None] * _TAU_WEIGHTS * jac / _TWO_PI)[:, :, None] * rad
-    w1, w2, w3 = weight[..., 0], weight[..., 1], weight[..., 2]
-    m_e = w1.sum(axis=1)
-    dw2 = np.einsum("ik,ikj->ij", w2, d)
-    s1_e = qs * m_e[:, None] + dw2
-    ddw3 = np.einsum("ik,ikj,ikl->ijl", w3, d, d)
-    cross_term = qs[:, :, None] * dw2[:, None, :]
-    s2_e = qs[:, :, None] * qs[:, None, :] * m_e[:, None, None] + cross_term
-    s2_e = s2_e + cross_term.transpose(0, 2, 1) + ddw3
-    mass = np.bincount(cell, m_e, minlength=n)
-    for j in range(2):
-        first[:, j] = np.bincount(cell, s1_e[:, j], minlength=n)
-        for k in range(2):
-            second[:, j, k] = np.bincount(cell, s2_e[:, j, k], minlength=n)
-    return mass, first, second
+    r, k = e["h"].shape
+    h, t_a, t_b = e["h"], e["t_a"], e["t_b"]
+    # pieces: [max(t_a, 0), max(t_b, 0)] and the mirrored [max(-t_b, 0), max(-t_a, 0)]
+    t0 = np.maximum(np.stack([t_a, -t_b], axis=2), 0.0).ravel()
+    t1 = np.maximum(np.stack([t_b, -t_a], axis=2), 0.0).ravel()
+    keep = np.flatnonzero(t1 > t0)
+    edge = keep >> 1
+    row = edge // k
+    t0, t1 = t0[keep], t1[keep]
+    h_p = h.ravel()[edge]
+    h2 = h_p * h_p
+    log_pref = 0.5 * (dist2[row] - h2 - t0 * t0)
+    g, kk = _piece_integrals(t0, t1, h2, log_pref)
+    ux, uy = e["ux"].ravel()[edge], e["uy"].ravel()[edge]
+    scale = 1.0 / _TWO_PI
+    mass = np.bincount(row, -h_p * kk, minlength=r) * scale
+    first = np.stack(
+        [np.bincount(row, -uy * g, minlength=r), np.bincount(row, ux * g, minlength=r)], axis=1
+    )
+    first *= scale
+    if not second:
+        return mass, first, None
+    # int |t| phi over the piece in closed form; the mirrored pieces run along -t
+    tphi = np.exp(log_pref) * -np.expm1(-0.5 * (t1 - t0) * (t1 + t0))
+    tphi = np.where(keep & 1, -tphi, tphi)
+    g_edge = np.bincount(edge, g * scale, minlength=r * k).reshape(r, k)
+    tphi_edge = np.bincount(edge, tphi * scale, minlength=r * k).reshape(r, k)
+    return mass, first, _second_from_edges(e, mass, g_edge, tphi_edge)
 
 
 # ----------------------------------------------------------------------------------------------
-# public API
+# all cells
 # ----------------------------------------------------------------------------------------------
 
 
 class _Moments:
     """Whitened moments per cell; ``exp(log_scale) * (mass_s, first_s, second_s)`` are true."""
 
-    def __init__(self, cells, mean, cov):
+    def __init__(self, cells, mean, cov, second: bool = False):
         if isinstance(cells, np.ndarray) and cells.ndim == 2:
             raise ValueError("cells must be a list of (k, 2) arrays, not a single array")
         cells = list(cells)
         n = len(cells)
-        shared = np.shape(mean) == (2,) and np.shape(cov) == (2, 2)
         self.means = _as_means(mean, n)
-        self.chol = _cholesky(_as_covs(cov, 1 if shared else n))
-        if shared:
-            self.chol = np.broadcast_to(self.chol, (n, 2, 2))
-        edges = _Edges(cells, self.means, self.chol, shared)
-        self.nonempty = edges.nonempty
-        mass, first, second, dist2 = _near_moments(edges)
-        far = self.nonempty & (dist2 > FAR_DISTANCE**2)
-        self.log_scale = np.where(far, -0.5 * dist2, 0.0)
-        degenerate = self.nonempty & ~(mass > 0.0)
-        nearest = None
-        if np.any(far | degenerate):
-            nearest, _ = _closest_points(edges, np.zeros((n, 2)), far | degenerate)
-        if np.any(far):
-            far_m, far_s1, far_s2 = _far_moments(edges, nearest, far)
-            mass[far], first[far], second[far] = far_m[far], far_s1[far], far_s2[far]
-        self.mass_s = np.where(self.nonempty, np.maximum(mass, 0.0), 0.0)
-        self.first_s, self.second_s = first, second
+        self.chol = _as_cholesky(cov, n)
+        edges = _Edges(cells, self.means, self.chol)
+        self.n, self.nonempty = n, edges.nonempty
+        far = edges.nonempty & (edges.dist2 > FAR_DISTANCE**2)
+        near = edges.nonempty & ~far
+        self.log_scale = np.where(far, -0.5 * edges.dist2, 0.0)
+        mass, first = np.zeros(n), np.zeros((n, 2))
+        second_s = np.zeros((n, 2, 2)) if second else None
+        for rows, path in ((near, "near"), (far, "far")):
+            if not rows.any():
+                continue
+            index = slice(None) if rows.all() else np.flatnonzero(rows)
+            e = edges.subset(index)
+            if path == "near":
+                winding = edges.inside[index].astype(float)
+                if edges.boundary.any():
+                    on = edges.boundary[index]
+                    winding[on] = _boundary_winding(edges, np.flatnonzero(rows)[on])
+                m, f, s = _near_moments(e, winding, second)
+            else:
+                m, f, s = _far_moments(e, edges.dist2[index], second)
+            mass[index], first[index] = m, f
+            if second:
+                second_s[index] = s
+        self.mass_s = np.where(edges.nonempty, np.maximum(mass, 0.0), 0.0)
+        self.first_s, self.second_s = first, second_s
+        self.centroid_w = self._centroids(edges)
+
+    def _centroids(self, edges: _Edges) -> np.ndarray:
+        """Whitened centroids (n, 2), finite and inside every non-empty cell; NaN for empty."""
         usable = self.mass_s > 0.0
-        centroid = first / np.where(usable, self.mass_s, 1.0)[:, None]
-        if nearest is not None:
-            bad = self.nonempty & ~(usable & np.all(np.isfinite(centroid), axis=1))
-            centroid[bad] = nearest[bad]
+        centroid = self.first_s / np.where(usable, self.mass_s, 1.0)[:, None]
+        bad = self.nonempty & ~(usable & np.isfinite(centroid).all(axis=1))
+        if bad.any():
+            zeros = np.zeros(self.n)
+            centroid[bad] = edges.closest(zeros, zeros)[bad]
+        outside = edges.outside(centroid)
+        if outside.any():
+            moved = edges.closest(*np.nan_to_num(centroid).T)
+            centroid[outside] = moved[outside]
         centroid[~self.nonempty] = np.nan
-        self.centroid_w = _keep_inside(edges, centroid)
+        return centroid
 
     def mass(self) -> np.ndarray:
         """Probability mass per cell, shape (n,)."""
@@ -482,20 +394,29 @@ class _Moments:
 
     def centroid(self) -> np.ndarray:
         """Centroid per cell in world coordinates (m), shape (n, 2); NaN for empty cells."""
-        return self.means + np.einsum("nij,nj->ni", self.chol, self.centroid_w)
+        l00, l10, l11 = self.chol
+        cx, cy = self.centroid_w[:, 0], self.centroid_w[:, 1]
+        return self.means + np.stack([l00 * cx, l10 * cx + l11 * cy], axis=1)
 
     def cost(self, positions: np.ndarray) -> np.ndarray:
         """int_cell ||q - p||^2 phi(q) dq per cell (m^2), shape (n,)."""
+        l00, l10, l11 = (np.broadcast_to(c, (self.n,)) for c in self.chol)
         rel = positions - self.means
-        l00, l10, l11 = self.chol[:, 0, 0], self.chol[:, 1, 0], self.chol[:, 1, 1]
         px = rel[:, 0] / l00
         pw = np.stack([px, (rel[:, 1] - l10 * px) / l11], axis=1)
         outer = pw[:, :, None] * self.first_s[:, None, :]
         centred = self.second_s - outer - outer.transpose(0, 2, 1)
         centred = centred + pw[:, :, None] * pw[:, None, :] * self.mass_s[:, None, None]
-        metric = np.einsum("nki,nkj->nij", self.chol, self.chol)
-        cost = np.einsum("nij,nij->n", metric, centred) * np.exp(self.log_scale)
+        # metric L^T L
+        m00, m01, m11 = l00 * l00 + l10 * l10, l10 * l11, l11 * l11
+        trace = m00 * centred[:, 0, 0] + 2.0 * m01 * centred[:, 0, 1] + m11 * centred[:, 1, 1]
+        cost = trace * np.exp(self.log_scale)
         return np.where(self.nonempty, np.maximum(cost, 0.0), 0.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# public API
+# ----------------------------------------------------------------------------------------------
 
 
 def gaussian_mass_centroids(cells: list[np.ndarray], mean, cov) -> tuple[np.ndarray, np.ndarray]:
@@ -588,10 +509,10 @@ def cell_costs(cells: list[np.ndarray], positions, mean, cov) -> np.ndarray:
     ndarray, shape (n,)
         Costs, >= 0; 0.0 for an empty cell.
     """
-    moments = _Moments(cells, mean, cov)
+    moments = _Moments(cells, mean, cov, second=True)
     p = np.asarray(positions, dtype=float)
-    if p.shape != (len(moments.means), 2) or not np.all(np.isfinite(p)):
-        raise ValueError(f"positions must be finite with shape ({len(moments.means)}, 2)")
+    if p.shape != (moments.n, 2) or not np.isfinite(p).all():
+        raise ValueError(f"positions must be finite with shape ({moments.n}, 2)")
     return moments.cost(p)
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -21,9 +21,9 @@ from oavc.density import configuration_cost
 from oavc.errors import InputError, ScenarioError
 from oavc.estimation import TargetEstimator, measure
 from oavc.geometry import compute_cells
-from oavc.plant import Plant
 from oavc.planners import registry
 from oavc.planners.base import PlannerInput, PlannerOutput
+from oavc.plant import Plant
 from oavc.recording import Frame, NullRecorder, Recorder
 from oavc.scenario import Layout, Scenario, realize, scenario_rng
 from oavc.target import make_target
@@ -35,7 +35,7 @@ CONTACT_SEPARATION = 0.1  # s apart before touching the same thing again is a ne
 MAX_CONTACT_EVENTS = 1000  # events listed in summary.json (all are counted)
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """How a run ended (``summary.json`` ``status``)."""
 
     OK = "ok"
@@ -157,7 +157,9 @@ class _Simulation:
                 gain=scenario.planner.gain, max_speed=scenario.agents.max_speed
             )
         sensing = scenario.sensing
-        centre = np.array([(self.bounds[0] + self.bounds[2]) / 2, (self.bounds[1] + self.bounds[3]) / 2])
+        centre = np.array(
+            [(self.bounds[0] + self.bounds[2]) / 2, (self.bounds[1] + self.bounds[3]) / 2]
+        )
         self.estimator = TargetEstimator(
             self.n,
             centre,

@@ -84,7 +84,9 @@ def cells_figure(snapshots: list[dict], trajectory: dict, path: Path, title: str
         ax.plot(*snap["target"], marker="x", color="tab:green", ms=9, mew=2)
         ax.plot(*snap["estimate"], marker="x", color="tab:red", ms=7, mew=1.5)
         ax.set_title(f"t = {snap['time']:.1f} s")
-    fig.suptitle(title or "Cells (shaded), pursuers (triangles), target (green x), estimate (red x)")
+    fig.suptitle(
+        title or "Cells (shaded), pursuers (triangles), target (green x), estimate (red x)"
+    )
     return _save(fig, path)
 
 

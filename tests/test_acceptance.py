@@ -64,7 +64,9 @@ def test_voronoi_hits_obstacles_on_the_same_seeds():
             load_scenario(
                 scenario_path("paper_moving_target"), seed=seed, duration=20.0, planner="voronoi"
             )
-        ).summary["contacts_by_kind"].get("drone-obstacle", 0)
+        )
+        .summary["contacts_by_kind"]
+        .get("drone-obstacle", 0)
         for seed in (1, 2, 3)
     ]
     assert sum(hits) > 0, hits

@@ -43,9 +43,7 @@ def test_another_seed_gives_another_world():
 
 def test_the_voronoi_planner_hits_obstacles_and_the_counter_sees_it():
     """Plain Voronoi cells ignore the obstacles: in clutter the drones fly into them."""
-    result = run(
-        load_scenario(scenario_path("dense_forest"), planner="voronoi", duration=20.0)
-    )
+    result = run(load_scenario(scenario_path("dense_forest"), planner="voronoi", duration=20.0))
     s = result.summary
     assert s["status"] == "collision"
     assert s["contacts_by_kind"].get("drone-obstacle", 0) > 0

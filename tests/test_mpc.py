@@ -68,15 +68,19 @@ def test_daqp_matches_ipopt_on_random_feasible_problems():
     dense = build_condensed_qp(CONFIG, "daqp")
     reference = build_sparse_qp(CONFIG, "ipopt")
     zero_guess = np.zeros(2 * CONFIG.horizon)
-    worst_first, worst_plan = 0.0, 0.0
+    worst_first, worst_plan, touching = 0.0, 0.0, 0
     for _ in range(40):
         args = (*random_problem(rng), zero_guess)
         u_dense = np.asarray(dense(*args)).ravel()
         u_ref = np.asarray(reference(*args)).ravel()
         worst_first = max(worst_first, np.abs(u_dense[:2] - u_ref[:2]).max())
         worst_plan = max(worst_plan, np.abs(u_dense - u_ref).max())
+        x0, unit_a, unit_b = args[0], args[1], args[2]
+        positions, _ = rollout(x0[None, :2], x0[None, 2:], u_dense.reshape(1, -1, 2), CONFIG.dt)
+        touching += (positions[0, 1:] @ unit_a.T - unit_b).max() > -1e-6
     assert worst_first < 1e-4
     assert worst_plan < 1e-4
+    assert touching >= 10  # the cell constraints were active in many of the problems
 
 
 def test_qpoases_dense_agrees_with_daqp():
@@ -208,7 +212,7 @@ def test_padding_and_row_scaling_do_not_change_the_answer_and_too_many_rows_rais
     fresh = CellMPC(CONFIG, 2)
     padded = fresh.solve(0.0, position, velocity, padded_a, padded_b, goal).plan.accel
     np.testing.assert_allclose(plain, padded, atol=1e-9)
-    full = build_condensed_qp(CONFIG)  # all 16 rows (the controller used its 8-row variant)
+    full = build_condensed_qp(mpc.nominal)  # all 16 rows (the controller used its 8-row variant)
     unit_a, unit_b, _ = normalize_cells(base_a, base_b, CONFIG.n_halfplanes)
     for i in range(2):
         state = np.r_[position[i], velocity[i]]
@@ -336,7 +340,24 @@ def test_start_outside_the_cell_recovers_within_the_funnel_and_matches_ipopt():
     unit_a, unit_b, _ = normalize_cells(cell_a, cell_b, config.n_halfplanes)
     args = (np.r_[position[0], velocity[0]], unit_a[0], unit_b[0], goal[0], np.zeros(2))
     guess = np.zeros(2 * config.horizon)
-    u_dense = np.asarray(build_condensed_qp(config)(*args, guess)).ravel()
-    u_ref = np.asarray(build_sparse_qp(config, "ipopt")(*args, guess)).ravel()
+    nominal = CellMPC(config, 1).nominal  # the tier that solved it
+    u_dense = np.asarray(build_condensed_qp(nominal)(*args, guess)).ravel()
+    u_ref = np.asarray(build_sparse_qp(nominal, "ipopt")(*args, guess)).ravel()
     np.testing.assert_allclose(u_dense, u_ref, atol=1e-4)
     np.testing.assert_allclose(u_dense, step.plan.accel[0].ravel(), atol=1e-9)
+
+
+def test_emergency_tier_uses_the_acceleration_reserve_before_falling_back():
+    cell_a, goal = SQUARE_A[None], np.array([[3.0, 0.0]])
+    velocity = np.array([[0.92, 0.0]])  # toward a wall 0.26 m ahead: too close at 0.8 a_max
+    near_b = np.array([[0.26, 1.0, 1.0, 1.0]])
+    mpc = CellMPC(CONFIG, 1)
+    step = mpc.solve(0.0, np.zeros((1, 2)), velocity, cell_a, near_b, goal)
+    assert step.status == ["emergency"] and step.ok.all() and step.fallbacks == 0
+    assert step.emergency == 1 and mpc.total_emergency == 1
+    check_plan_independently(step.plan, cell_a, near_b)
+    peak = np.linalg.norm(step.plan.accel[0], axis=1).max()
+    assert peak > CONFIG.nominal_accel_fraction * CONFIG.max_accel  # the reserve was needed
+    closer_b = np.array([[0.15, 1.0, 1.0, 1.0]])  # impossible even at a_max
+    again = mpc.solve(0.02, np.zeros((1, 2)), velocity, cell_a, closer_b, goal)
+    assert again.status == ["failed"] and again.fallbacks == 1

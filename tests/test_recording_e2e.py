@@ -59,6 +59,7 @@ def test_the_contacts_in_the_recording_equal_those_in_the_summary(tmp_path):
     recorded = inspect(out / "recording.rrd")["contacts"]
     assert summary["contacts"] > 0
     assert len(recorded) == summary["contacts"]
+
     def key(event):
         return (round(event["time"], 6), event["kind"], event["geom1"], event["geom2"])
 

@@ -1,0 +1,723 @@
+"""Headless batches: every (scenario, planner, controller, seed) run, locally or on Dask.
+
+Running batches
+---------------
+``oavc batch SCENARIO.toml... [options]`` flies every combination of the given scenarios,
+planners (``--planners oavc,bvc``; default: each scenario's own), controllers
+(``--controllers mpc,direct``; default: each scenario's own) and seeds (``--seeds N`` seeds from
+``--seed-start S``, default 0) and writes, in ``--out DIR`` (default ``out/batch``):
+
+- ``results.jsonl``: one JSON line per finished run: the run's ``summary.json`` fields plus
+  ``run_id`` (``"scenario/planner/controller/seed"``), ``scenario_path``, ``requested_duration``,
+  ``capture_radius``, ``time_to_capture`` (s, first time a pursuer is within the capture radius of
+  the target; null if never), ``mean_cell_area`` (m^2, over the run's cell snapshots),
+  ``cost_series`` (H sampled at 1 Hz and at the last tick), ``planner_ticks``, ``mpc_ticks``,
+  ``plan_time_per_tick`` and ``mpc_time_per_tick`` (s). A run that raised has
+  ``status = "error"`` and ``error``.
+  Lines are appended by the parent process only, each with one ``write()`` + flush + fsync, so a
+  kill at any instant leaves whole lines (a torn last line, if a file system ever leaves one, is
+  ignored by the reader and cut off before the next append). Non-finite numbers are ``null``.
+- ``summary.csv``, ``report.md`` and ``plots/*.png`` (see :mod:`oavc.report`), regenerated from
+  ``results.jsonl`` at the end of every batch, also after a resume or Ctrl-C.
+- with ``--record``, ``runs/<scenario>/<planner>/<controller>/<seed>/recording.rrd``.
+
+Running the same command again skips the finished runs (``ok``, ``collision``, ``error``; with
+``--retry-errors`` errors are run again) and completes the rest. ``--duration S`` shortens every
+run; resuming with another duration than the finished runs had is refused (use another ``--out``).
+Bad input (a bad scenario file, an unknown planner or controller) is reported before any run
+starts: exit code 2 and one line. Otherwise the exit code is 0 when every run of the batch is
+``ok`` and 1 if any had a contact or an error (130 on Ctrl-C).
+
+Backends: ``--workers K`` processes of a local pool (spawn start method; ``--workers 1`` runs in
+the calling process). ``--backend dask`` starts a Dask ``LocalCluster`` of K single-threaded worker
+processes on 127.0.0.1; ``--scheduler tcp://HOST:PORT`` submits to an existing cluster started
+with ``dask scheduler`` and ``dask worker tcp://HOST:PORT --nthreads 1`` (every worker needs this
+package installed and the scenario files at the same absolute paths). Each task is one run and
+carries only the scenario path and overrides. Results are identical across backends and worker
+counts, apart from the timing fields (:data:`TIMING_FIELDS`).
+
+``oavc compare SCENARIO.toml --seeds N`` is a batch of every registered planner (``oavc
+planners``, plug-ins included) on one scenario; it takes the same options (default ``--out
+out/compare/<scenario name>``).
+
+Plug-in planners registered under the ``oavc.planners`` entry-point group (see
+:mod:`oavc.planners.registry`) take part in batches like built-in ones.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from oavc.errors import InputError
+
+RESULTS_NAME = "results.jsonl"
+DEFAULT_CAPTURE_RADIUS = 0.5  # m
+COST_SERIES_RATE = 1.0  # Hz, sampling of the H series stored in each line
+FINISHED = ("ok", "collision", "error")
+#: Fields that measure speed, not behaviour: they differ between identical runs.
+TIMING_FIELDS = (
+    "wall_time",
+    "real_time_factor",
+    "time_per_stage",
+    "plan_time_per_tick",
+    "mpc_time_per_tick",
+)
+BACKENDS = ("local", "dask")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a batch: what a worker needs, small and picklable.
+
+    Attributes
+    ----------
+    scenario : str
+        Scenario name (the file's ``name``).
+    path : str
+        Absolute path of the scenario TOML file.
+    planner, controller : str
+        Planner and controller names.
+    seed : int
+        Scenario seed, >= 0.
+    duration : float or None
+        Duration override, s; None keeps the file's.
+    capture_radius : float
+        Radius for ``time_to_capture``, m.
+    record_path : str or None
+        Where to write the run's ``recording.rrd``; None for no recording.
+    """
+
+    scenario: str
+    path: str
+    planner: str
+    controller: str
+    seed: int
+    duration: float | None = None
+    capture_radius: float = DEFAULT_CAPTURE_RADIUS
+    record_path: str | None = None
+
+    @property
+    def run_id(self) -> str:
+        """``"scenario/planner/controller/seed"``."""
+        return f"{self.scenario}/{self.planner}/{self.controller}/{self.seed}"
+
+
+@dataclass
+class BatchOutcome:
+    """What a batch did.
+
+    Attributes
+    ----------
+    records : dict[str, dict]
+        The result line of every run of the batch finished so far, by run id.
+    ran : int
+        Runs executed by this call (the others were finished before).
+    skipped : int
+        Runs found finished in ``results.jsonl`` and not run again.
+    interrupted : bool
+        True if Ctrl-C stopped the batch before every run finished.
+    report : Path or None
+        The ``report.md`` written at the end.
+    """
+
+    records: dict[str, dict] = field(default_factory=dict)
+    ran: int = 0
+    skipped: int = 0
+    interrupted: bool = False
+    report: Path | None = None
+
+    @property
+    def exit_code(self) -> int:
+        """0 every run ok, 1 any contact or error (or a run missing), 130 interrupted."""
+        if self.interrupted:
+            return 130
+        ok = all(r.get("status") == "ok" for r in self.records.values())
+        return 0 if ok else 1
+
+
+# ---------------------------------------------------------------------------- planning a batch
+def plan_batch(
+    scenarios: Sequence[str | Path],
+    *,
+    seeds: int = 1,
+    seed_start: int = 0,
+    planners: Sequence[str] | None = None,
+    controllers: Sequence[str] | None = None,
+    duration: float | None = None,
+    capture_radius: float = DEFAULT_CAPTURE_RADIUS,
+    record_dir: str | Path | None = None,
+) -> list[RunSpec]:
+    """Validate the inputs and list every run of a batch, before any run starts.
+
+    Parameters
+    ----------
+    scenarios : sequence of str or Path
+        Scenario TOML files; their ``name`` values must differ.
+    seeds : int
+        Number of seeds, >= 1: ``seed_start, ..., seed_start + seeds - 1``.
+    seed_start : int
+        First seed, >= 0.
+    planners, controllers : sequence of str, optional
+        Names to combine; None uses each scenario's own.
+    duration : float, optional
+        Duration override, s, > 0.
+    capture_radius : float
+        Capture radius for ``time_to_capture``, m, > 0.
+    record_dir : str or Path, optional
+        Folder under which each run writes ``<run_id>/recording.rrd``; None for no recordings.
+
+    Returns
+    -------
+    list of RunSpec
+        Ordered by scenario, planner, controller, seed.
+
+    Raises
+    ------
+    oavc.errors.InputError
+        On a bad scenario file or override, an unknown planner, duplicate scenario names, or
+        bad counts (the message names the file or option).
+    """
+    from oavc.planners import registry
+    from oavc.scenario import load_scenario
+
+    _check_counts(scenarios, seeds, seed_start, capture_radius)
+    known = registry.names()
+    for name in planners or ():
+        if name not in known:
+            raise InputError(
+                "--planners", "planners", f"unknown planner {name!r}; known: {', '.join(known)}"
+            )
+        _check_planner(registry, name, "--planners", "planners")
+    specs: list[RunSpec] = []
+    names: dict[str, str] = {}
+    for path in scenarios:
+        base = load_scenario(path, duration=duration, seed=seed_start)
+        if base.name in names:
+            raise InputError(
+                str(path), "name", f"{base.name!r} is also the name of {names[base.name]}"
+            )
+        names[base.name] = str(path)
+        for planner in planners or (base.planner.name,):
+            if planner not in known:
+                raise InputError(str(path), "planner.name", f"unknown planner {planner!r}")
+            _check_planner(registry, planner, str(path), "planner.name")
+            for controller in controllers or (base.controller.name,):
+                load_scenario(path, duration=duration, planner=planner, controller=controller)
+                for seed in range(seed_start, seed_start + seeds):
+                    specs.append(
+                        _spec(
+                            base.name,
+                            path,
+                            planner,
+                            controller,
+                            seed,
+                            duration,
+                            capture_radius,
+                            record_dir,
+                        )
+                    )
+    return specs
+
+
+def _check_planner(registry, name: str, source: str, key: str) -> None:
+    """A planner that cannot even be built (a broken plug-in) is bad input, found before any run."""
+    try:
+        registry.make(name)
+    except KeyError as exc:
+        raise InputError(source, key, str(exc.args[0])) from None
+    except Exception as exc:  # a plug-in factory that raises
+        message = f"planner {name!r} cannot be built: {type(exc).__name__}: {exc}"
+        raise InputError(source, key, message) from None
+
+
+def _spec(
+    scenario, path, planner, controller, seed, duration, capture_radius, record_dir
+) -> RunSpec:
+    spec = RunSpec(scenario, str(Path(path).resolve()), planner, controller, seed, duration)
+    record = None if record_dir is None else str(Path(record_dir) / spec.run_id / "recording.rrd")
+    return RunSpec(
+        spec.scenario, spec.path, planner, controller, seed, duration, float(capture_radius), record
+    )
+
+
+def _check_counts(scenarios, seeds: int, seed_start: int, capture_radius: float) -> None:
+    if not scenarios:
+        raise InputError("<command line>", "scenarios", "give at least one scenario file")
+    if not isinstance(seeds, int) or seeds < 1:
+        raise InputError("--seeds", "seeds", f"must be an integer >= 1, got {seeds!r}")
+    if not isinstance(seed_start, int) or seed_start < 0:
+        raise InputError(
+            "--seed-start", "seed_start", f"must be an integer >= 0, got {seed_start!r}"
+        )
+    if not (
+        isinstance(capture_radius, int | float)
+        and math.isfinite(capture_radius)
+        and capture_radius > 0
+    ):
+        raise InputError(
+            "--capture-radius", "capture_radius", f"must be > 0 m, got {capture_radius!r}"
+        )
+
+
+# ---------------------------------------------------------------------------- one run (worker)
+def execute_run(spec: RunSpec) -> dict[str, Any]:
+    """Fly one run and return its result line; never raises for a failure inside the run.
+
+    This is the task a worker executes (a module-level function, so it pickles by reference).
+
+    Parameters
+    ----------
+    spec : RunSpec
+        The run.
+
+    Returns
+    -------
+    dict
+        JSON-ready result line (see the module docstring); ``status`` is ``"error"`` with an
+        ``error`` message if loading or flying the scenario raised.
+    """
+    ids = {"run_id": spec.run_id, "scenario_path": spec.path, "requested_duration": spec.duration}
+    ids["capture_radius"] = spec.capture_radius
+    try:
+        record = _fly(spec)
+    except Exception as exc:  # any failure of one run is data, not the end of the batch
+        record = {
+            "scenario": spec.scenario,
+            "seed": spec.seed,
+            "planner": spec.planner,
+            "controller": spec.controller,
+            "status": "error",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=8)[-4000:],
+        }
+    return finite_json(ids | record)
+
+
+def _fly(spec: RunSpec) -> dict[str, Any]:
+    from oavc.loop import run
+    from oavc.scenario import load_scenario
+
+    scenario = load_scenario(
+        spec.path,
+        seed=spec.seed,
+        duration=spec.duration,
+        planner=spec.planner,
+        controller=spec.controller,
+    )
+    recorder = None
+    if spec.record_path is not None:
+        from oavc.rerun_recorder import RerunRecorder
+
+        recorder = RerunRecorder(Path(spec.record_path))
+    result = run(scenario, recorder=recorder, progress=False)
+    summary = dict(result.summary)
+    traj = result.trajectory
+    duration = float(summary["duration"])
+    plan_ticks = max(1, round(duration * scenario.planner.rate))
+    mpc_ticks = max(1, round(duration * scenario.controller.rate))
+    stages = summary.get("time_per_stage", {})
+    summary.update(
+        time_to_capture=time_to_capture(
+            traj["tracking_error"], scenario.physics.timestep, spec.capture_radius
+        ),
+        mean_cell_area=mean_cell_area(result.snapshots),
+        cost_series=downsample_cost(traj["cost_t"], traj["cost"], COST_SERIES_RATE),
+        planner_ticks=plan_ticks,
+        mpc_ticks=mpc_ticks,
+        plan_time_per_tick=stages.get("plan", 0.0) / plan_ticks,
+        mpc_time_per_tick=stages.get("mpc", 0.0) / mpc_ticks,
+    )
+    if spec.record_path is not None:
+        summary["recording"] = spec.record_path
+    return summary
+
+
+def time_to_capture(tracking_error: np.ndarray, dt: float, radius: float) -> float | None:
+    """First time the nearest pursuer is within ``radius`` of the target, s; None if never.
+
+    Parameters
+    ----------
+    tracking_error : np.ndarray
+        Distance from the target to the nearest pursuer after each physics step, m, shape (T,).
+    dt : float
+        Physics step, s (sample k is at time (k + 1) dt).
+    radius : float
+        Capture radius, m.
+    """
+    error = np.asarray(tracking_error, dtype=float).reshape(-1)
+    hits = np.flatnonzero(error <= radius)
+    return float((hits[0] + 1) * dt) if hits.size else None
+
+
+def mean_cell_area(snapshots: Sequence[dict]) -> float | None:
+    """Mean area of the non-empty cells over a run's cell snapshots, m^2; None if there are none.
+
+    Parameters
+    ----------
+    snapshots : sequence of dict
+        ``RunResult.snapshots``: each with ``"cells"``, a list of (k, 2) vertex arrays, m.
+    """
+    areas = [_polygon_area(v) for snap in snapshots for v in snap["cells"] if len(v) >= 3]
+    return float(np.mean(areas)) if areas else None
+
+
+def _polygon_area(vertices: np.ndarray) -> float:
+    x, y = np.asarray(vertices, dtype=float).T
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def downsample_cost(times: np.ndarray, values: np.ndarray, rate: float) -> dict[str, list[float]]:
+    """The configuration cost H at ``rate`` Hz: the first sample at or after each grid time.
+
+    Parameters
+    ----------
+    times : np.ndarray
+        Planner tick times, s, shape (K,), increasing.
+    values : np.ndarray
+        H at those times, m^2, shape (K,).
+    rate : float
+        Output rate, Hz, > 0.
+
+    Returns
+    -------
+    dict
+        ``{"t": [...], "H": [...]}`` at grid times 0, 1/rate, ... and the last tick, s and m^2.
+    """
+    times = np.asarray(times, dtype=float).reshape(-1)
+    values = np.asarray(values, dtype=float).reshape(-1)
+    if times.size == 0:
+        return {"t": [], "H": []}
+    grid = np.arange(0.0, times[-1] + 1e-9, 1.0 / rate)
+    if times[-1] - grid[-1] > 1e-9:  # keep the last tick, so short runs show where H ended
+        grid = np.append(grid, times[-1])
+    index = np.minimum(np.searchsorted(times, grid - 1e-9), times.size - 1)
+    return {"t": grid.tolist(), "H": values[index].tolist()}
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with numpy scalars made Python and non-finite floats made None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): finite_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [finite_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return finite_json(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def without_timing(record: dict) -> dict:
+    """``record`` without :data:`TIMING_FIELDS`: what must agree across backends and workers."""
+    return {k: v for k, v in record.items() if k not in TIMING_FIELDS}
+
+
+# ---------------------------------------------------------------------------- results.jsonl
+def read_results(path: str | Path) -> list[dict]:
+    """Every whole line of a ``results.jsonl``; a torn (unterminated) last line is ignored.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file; a missing file gives an empty list.
+
+    Raises
+    ------
+    oavc.errors.InputError
+        If a line other than the last is not a JSON object (the file is not a results file).
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    lines = path.read_bytes().split(b"\n")
+    records = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            if number == len(lines):  # unterminated tail: a write cut short
+                break
+            raise InputError(str(path), f"line {number}", "not valid JSON") from None
+        if not isinstance(record, dict) or "run_id" not in record:
+            raise InputError(str(path), f"line {number}", "not a result line (no run_id)")
+        records.append(record)
+    return records
+
+
+class ResultsFile:
+    """Appends result lines to ``results.jsonl`` so that a kill never leaves half a line.
+
+    Opening cuts off an unterminated tail (a line torn by a crash) so the next line starts clean.
+    Each :meth:`append` is one ``write()`` of the whole line, then flush and fsync.
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        _cut_torn_tail(self.path)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+
+    def append(self, record: dict) -> None:
+        """Write ``record`` as one JSON line (strict JSON: no NaN or infinity)."""
+        data = (json.dumps(finite_json(record), allow_nan=False) + "\n").encode()
+        written = os.write(self._fd, data)
+        while written < len(data):  # a short write (rare, huge lines): finish it
+            written += os.write(self._fd, data[written:])
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        """Close the file."""
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+    def __enter__(self) -> ResultsFile:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _cut_torn_tail(path: Path) -> None:
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    data = path.read_bytes()
+    if data.endswith(b"\n"):
+        return
+    keep = data.rfind(b"\n") + 1
+    with open(path, "r+b") as handle:
+        handle.truncate(keep)
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
+# ---------------------------------------------------------------------------- running a batch
+def run_batch(
+    specs: Sequence[RunSpec],
+    out_dir: str | Path,
+    *,
+    workers: int = 1,
+    backend: str = "local",
+    scheduler: str | None = None,
+    progress: bool = True,
+    retry_errors: bool = False,
+) -> BatchOutcome:
+    """Run every spec not finished yet in ``out_dir/results.jsonl``, then write the report.
+
+    Parameters
+    ----------
+    specs : sequence of RunSpec
+        From :func:`plan_batch`.
+    out_dir : str or Path
+        Output folder (created).
+    workers : int
+        Worker processes, >= 1 (local: 1 runs in this process; dask: LocalCluster size).
+    backend : {"local", "dask"}
+        Process pool or Dask; a ``scheduler`` address implies ``"dask"``.
+    scheduler : str, optional
+        Address of a running Dask scheduler, e.g. ``"tcp://127.0.0.1:8786"``.
+    progress : bool
+        Show a tqdm bar (runs done, ETA, contacts and errors so far) on stderr.
+    retry_errors : bool
+        Run again the runs recorded with status ``error``.
+
+    Returns
+    -------
+    BatchOutcome
+
+    Raises
+    ------
+    oavc.errors.InputError
+        Before any run starts: bad ``workers``/``backend``, an ``out_dir`` that is a file, or
+        finished runs in ``results.jsonl`` made with another duration or capture radius.
+    """
+    out = Path(out_dir)
+    _check_run_options(out, workers, backend, scheduler)
+    backend = "dask" if scheduler else backend
+    results_path = out / RESULTS_NAME
+    wanted = {spec.run_id: spec for spec in specs}
+    done = _finished(read_results(results_path), wanted, retry_errors)
+    outcome = BatchOutcome(records=dict(done), skipped=len(done))
+    pending = [spec for spec in specs if spec.run_id not in done]
+    bar = _progress(len(specs), len(done), enabled=progress)
+    _update_bar(bar, outcome.records.values())
+    try:
+        with ResultsFile(results_path) as results:
+            for record in _execute(pending, workers, backend, scheduler):
+                results.append(record)
+                outcome.records[record["run_id"]] = record
+                outcome.ran += 1
+                if bar is not None:
+                    bar.update(1)
+                    _update_bar(bar, outcome.records.values())
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+    from oavc.report import write_report
+
+    outcome.report = write_report(out)
+    return outcome
+
+
+def _check_run_options(out: Path, workers: int, backend: str, scheduler: str | None) -> None:
+    if not isinstance(workers, int) or workers < 1:
+        raise InputError("--workers", "workers", f"must be an integer >= 1, got {workers!r}")
+    if backend not in BACKENDS:
+        raise InputError(
+            "--backend", "backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}"
+        )
+    if scheduler is not None and "://" not in scheduler:
+        raise InputError(
+            "--scheduler",
+            "scheduler",
+            f"expected an address like tcp://HOST:PORT, got {scheduler!r}",
+        )
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", "out", f"{out} exists and is not a folder")
+
+
+def _finished(
+    records: list[dict], wanted: dict[str, RunSpec], retry_errors: bool
+) -> dict[str, dict]:
+    """Finished records of the wanted runs (the last line of a run wins); refuse other settings."""
+    latest = {r["run_id"]: r for r in records if r["run_id"] in wanted}
+    statuses = ("ok", "collision") if retry_errors else FINISHED
+    done = {run_id: r for run_id, r in latest.items() if r.get("status") in statuses}
+    for run_id, record in done.items():
+        spec = wanted[run_id]
+        for key, value in (
+            ("requested_duration", spec.duration),
+            ("capture_radius", spec.capture_radius),
+        ):
+            if record.get(key) != value:
+                raise InputError(
+                    RESULTS_NAME,
+                    key,
+                    f"run {run_id} was made with {key} {record.get(key)!r}, this batch asks for "
+                    f"{value!r}; use another --out",
+                )
+    return done
+
+
+def _execute(
+    specs: Sequence[RunSpec], workers: int, backend: str, scheduler: str | None
+) -> Iterator[dict]:
+    """Result lines in completion order."""
+    if not specs:
+        return iter(())
+    if backend == "dask":
+        return _dask(specs, workers, scheduler)
+    if workers == 1:
+        return (execute_run(spec) for spec in specs)
+    return _process_pool(specs, workers)
+
+
+def _process_pool(specs: Sequence[RunSpec], workers: int) -> Iterator[dict]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context)
+    try:
+        futures = {pool.submit(execute_run, spec): spec for spec in specs}
+        for future in as_completed(futures):
+            yield _result_or_error(futures[future], future.result)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _dask(specs: Sequence[RunSpec], workers: int, scheduler: str | None) -> Iterator[dict]:
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+        )
+        client = Client(cluster)
+    else:
+        client = _connect(Client, scheduler)
+    try:
+        futures = {}
+        for spec in specs:
+            future = client.submit(
+                execute_run, spec, pure=False, key=f"oavc-{spec.run_id}-{time.time_ns()}"
+            )
+            futures[future] = spec
+        for future in as_completed(futures):
+            yield _result_or_error(futures[future], future.result)
+    finally:
+        client.cancel(list(futures)) if futures else None
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _connect(client_class, scheduler: str):
+    try:
+        client = client_class(scheduler, timeout="20s")
+    except OSError as exc:
+        raise InputError("--scheduler", "scheduler", f"cannot reach {scheduler}: {exc}") from None
+    try:
+        client.wait_for_workers(1, timeout=60)
+    except TimeoutError:
+        client.close()
+        raise InputError(
+            "--scheduler", "scheduler", f"no worker joined {scheduler} within 60 s"
+        ) from None
+    return client
+
+
+def _result_or_error(spec: RunSpec, result: Callable[[], dict]) -> dict:
+    """The worker's line, or an error line if the worker itself died (the run did not return)."""
+    try:
+        return result()
+    except Exception as exc:
+        line = asdict(spec)
+        return finite_json(
+            {
+                "run_id": spec.run_id,
+                "scenario_path": spec.path,
+                "requested_duration": spec.duration,
+                "capture_radius": spec.capture_radius,
+                "scenario": line["scenario"],
+                "seed": spec.seed,
+                "planner": spec.planner,
+                "controller": spec.controller,
+                "status": "error",
+                "error": f"worker failed: {type(exc).__name__}: {exc}",
+            }
+        )
+
+
+def _progress(total: int, initial: int, *, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="run", desc="batch", dynamic_ncols=True)
+
+
+def _update_bar(bar, records) -> None:
+    if bar is None:
+        return
+    records = list(records)
+    contacts = sum(int(r.get("contacts") or 0) for r in records)
+    errors = sum(r.get("status") == "error" for r in records)
+    bar.set_postfix(contacts=contacts, errors=errors, refresh=True)

@@ -1,0 +1,305 @@
+"""Batch reports: ``summary.csv``, ``report.md`` and box/band plots, from ``results.jsonl``.
+
+:func:`write_report` reads a batch folder's ``results.jsonl`` (see :mod:`oavc.batch`) and writes
+
+- ``summary.csv``: one row per run (:data:`CSV_COLUMNS`);
+- ``report.md``: per scenario, a table with one row per planner and controller;
+- ``plots/<scenario>_clearance.png`` and ``_tracking.png`` (box plots per planner) and
+  ``_cost.png`` (H over time: median and interquartile band per planner), linked from the report.
+
+Plots use matplotlib's object API (``Figure``), never pyplot, so no global backend is touched.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+CSV_COLUMNS = (
+    "run_id",
+    "scenario",
+    "planner",
+    "controller",
+    "seed",
+    "status",
+    "error",
+    "duration",
+    "contacts",
+    "min_obstacle_clearance",
+    "min_agent_clearance",
+    "min_clearance",
+    "cell_exits",
+    "max_cell_excursion",
+    "mpc_fallbacks",
+    "mpc_solves",
+    "mean_tracking_error",
+    "final_cost",
+    "time_to_capture",
+    "capture_radius",
+    "mean_cell_area",
+    "plan_ms_per_tick",
+    "mpc_ms_per_tick",
+    "wall_time",
+    "real_time_factor",
+    "n_agents",
+    "n_obstacles",
+)
+
+
+def write_report(out_dir: str | Path, records: Sequence[dict] | None = None) -> Path:
+    """Write ``summary.csv``, ``report.md`` and the plots of a batch folder.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The batch folder.
+    records : sequence of dict, optional
+        Result lines; default: read ``out_dir/results.jsonl`` (the last line of a run id wins).
+
+    Returns
+    -------
+    Path
+        The ``report.md`` written.
+    """
+    from oavc.batch import RESULTS_NAME, read_results
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if records is None:
+        records = read_results(out / RESULTS_NAME)
+    latest = list({r["run_id"]: r for r in records}.values())
+    rows = [summary_row(r) for r in latest]
+    write_summary_csv(rows, out / "summary.csv")
+    groups = group_rows(rows)
+    plots = _write_plots(latest, rows, out / "plots")
+    path = out / "report.md"
+    path.write_text(render_report(groups, plots), encoding="utf-8")
+    return path
+
+
+def min_clearance(record: dict) -> float | None:
+    """Smaller of the run's obstacle and agent clearances, m (None if neither is known)."""
+    values = [record.get("min_obstacle_clearance"), record.get("min_agent_clearance")]
+    values = [float(v) for v in values if v is not None]
+    return min(values) if values else None
+
+
+def summary_row(record: dict) -> dict:
+    """One flat ``summary.csv`` row (:data:`CSV_COLUMNS`) of a result line; times per tick in ms."""
+    row = {key: record.get(key) for key in CSV_COLUMNS}
+    row["min_clearance"] = min_clearance(record)
+    for key, source in (
+        ("plan_ms_per_tick", "plan_time_per_tick"),
+        ("mpc_ms_per_tick", "mpc_time_per_tick"),
+    ):
+        value = record.get(source)
+        row[key] = None if value is None else 1e3 * float(value)
+    return row
+
+
+def write_summary_csv(rows: Sequence[dict], path: str | Path) -> None:
+    """Write rows (from :func:`summary_row`) as CSV, sorted by run id; missing values are empty."""
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        for row in sorted(rows, key=_order):
+            writer.writerow({k: "" if v is None else v for k, v in row.items()})
+
+
+def _order(row: dict) -> tuple:
+    return (
+        str(row["scenario"]),
+        str(row["planner"]),
+        str(row["controller"]),
+        int(row["seed"] or 0),
+    )
+
+
+def group_rows(rows: Sequence[dict]) -> dict[str, dict[tuple[str, str], dict]]:
+    """Statistics per scenario, then per (planner, controller).
+
+    Returns
+    -------
+    dict
+        ``{scenario: {(planner, controller): stats}}`` with stats keys ``runs``, ``errors``,
+        ``collision_free`` (share of the completed runs without contact), ``contacts``,
+        ``clearance_min``, ``clearance_median`` (m), ``cell_exits``, ``mpc_fallbacks``,
+        ``tracking_error`` (mean, m), ``capture_time`` (median over captured runs, s),
+        ``captured``, ``cell_area`` (mean, m^2), ``plan_ms``, ``mpc_ms`` (mean per tick).
+    """
+    buckets: dict[str, dict[tuple[str, str], list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for row in rows:
+        buckets[str(row["scenario"])][(str(row["planner"]), str(row["controller"]))].append(row)
+    return {
+        scenario: {key: _stats(group) for key, group in sorted(by_planner.items())}
+        for scenario, by_planner in sorted(buckets.items())
+    }
+
+
+def _stats(rows: list[dict]) -> dict:
+    done = [r for r in rows if r["status"] != "error"]
+
+    def values(key: str) -> list[float]:
+        return [float(r[key]) for r in done if r.get(key) is not None]
+
+    clearance = values("min_clearance")
+    captures = values("time_to_capture")
+    return {
+        "runs": len(rows),
+        "errors": len(rows) - len(done),
+        "collision_free": (sum(int(r["contacts"] or 0) == 0 for r in done) / len(done))
+        if done
+        else None,
+        "contacts": int(sum(values("contacts"))),
+        "clearance_min": min(clearance) if clearance else None,
+        "clearance_median": float(np.median(clearance)) if clearance else None,
+        "cell_exits": int(sum(values("cell_exits"))),
+        "mpc_fallbacks": int(sum(values("mpc_fallbacks"))),
+        "tracking_error": _mean(values("mean_tracking_error")),
+        "capture_time": float(np.median(captures)) if captures else None,
+        "captured": len(captures),
+        "cell_area": _mean(values("mean_cell_area")),
+        "plan_ms": _mean(values("plan_ms_per_tick")),
+        "mpc_ms": _mean(values("mpc_ms_per_tick")),
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    return float(np.mean(values)) if values else None
+
+
+_TABLE_HEADER = (
+    "| planner | controller | runs | errors | collision-free | contacts | min clearance (m) "
+    "| median min clearance (m) | cell exits | MPC fallbacks | mean tracking error (m) "
+    "| time to capture (s) | mean cell area (m²) | planner ms/tick | MPC ms/tick |\n"
+    "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+)
+
+
+def render_report(
+    groups: dict[str, dict[tuple[str, str], dict]], plots: dict[str, dict[str, str]]
+) -> str:
+    """The Markdown of ``report.md`` from :func:`group_rows` and the plot paths per scenario."""
+    parts = [
+        "# Batch report\n\n",
+        "Generated from `results.jsonl` (one line per run). Clearances are surface distances "
+        "(the smaller of the obstacle and agent clearance of a run); collision-free is the share "
+        "of completed runs (errors excluded) without a MuJoCo contact; time to capture is the "
+        "median over the runs that captured (first time a pursuer is within the capture radius "
+        "of the target), with the count of those runs; mean cell area is over the non-empty "
+        "cells of each run's four cell snapshots (start to end); times per tick are the planner "
+        "and MPC stage times divided by duration x rate. Per-run values are in `summary.csv`.\n",
+    ]
+    for scenario, by_planner in groups.items():
+        parts.append(f"\n## {scenario}\n\n{_TABLE_HEADER}")
+        for (planner, controller), s in by_planner.items():
+            capture = "n/a" if s["capture_time"] is None else f"{s['capture_time']:.2f}"
+            cells = [
+                planner, controller, str(s["runs"]), str(s["errors"]),
+                _percent(s["collision_free"]),
+                str(s["contacts"]), _num(s["clearance_min"]), _num(s["clearance_median"]),
+                str(s["cell_exits"]), str(s["mpc_fallbacks"]), _num(s["tracking_error"]),
+                f"{capture} ({s['captured']}/{s['runs'] - s['errors']})", _num(s["cell_area"]),
+                _num(s["plan_ms"], 2), _num(s["mpc_ms"], 2),
+            ]  # fmt: skip
+            parts.append("| " + " | ".join(cells) + " |\n")
+        for title, link in plots.get(scenario, {}).items():
+            parts.append(f"\n![{title}]({link})\n")
+    return "".join(parts)
+
+
+def _num(value: float | None, digits: int = 3) -> str:
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return f"{value:.{digits}f}"
+
+
+def _percent(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.0f}%"
+
+
+# ---------------------------------------------------------------------------- plots
+def _write_plots(records: list[dict], rows: list[dict], folder: Path) -> dict[str, dict[str, str]]:
+    """Box plots and H bands per scenario; returns ``{scenario: {title: relative path}}``."""
+    by_scenario: dict[str, list[tuple[dict, dict]]] = defaultdict(list)
+    for record, row in zip(records, rows, strict=True):
+        if row["status"] != "error":
+            by_scenario[str(row["scenario"])].append((record, row))
+    links: dict[str, dict[str, str]] = {}
+    for scenario, pairs in sorted(by_scenario.items()):
+        folder.mkdir(parents=True, exist_ok=True)
+        stem = _safe(scenario)
+        links[scenario] = {}
+        for key, label, suffix in (
+            ("min_clearance", "minimum clearance per run (m)", "clearance"),
+            ("mean_tracking_error", "mean tracking error per run (m)", "tracking"),
+        ):
+            path = folder / f"{stem}_{suffix}.png"
+            if _box_plot([row for _, row in pairs], key, label, f"{scenario}: {label}", path):
+                links[scenario][label] = f"plots/{path.name}"
+        path = folder / f"{stem}_cost.png"
+        if _cost_plot([record for record, _ in pairs], f"{scenario}: configuration cost H", path):
+            links[scenario]["H over time (median, interquartile band)"] = f"plots/{path.name}"
+    return links
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+def _label(row: dict) -> str:
+    return f"{row['planner']}\n{row['controller']}"
+
+
+def _box_plot(rows: list[dict], key: str, ylabel: str, title: str, path: Path) -> bool:
+    from matplotlib.figure import Figure
+
+    data: dict[str, list[float]] = defaultdict(list)
+    for row in sorted(rows, key=_order):
+        if row.get(key) is not None:
+            data[_label(row)].append(float(row[key]))
+    if not data:
+        return False
+    fig = Figure(figsize=(max(4.0, 1.4 * len(data)), 3.6), layout="constrained")
+    ax = fig.add_subplot()
+    ax.boxplot(list(data.values()), tick_labels=list(data.keys()))
+    if key == "min_clearance":
+        ax.axhline(0.0, color="tab:red", linewidth=1.0, linestyle="--")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    return True
+
+
+def _cost_plot(records: list[dict], title: str, path: Path) -> bool:
+    from matplotlib.figure import Figure
+
+    series: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+    for record in sorted(records, key=_order):
+        cost = record.get("cost_series") or {}
+        if cost.get("t"):
+            t = np.asarray(cost["t"], dtype=float)
+            h = np.asarray([np.nan if v is None else v for v in cost["H"]], dtype=float)
+            series[f"{record['planner']} / {record['controller']}"].append((t, h))
+    if not series:
+        return False
+    fig = Figure(figsize=(6.4, 3.6), layout="constrained")
+    ax = fig.add_subplot()
+    for label, runs in series.items():
+        length = min(len(t) for t, _ in runs)
+        t = runs[0][0][:length]
+        stack = np.vstack([h[:length] for _, h in runs])
+        low, median, high = np.nanpercentile(stack, [25, 50, 75], axis=0)
+        (line,) = ax.plot(t, median, label=f"{label} (n={len(runs)})")
+        ax.fill_between(t, low, high, color=line.get_color(), alpha=0.25, linewidth=0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("H (m²)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    return True

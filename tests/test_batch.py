@@ -1,0 +1,292 @@
+"""Batches as a user meets them: results.jsonl, resume after a kill, report, backends, failures."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from conftest import scenario_path
+from plugin_pkg.plugin_site import plugin_env
+
+from oavc.batch import (
+    RESULTS_NAME,
+    ResultsFile,
+    plan_batch,
+    read_results,
+    run_batch,
+    without_timing,
+)
+from oavc.errors import InputError
+
+STATIC = scenario_path("static_target")
+DURATION = "1"
+PLANNERS = "oavc,bvc"
+REFERENCE_SEEDS = 4  # the reference batch: static_target x {oavc, bvc} x seeds 0..3, 1 s each
+
+
+def oavc(*args: str, env: dict | None = None, cwd: Path | None = None):
+    return subprocess.run(
+        [sys.executable, "-m", "oavc", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=600,
+    )
+
+
+def batch_args(out: Path, seeds: int, *extra: str) -> list[str]:
+    return [
+        "batch", str(STATIC), "--planners", PLANNERS, "--duration", DURATION,
+        "--seeds", str(seeds), "--out", str(out), "--quiet", *extra,
+    ]  # fmt: skip
+
+
+def comparable(path: Path) -> dict[str, dict]:
+    return {r["run_id"]: without_timing(r) for r in read_results(path)}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[str, dict]:
+    """The reference batch, run in this process with one worker (no pool)."""
+    out = tmp_path_factory.mktemp("reference")
+    specs = plan_batch([STATIC], seeds=REFERENCE_SEEDS, planners=["oavc", "bvc"], duration=1.0)
+    outcome = run_batch(specs, out, workers=1, progress=False)
+    assert outcome.exit_code == 0 and outcome.ran == 2 * REFERENCE_SEEDS
+    return comparable(out / RESULTS_NAME)
+
+
+def subset(reference: dict[str, dict], seeds: int) -> dict[str, dict]:
+    return {k: v for k, v in reference.items() if v["seed"] < seeds}
+
+
+def test_a_batch_writes_one_line_per_run_a_report_and_resumes(tmp_path, reference):
+    out = tmp_path / "batch"
+    proc = oavc(*batch_args(out, 2, "--workers", "2"))
+    assert proc.returncode == 0, proc.stderr
+    lines = (out / RESULTS_NAME).read_text().splitlines()
+    assert len(lines) == 4
+    records = [json.loads(line) for line in lines]
+    assert {r["run_id"] for r in records} == {
+        f"static_target/{p}/mpc/{s}" for p in ("oavc", "bvc") for s in (0, 1)
+    }
+    for r in records:
+        assert r["status"] == "ok" and r["contacts"] == 0 and r["duration"] == 1.0
+        assert r["mean_cell_area"] > 0 and r["plan_time_per_tick"] > 0 and r["planner_ticks"] == 20
+        assert r["cost_series"]["t"][0] == 0.0 and len(r["cost_series"]["H"]) >= 2
+    assert comparable(out / RESULTS_NAME) == subset(reference, 2)  # 2 spawned workers = in-process
+    with open(out / "summary.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 4 and {"min_clearance", "time_to_capture", "mean_cell_area"} <= set(rows[0])
+    report = (out / "report.md").read_text()
+    assert "## static_target" in report and "| oavc | mpc | 2 | 0 | 100% | 0 |" in report
+    for link in ("plots/static_target_clearance.png", "plots/static_target_cost.png"):
+        assert f"({link})" in report and (out / link).stat().st_size > 5_000
+    (out / "report.md").unlink()
+    again = oavc(*batch_args(out, 2, "--workers", "2"))
+    assert again.returncode == 0, again.stderr
+    assert "0 run now, 4 already done" in again.stdout
+    assert (out / RESULTS_NAME).read_text().splitlines() == lines
+    assert (out / "report.md").exists()  # regenerated after a resume
+
+
+def test_a_batch_killed_halfway_resumes_to_the_uninterrupted_results(tmp_path, reference):
+    out = tmp_path / "killed"
+    args = [sys.executable, "-m", "oavc", *batch_args(out, REFERENCE_SEEDS, "--workers", "2")]
+    proc = subprocess.Popen(
+        args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    results = out / RESULTS_NAME
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if results.exists() and results.read_text().count("\n") >= 3:
+                break
+            time.sleep(0.01)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the batch and its pool workers, at once
+        proc.wait()
+    text = results.read_text()
+    done = text.splitlines()
+    assert 3 <= len(done) < 2 * REFERENCE_SEEDS, "the kill must land halfway through"
+    assert text.endswith("\n") and all(json.loads(line)["run_id"] for line in done)
+    resumed = oavc(*batch_args(out, REFERENCE_SEEDS, "--workers", "2"))
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{2 * REFERENCE_SEEDS - len(done)} run now, {len(done)} already done" in resumed.stdout
+    lines = results.read_text().splitlines()
+    assert len(lines) == 2 * REFERENCE_SEEDS and lines[: len(done)] == done
+    assert all(json.loads(line) for line in lines)
+    assert comparable(results) == reference
+
+
+def test_a_torn_last_line_is_ignored_and_cut_before_the_next_append(tmp_path):
+    path = tmp_path / RESULTS_NAME
+    with ResultsFile(path) as results:
+        results.append({"run_id": "a/oavc/mpc/0", "status": "ok", "min": float("inf")})
+        results.append({"run_id": "a/oavc/mpc/1", "status": "ok"})
+    with open(path, "ab") as handle:
+        handle.write(b'{"run_id": "a/oavc/mpc/2", "sta')  # a write cut short
+    assert [r["run_id"] for r in read_results(path)] == ["a/oavc/mpc/0", "a/oavc/mpc/1"]
+    assert read_results(path)[0]["min"] is None  # strict JSON: non-finite numbers are null
+    with ResultsFile(path) as results:
+        results.append({"run_id": "a/oavc/mpc/2", "status": "ok"})
+    lines = path.read_text().splitlines()
+    assert [json.loads(line)["run_id"] for line in lines][-1] == "a/oavc/mpc/2" and len(lines) == 3
+    path.write_text('{"run_id": "x"}\nnot json\n{"run_id": "y"}\n')
+    with pytest.raises(InputError, match="line 2"):
+        read_results(path)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--planners", "oavc,nope"], "unknown planner 'nope'"),
+        (["--controllers", "pid"], "controller"),
+        (["--seeds", "0"], "--seeds"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_before_any_run(tmp_path, args, message):
+    out = tmp_path / "bad"
+    proc = oavc("batch", str(STATIC), "--duration", "0.2", "--out", str(out), "--quiet", *args)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1 and message in proc.stderr
+    assert not out.exists()
+
+
+def test_a_bad_scenario_file_is_reported_before_any_run(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(STATIC.read_text().replace("[arena]", "[arena]\nwidth = 3"))
+    out = tmp_path / "out"
+    proc = oavc("batch", str(STATIC), str(bad), "--duration", "0.2", "--out", str(out))
+    assert proc.returncode == 2 and "arena.width" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_resuming_with_another_duration_is_refused(tmp_path):
+    out = tmp_path / "b"
+    specs = plan_batch([STATIC], planners=["oavc"], duration=0.2)
+    assert run_batch(specs, out, progress=False).exit_code == 0
+    proc = oavc("batch", str(STATIC), "--planners", "oavc", "--duration", "0.4", "--out", str(out))
+    assert proc.returncode == 2 and "requested_duration" in proc.stderr
+    assert len(read_results(out / RESULTS_NAME)) == 1
+
+
+def test_a_run_that_raises_is_recorded_as_error_and_the_batch_goes_on(tmp_path):
+    out = tmp_path / "failing"
+    env = plugin_env(tmp_path / "site")
+    proc = oavc(
+        "batch", str(STATIC), "--planners", "failing_planner,oavc", "--seeds", "2",
+        "--duration", DURATION, "--workers", "2", "--out", str(out), "--quiet", env=env,
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    records = {r["run_id"]: r for r in read_results(out / RESULTS_NAME)}
+    assert len(records) == 4
+    for seed in (0, 1):
+        failed = records[f"static_target/failing_planner/mpc/{seed}"]
+        assert failed["status"] == "error"
+        assert "RuntimeError: failing_planner fails on purpose" in failed["error"]
+        assert records[f"static_target/oavc/mpc/{seed}"]["status"] == "ok"
+    report = (out / "report.md").read_text()
+    assert "| failing_planner | mpc | 2 | 2 |" in report
+    again = oavc(
+        "batch", str(STATIC), "--planners", "failing_planner,oavc", "--seeds", "2",
+        "--duration", DURATION, "--out", str(out), "--quiet", env=env,
+    )  # fmt: skip
+    assert again.returncode == 1 and "0 run now, 4 already done" in again.stdout
+
+
+def test_compare_runs_every_registered_planner_and_records_on_request(tmp_path):
+    from oavc.planners import registry
+
+    out = tmp_path / "compare"
+    proc = oavc(
+        "compare", str(STATIC), "--seeds", "1", "--duration", "0.4", "--workers", "2",
+        "--out", str(out), "--quiet", "--record",
+    )  # fmt: skip
+    assert proc.returncode in (0, 1), proc.stderr
+    records = read_results(out / RESULTS_NAME)
+    assert sorted(r["planner"] for r in records) == registry.names()
+    report = (out / "report.md").read_text()
+    for name in registry.names():
+        assert f"| {name} | mpc | 1 |" in report
+        rrd = out / "runs" / "static_target" / name / "mpc" / "0" / "recording.rrd"
+        assert rrd.stat().st_size > 1_000
+
+
+# ---------------------------------------------------------------------------- Dask
+def _dask_command(*args: str) -> list[str]:
+    return [str(Path(sys.executable).with_name("dask")), *args]
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A real Dask scheduler and two single-threaded workers on 127.0.0.1, always killed."""
+    scheduler_file = tmp_path / "scheduler.json"
+    log = open(tmp_path / "dask.log", "wb")
+    procs = []
+    common = {"stdout": log, "stderr": subprocess.STDOUT, "start_new_session": True}
+    try:
+        procs.append(
+            subprocess.Popen(
+                _dask_command(
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--no-dashboard",
+                    "--scheduler-file",
+                    str(scheduler_file),
+                ),  # fmt: skip
+                **common,
+            )
+        )
+        deadline = time.monotonic() + 60
+        while not scheduler_file.exists() or not scheduler_file.read_text().strip():
+            assert time.monotonic() < deadline, "dask scheduler did not start"
+            time.sleep(0.1)
+        address = json.loads(scheduler_file.read_text())["address"]
+        for _ in range(2):
+            procs.append(
+                subprocess.Popen(
+                    _dask_command(
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--nworkers",
+                        "1",
+                        "--host",
+                        "127.0.0.1",
+                        "--no-dashboard",
+                    ),  # fmt: skip
+                    **common,
+                )
+            )
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=120)
+        yield address
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        log.close()
+
+
+def test_dask_cluster_gives_the_local_results(tmp_path, dask_cluster, reference):
+    assert dask_cluster.startswith("tcp://127.0.0.1:")
+    out = tmp_path / "dask"
+    proc = oavc(*batch_args(out, 2, "--scheduler", dask_cluster))
+    assert proc.returncode == 0, proc.stderr
+    assert comparable(out / RESULTS_NAME) == subset(reference, 2)
+    assert (out / "report.md").exists()
