@@ -3,7 +3,9 @@
 Each configuration runs the same batch (paper_moving_target x oavc x ``--runs`` seeds, ``--duration``
 s each) end to end into a fresh folder: pool or cluster start-up, every run, results.jsonl and the
 report. Target: 2 workers at least 1.8x the throughput of 1 worker. ``busy`` is the sum of the
-runs' own wall times over (elapsed x workers): how much of the workers' time went into runs.
+runs' own wall times over (elapsed x workers): how much of the workers' time went into runs;
+``s/run`` the median wall time of one run (it grows with the workers when other processes hold
+the cores: the machine is shared, so the load average is printed too).
 
 Usage: ``.venv/bin/python benchmarks/batch.py [--runs 8] [--duration 8] [--repeats 1]``
 """
@@ -11,6 +13,7 @@ Usage: ``.venv/bin/python benchmarks/batch.py [--runs 8] [--duration 8] [--repea
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import time
@@ -22,9 +25,9 @@ from oavc.paths import scenarios_dir
 CONFIGS = (("local", 1), ("local", 2), ("dask", 1), ("dask", 2))
 
 
-def measure(backend: str, workers: int, specs, repeats: int) -> tuple[float, float]:
-    """Median runs per minute and median busy fraction of ``repeats`` batches."""
-    rates, busy = [], []
+def measure(backend: str, workers: int, specs, repeats: int) -> tuple[float, float, float]:
+    """Median runs per minute, busy fraction and per-run wall time (s) of ``repeats`` batches."""
+    rates, busy, per_run = [], [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as folder:
             start = time.perf_counter()
@@ -34,7 +37,8 @@ def measure(backend: str, workers: int, specs, repeats: int) -> tuple[float, flo
             walls = [r["wall_time"] for r in read_results(Path(folder) / "results.jsonl")]
         rates.append(60.0 * len(specs) / elapsed)
         busy.append(sum(walls) / (elapsed * workers))
-    return statistics.median(rates), statistics.median(busy)
+        per_run.append(statistics.median(walls))
+    return statistics.median(rates), statistics.median(busy), statistics.median(per_run)
 
 
 def main() -> None:
@@ -46,16 +50,18 @@ def main() -> None:
     scenario = scenarios_dir() / "paper_moving_target.toml"
     specs = plan_batch([scenario], seeds=args.runs, planners=["oavc"], duration=args.duration)
     print(f"batch: {len(specs)} runs of {scenario.stem}, {args.duration:g} s each")
-    print(f"{'backend':8s} {'workers':>7s} {'runs/min':>9s} {'busy':>6s}")
+    print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    print(f"{'backend':8s} {'workers':>7s} {'runs/min':>9s} {'busy':>6s} {'s/run':>6s}")
     results = {}
     for backend, workers in CONFIGS:
-        rate, busy = measure(backend, workers, specs, args.repeats)
+        rate, busy, per_run = measure(backend, workers, specs, args.repeats)
         results[backend, workers] = rate
-        print(f"{backend:8s} {workers:7d} {rate:9.1f} {busy:6.0%}")
+        print(f"{backend:8s} {workers:7d} {rate:9.1f} {busy:6.0%} {per_run:6.2f}")
     for backend in ("local", "dask"):
         ratio = results[backend, 2] / results[backend, 1]
         verdict = "meets" if ratio >= 1.8 else "below"
         print(f"{backend}: 2 workers / 1 worker = {ratio:.2f}x ({verdict} the 1.8x target)")
+    print(f"load average after: {os.getloadavg()[0]:.2f} (s/run rising with workers = cores busy)")
 
 
 if __name__ == "__main__":

@@ -167,7 +167,7 @@ def main() -> None:
     print(
         "R = recovery_steps (0: hard cell from p_1 on), f = nominal_accel_fraction (1: no reserve)"
     )
-    for recovery, fraction in ((0, 1.0), (5, 1.0), (5, 0.8)):
+    for recovery, fraction in ((0, 1.0), (0, 0.8), (5, 0.8)):
         for noise in (0.002, 0.005):
             for n_agents in (10, 50):
                 config = MPCConfig(recovery_steps=recovery, nominal_accel_fraction=fraction)

@@ -15,11 +15,14 @@ Problem solved every MPC tick for every agent (one QP per agent)::
            |a_k| <= a_max             k = 0..N-1 (inner octagon, 8 rows)
 
 ``a_{-1}`` is the input applied just before the solve (the previous plan at time t).
-The current position p_0 is not constrained: it is whatever tracking made it. If it is outside a
-row of its cell by e > 0 (tracking error), that row's bound at step k is relaxed to
+The current position p_0 is not constrained: it is whatever tracking made it; by default p_1..p_N
+must be inside (a slightly-outside drone is brought back in one step, or the solve falls back).
+Optionally (``recovery_steps`` R > 0), where p_0 is outside a row of its cell by e > 0 (tracking
+error), that row's bound at step k is relaxed to
 ``b + e max(0, 1 - (k-1)/R)`` (R = ``recovery_steps``): the plan never goes farther out than the
 drone already is and is back inside from step R+1 on. With p_0 inside (e = 0) every p_1..p_N is
-hard-constrained to the cell. The speed rows are relaxed the same way when |v_0| exceeds the limit.
+hard-constrained to the cell. The speed rows are always relaxed the same way (R >= 3) when |v_0|
+exceeds the limit.
 Only the grid points are constrained: between them the constant-acceleration arc bulges at most
 ``a_max dt^2 / 8`` beyond its chord (2.5 mm at the defaults), which the cell margin must cover
 (DESIGN).
@@ -56,6 +59,7 @@ STATUS_EMERGENCY = "emergency"  # solved and verified with the full acceleration
 STATUS_FAILED = "failed"  # the solver gave no plan that passed verification (infeasible or failed)
 STATUS_INVALID_CELL = "invalid_cell"  # empty cell (a zero row with b < 0) or non-finite rows
 STATUS_INACTIVE = "inactive"  # the caller flagged the agent inactive
+SPEED_RECOVERY_STEPS = 3  # steps over which a speed above the limit must be brought back
 ROW_VARIANT = 8  # rows of the smaller QP variant (typical cells have <= 8 edges)
 VERIFY_TOL = 1e-6  # m, m/s, m/s^2: slack allowed on every checked constraint
 
@@ -159,8 +163,10 @@ class MPCConfig:
         R. Where the current position is outside a cell row by e (tracking error), the predicted
         position p_k may exceed that row by at most ``e max(0, 1 - (k-1)/R)``: never farther out
         than now, back inside from step R+1 on. Inside the cell (e = 0) the constraints are the
-        hard ones. R = 0 makes p_1..p_N hard (infeasible whenever p_1 cannot be brought inside).
-        The speed octagon rows are relaxed the same way by the current speed excess.
+        hard ones. R = 0 (default) makes p_1..p_N hard. Measured (benchmarks/mpc.py) R = 5 did not
+        lower the fallback rate under tracking noise and doubled the worst excursion.
+        The speed octagon rows are relaxed the same way by the current speed excess, with
+        R >= `SPEED_RECOVERY_STEPS`.
     nominal_accel_fraction : float
         Plans are made with ``nominal_accel_fraction * max_accel``; an agent whose nominal QP fails
         is re-solved with the full ``max_accel`` (the emergency tier), so the reserve can absorb a
@@ -178,7 +184,7 @@ class MPCConfig:
     accel_weight: float = 0.05
     accel_change_weight: float = 0.2
     batching: str = "map"
-    recovery_steps: int = 5
+    recovery_steps: int = 0
     nominal_accel_fraction: float = 0.8
 
     def __post_init__(self) -> None:
@@ -498,12 +504,20 @@ def build_condensed_qp(config: MPCConfig, solver: str | None = None) -> ca.Funct
     )
 
 
-def recovery_profile(config: MPCConfig) -> np.ndarray:
-    """Fraction ``max(0, 1 - (k-1)/R)`` of the current excursion allowed at k = 1..N, shape (N,)."""
-    if config.recovery_steps == 0:
+def recovery_profile(config: MPCConfig, speed: bool = False) -> np.ndarray:
+    """Fraction ``max(0, 1 - (k-1)/R)`` of the current excess allowed at k = 1..N, shape (N,).
+
+    R is ``config.recovery_steps`` for the cell rows; for the speed rows (``speed=True``) it is at
+    least `SPEED_RECOVERY_STEPS`: a drone faster than the limit (tracking error) is slowed down over
+    a few steps rather than declared infeasible.
+    """
+    steps_allowed = config.recovery_steps
+    if speed:
+        steps_allowed = max(steps_allowed, SPEED_RECOVERY_STEPS)
+    if steps_allowed == 0:
         return np.zeros(config.horizon)
     steps = np.arange(1, config.horizon + 1)
-    return np.maximum(0.0, 1.0 - (steps - 1) / config.recovery_steps)
+    return np.maximum(0.0, 1.0 - (steps - 1) / steps_allowed)
 
 
 def _condensed_data(config: MPCConfig, x0, cell_a, cell_b, goal, a_prev):
@@ -540,7 +554,7 @@ def _condensed_data(config: MPCConfig, x0, cell_a, cell_b, goal, a_prev):
     # speed rows: -bound - r_k e_lo <= n.v_k <= bound + r_k e_hi (e: current excess over octagon)
     speed_now = ca.mtimes(ca.DM(normals_v[:4]), v0)
     speed_shift = ca.repmat(speed_now, n_steps - 1, 1)
-    speed_profile = ca.DM(recovery_profile(config)[:-1])
+    speed_profile = ca.DM(recovery_profile(config, speed=True)[:-1])
     excess_hi = ca.kron(speed_profile, ca.fmax(speed_now - bound_v, 0))
     excess_lo = ca.kron(speed_profile, ca.fmax(-speed_now - bound_v, 0))
     n_cell, n_accel = rows_cell.shape[0], rows_accel.shape[0]
@@ -586,6 +600,7 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
     excursion = ca.fmax(ca.mtimes(cell_a, p_prev) - cell_b, 0)
     speed_excess = ca.fmax(ca.mtimes(ca.DM(normals_v), v_prev) - bound_v, 0)
     recovery = recovery_profile(config)
+    speed_recovery = recovery_profile(config, speed=True)
     cost, dynamics, inequalities = 0, [], []
     normals_a, bound_a = octagon_rows(config.max_accel)
     dt = config.dt
@@ -604,7 +619,7 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
         ]
         if k < n_steps - 1:
             inequalities.append(
-                ca.mtimes(ca.DM(normals_v), v[:, k]) - bound_v - recovery[k] * speed_excess
+                ca.mtimes(ca.DM(normals_v), v[:, k]) - bound_v - speed_recovery[k] * speed_excess
             )
         p_prev, v_prev, u_prev = p[:, k], v[:, k], a_k
     dynamics.append(v[:, -1])
@@ -759,7 +774,7 @@ def verify_plans(
     slack = np.einsum("nkd,ntd->ntk", unit_a, positions[:, 1:]) - unit_b[:, None, :]
     inside = (slack <= allowed + tol).all(axis=(1, 2))
     speed_excess = np.maximum(velocities[:, 0] @ normals_v.T - bound_v, 0.0)  # (n, 8)
-    speed_allowed = recovery_profile(config)[None, :-1, None] * speed_excess[:, None, :]
+    speed_allowed = recovery_profile(config, True)[None, :-1, None] * speed_excess[:, None, :]
     speed_ok = (velocities[:, 1:-1] @ normals_v.T <= bound_v + speed_allowed + tol).all(axis=(1, 2))
     accel_ok = (accel @ normals_a.T <= bound_a + tol).all(axis=(1, 2))
     rest = np.linalg.norm(velocities[:, -1], axis=1) <= tol

@@ -29,7 +29,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_ArgumentParser)
 
     run = sub.add_parser("run", help="fly one scenario in MuJoCo and write its outputs")
-    run.add_argument("scenario", type=Path, help="scenario TOML file")
+    run.add_argument(
+        "scenario", type=Path, help="scenario TOML file, or the name of a bundled scenario"
+    )
     run.add_argument("--planner", help="planner name (see `oavc planners`)")
     run.add_argument("--controller", help="controller: mpc or direct")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
@@ -128,8 +130,10 @@ def _cmd_run(args) -> int:
             "planner",
             f"unknown planner {args.planner!r}; known: " + ", ".join(registry.names()),
         )
+    from oavc.paths import resolve_scenario
+
     scenario = load_scenario(
-        args.scenario,
+        resolve_scenario(args.scenario),
         seed=args.seed,
         duration=args.duration,
         planner=args.planner,
@@ -170,12 +174,12 @@ def _cmd_run(args) -> int:
         signal.signal(signal.SIGTERM, previous)
     write_npz(out / "trajectory.npz", result.trajectory)
     write_json(out / "summary.json", result.summary)
+    written = ["summary.json", "trajectory.npz"] + ([] if args.no_record else ["recording.rrd"])
     if args.plots:
         from oavc.plots import write_run_figures
 
-        for path in write_run_figures(result, out):
-            print(f"wrote {path}")
-    _print_summary(result.summary, out)
+        written += [path.name for path in write_run_figures(result, out)]
+    _print_summary(result.summary, out, written)
     status = result.summary["status"]
     if status == "interrupted":
         return EXIT_INTERRUPTED
@@ -186,7 +190,7 @@ def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def _print_summary(summary: dict, out: Path) -> None:
+def _print_summary(summary: dict, out: Path, written: list[str]) -> None:
     keys = (
         "status",
         "duration",
@@ -203,7 +207,7 @@ def _print_summary(summary: dict, out: Path) -> None:
         value = summary.get(key)
         text = f"{value:.4g}" if isinstance(value, float) else str(value)
         print(f"{key:24s} {text}")
-    print(f"outputs in {out}/ (summary.json, trajectory.npz)")
+    print(f"outputs in {out}/: {', '.join(written)}")
 
 
 def _add_batch_parsers(sub) -> None:

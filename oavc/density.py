@@ -89,17 +89,27 @@ def _as_cholesky(cov, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c = c[None]
     elif c.shape != (n, 2, 2):
         raise ValueError(f"cov must have shape (2, 2) or ({n}, 2, 2), got {c.shape}")
-    if not np.isfinite(c).all():
-        raise ValueError("cov contains non-finite values")
     c00, c01, c10, c11 = c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1]
     trace = c00 + c11
     off = 0.5 * (c01 + c10)
-    if (np.abs(c01 - c10) > 1e-9 * np.abs(trace)).any():
-        raise ValueError("cov must be symmetric")
-    if (trace <= 0.0).any() or (c00 < 0.0).any() or (c11 < 0.0).any():
-        raise ValueError("cov must be positive semidefinite with a positive trace")
-    if (c00 * c11 - off * off < -1e-9 * trace * trace).any():
-        raise ValueError("cov must be positive semidefinite")
+    det = c00 * c11 - off * off
+    checks = np.array(
+        [
+            not np.isfinite(c).all(),
+            (np.abs(c01 - c10) > 1e-9 * np.abs(trace)).any(),
+            ((trace <= 0.0) | (c00 < 0.0) | (c11 < 0.0)).any(),
+            (det < -1e-9 * trace * trace).any(),
+        ]
+    )
+    if checks.any():
+        raise ValueError(
+            [
+                "cov contains non-finite values",
+                "cov must be symmetric",
+                "cov must be positive semidefinite with a positive trace",
+                "cov must be positive semidefinite",
+            ][int(np.argmax(checks))]
+        )
     reg = COV_REGULARIZATION * trace
     l00 = np.sqrt(c00 + reg)
     l10 = off / l00
@@ -108,21 +118,28 @@ def _as_cholesky(cov, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return l00, l10, l11
 
 
-def _padded_vertices(cells) -> tuple[np.ndarray, np.ndarray]:
-    """All polygons as one (n, K, 2) array padded with each first vertex, and the counts (n,)."""
+def _padded_vertices(cells: list) -> tuple[np.ndarray, np.ndarray]:
+    """All polygons as one (n, K + 1, 2) array, and the vertex counts (n,).
+
+    Row ``i`` is ``v_0 .. v_{k-1}`` followed by copies of ``v_0``, so columns ``j, j + 1`` are
+    edge ``j`` (padded edges have zero length). Empty cells repeat some other vertex.
+    """
     arrays = [np.asarray(c, dtype=float) for c in cells]
+    filled = []
+    counts = np.zeros(len(arrays), dtype=np.intp)
     for i, x in enumerate(arrays):
-        if x.size and (x.ndim != 2 or x.shape[1] != 2):
-            raise ValueError(f"cells[{i}] must have shape (k, 2), got {x.shape}")
-    counts = np.array([len(x) if x.size else 0 for x in arrays], dtype=np.intp)
-    filled = [x for x in arrays if x.size]
+        if x.size:
+            if x.ndim != 2 or x.shape[1] != 2:
+                raise ValueError(f"cells[{i}] must have shape (k, 2), got {x.shape}")
+            counts[i] = len(x)
+            filled.append(x)
     if not filled:
-        return np.zeros((len(arrays), 1, 2)), counts
+        return np.zeros((len(arrays), 2, 2)), counts
     verts = np.concatenate(filled) if len(filled) > 1 else filled[0]
     if not np.isfinite(verts).all():
         raise ValueError("cells contain non-finite coordinates")
     starts = (np.cumsum(counts) - counts)[:, None]
-    j = np.arange(counts.max())
+    j = np.arange(counts.max() + 1)
     index = np.where(j < counts[:, None], starts + j, starts)
     return verts[np.minimum(index, len(verts) - 1)], counts
 
@@ -136,71 +153,79 @@ def _reversed(padded: np.ndarray, counts: np.ndarray, flip: np.ndarray) -> np.nd
     return np.take_along_axis(padded, index[:, :, None], axis=1)
 
 
+#: Rows of :attr:`_Edges.table`.
+_T_A, _T_B, _H, _UX, _UY, _AX, _AY, _LENGTH = range(8)
+
+
 class _Edges:
     """Whitened edges of all cells in the padded (n, K) layout, and per-cell distances.
 
-    Attributes: ``ax, ay, bx, by`` edge ends; ``ux, uy`` unit directions (0 for padded edges);
-    ``length``; ``t_a, t_b`` end positions along the line from the foot; ``h`` the signed
-    distance from the origin to the line (> 0: origin on the inside side); ``zero`` padded or
-    zero-length edges; per cell ``dist2`` the squared distance from the origin (0 inside),
-    ``inside`` and ``boundary`` (origin on the boundary), ``nonempty``.
+    ``table`` (8, n, K) stacks, per edge: ``t_a, t_b`` the end positions along the line from the
+    foot of the perpendicular from the origin; ``h`` the signed distance from the origin to the
+    line (> 0: origin on the inside side); ``ux, uy`` the unit direction (0 for padded edges);
+    ``ax, ay`` the start; ``length``. Per cell: ``dist2`` the squared distance from the origin
+    (0 inside or on the boundary), ``inside``, ``boundary`` (origin on it), ``nonempty``.
     """
 
-    def __init__(self, cells, means: np.ndarray, chol):
+    def __init__(self, cells: list, means: np.ndarray, chol):
         padded, counts = _padded_vertices(cells)
         self.n = len(counts)
         self.nonempty = counts > 0
-        self._whiten(padded, means, chol)
-        area2 = (self.ax * self.by - self.ay * self.bx).sum(axis=1)
-        clockwise = area2 < 0.0
+        table = self._table(padded, means, chol)
+        clockwise = (table[_LENGTH] * table[_H]).sum(axis=1) < 0.0  # twice the signed area
         if clockwise.any():
-            self._whiten(_reversed(padded, counts, clockwise), means, chol)
-        ax, ay = self.ax, self.ay
-        ex, ey = self.bx - ax, self.by - ay
-        length = np.sqrt(ex * ex + ey * ey)
-        self.zero = length == 0.0
-        safe = length + self.zero
-        self.ux, self.uy, self.length = ex / safe, ey / safe, length
-        self.t_a = ax * self.ux + ay * self.uy
-        self.t_b = self.t_a + length
-        self.h = ax * self.uy - ay * self.ux
-        self.a2 = ax * ax + ay * ay
-        t_c = np.maximum(self.t_a, np.minimum(self.t_b, 0.0))
-        d2 = np.where(self.zero, self.a2, self.h * self.h + t_c * t_c)
-        h_min = (self.h + self.zero).min(axis=1)
+            table = self._table(_reversed(padded, counts, clockwise), means, chol)
+        self.table = table
+        t_a, t_b, h, length = table[_T_A], table[_T_B], table[_H], table[_LENGTH]
+        zero = length == 0.0
+        t_c = np.maximum(t_a, np.minimum(t_b, 0.0))
+        d2 = h * h + t_c * t_c
+        d2[zero] = np.inf  # padded edges repeat a vertex that a real edge starts from
+        h_min = (h + zero).min(axis=1)
         self.inside = h_min > 0.0
         self.boundary = (h_min == 0.0) & self.nonempty
-        self.dist2 = np.where(self.inside | self.boundary, 0.0, d2.min(axis=1))
+        dist2 = d2.min(axis=1)
+        point = np.isinf(dist2) & self.nonempty  # all vertices coincide
+        if point.any():
+            dist2[point] = (table[_AX, point, 0] ** 2 + table[_AY, point, 0] ** 2)
+        self.dist2 = np.where(self.inside | self.boundary, 0.0, dist2)
 
-    def _whiten(self, padded: np.ndarray, means: np.ndarray, chol) -> None:
-        """Set ``ax, ay, bx, by`` from padded world vertices (n, K, 2)."""
+    @staticmethod
+    def _table(padded: np.ndarray, means: np.ndarray, chol) -> np.ndarray:
+        """The (8, n, K) edge table from padded world vertices (n, K + 1, 2)."""
         l00, l10, l11 = (c[:, None] for c in chol)
         wx = (padded[:, :, 0] - means[:, :1]) / l00
         wy = (padded[:, :, 1] - means[:, 1:] - l10 * wx) / l11
-        nxt = np.r_[1 : wx.shape[1], 0]
-        self.ax, self.ay, self.bx, self.by = wx, wy, wx[:, nxt], wy[:, nxt]
+        table = np.empty((8,) + (wx.shape[0], wx.shape[1] - 1))
+        ax, ay = wx[:, :-1], wy[:, :-1]
+        table[_AX], table[_AY] = ax, ay
+        ex, ey = wx[:, 1:] - ax, wy[:, 1:] - ay
+        length = np.hypot(ex, ey, out=table[_LENGTH])
+        safe = length + (length == 0.0)
+        ux = np.divide(ex, safe, out=table[_UX])
+        uy = np.divide(ey, safe, out=table[_UY])
+        t_a = np.add(ax * ux, ay * uy, out=table[_T_A])
+        np.add(t_a, length, out=table[_T_B])
+        np.subtract(ax * uy, ay * ux, out=table[_H])
+        return table
 
     def closest(self, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
         """Closest polygon point (n, 2) to one query point per cell (qx, qy of shape (n,))."""
-        rx, ry = self.ax - qx[:, None], self.ay - qy[:, None]
-        t = np.clip(-(rx * self.ux + ry * self.uy), 0.0, self.length)
-        px, py = rx + t * self.ux, ry + t * self.uy
+        ux, uy, ax, ay, length = self.table[[_UX, _UY, _AX, _AY, _LENGTH]]
+        rx, ry = ax - qx[:, None], ay - qy[:, None]
+        t = np.clip(-(rx * ux + ry * uy), 0.0, length)
+        px, py = rx + t * ux, ry + t * uy
         best = np.argmin(px * px + py * py, axis=1)[:, None]
         near_x = qx + np.take_along_axis(px, best, axis=1)[:, 0]
         near_y = qy + np.take_along_axis(py, best, axis=1)[:, 0]
-        inside = ((self.bx - self.ax) * ry - (self.by - self.ay) * rx).max(axis=1) <= 0.0
+        inside = (ux * ry - uy * rx).max(axis=1) <= 0.0
         return np.stack([np.where(inside, qx, near_x), np.where(inside, qy, near_y)], axis=1)
 
     def outside(self, points: np.ndarray) -> np.ndarray:
         """Per cell: is ``points`` (n, 2) strictly outside the (non-empty) polygon?"""
-        rx, ry = points[:, :1] - self.ax, points[:, 1:] - self.ay
-        side = (self.bx - self.ax) * ry - (self.by - self.ay) * rx
+        ux, uy, ax, ay = self.table[_UX], self.table[_UY], self.table[_AX], self.table[_AY]
+        side = ux * (points[:, 1:] - ay) - uy * (points[:, :1] - ax)
         return self.nonempty & (side.min(axis=1) < 0.0)
-
-    def subset(self, rows) -> dict:
-        """Edge quantities of the listed rows (index array or slice) as a dict of arrays."""
-        names = ("ax", "ay", "ux", "uy", "t_a", "t_b", "h", "a2", "zero")
-        return {name: getattr(self, name)[rows] for name in names}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -208,13 +233,13 @@ class _Edges:
 # ----------------------------------------------------------------------------------------------
 
 
-def _near_moments(e: dict, winding: np.ndarray, second: bool):
-    """Exact moments of N(0, I) over whitened cells (rows of the padded edge arrays).
+def _near_moments(table: np.ndarray, winding: np.ndarray, second: bool):
+    """Exact moments of N(0, I) over whitened cells (rows of the padded edge table).
 
     Parameters
     ----------
-    e : dict
-        Edge arrays of the rows (see :meth:`_Edges.subset`), each of shape (r, K).
+    table : ndarray, shape (8, r, K)
+        Edge table of the rows (see :class:`_Edges`).
     winding : ndarray, shape (r,)
         1 where the origin is inside, 0 outside, the winding fraction on the boundary.
     second : bool
@@ -224,31 +249,31 @@ def _near_moments(e: dict, winding: np.ndarray, second: bool):
     -------
     mass (r,), first (r, 2), second (r, 2, 2) or None.
     """
-    h, t_a, t_b, ux, uy = e["h"], e["t_a"], e["t_b"], e["ux"], e["uy"]
+    t_a, t_b, h, ux, uy = table[:5]
     h_abs = np.abs(h)
     safe_h = np.maximum(h_abs, 1e-300)
     # M = winding - sum sign * (T(h, t_b / h) - T(h, t_a / h))
     mass_e = np.sign(h) * (owens_t(h_abs, t_a / safe_h) - owens_t(h_abs, t_b / safe_h))
     # g = int_edge phi ds = phi(h) (Phi(t_b) - Phi(t_a)), in the upper tail (no cancellation)
     sign = np.where(t_b <= 0.0, -_SQRT_HALF, _SQRT_HALF)
-    g = np.exp(-0.5 * h * h) * (0.5 * _INV_SQRT_2PI * sign / _SQRT_HALF)
-    g = g * (erfc(sign * t_a) - erfc(sign * t_b))
-    sums = np.stack([mass_e, -uy * g, ux * g]).sum(axis=2)
-    mass = winding + sums[0]
-    first = sums[1:].T
+    g = np.exp(-0.5 * h * h) * (0.5 * _INV_SQRT_2PI / _SQRT_HALF) * sign
+    g *= erfc(sign * t_a) - erfc(sign * t_b)
+    mass = winding + mass_e.sum(axis=1)
+    first = np.stack([-(uy * g).sum(axis=1), (ux * g).sum(axis=1)], axis=1)
     if not second:
         return mass, first, None
     # int_edge w phi ds = foot * g + u * (phi(a) - phi(b))
-    phi_a = np.exp(-0.5 * e["a2"]) / _TWO_PI
+    ax, ay = table[_AX], table[_AY]
+    phi_a = np.exp(-0.5 * (ax * ax + ay * ay)) / _TWO_PI
     dphi = phi_a - np.roll(phi_a, -1, axis=1)
-    return mass, first, _second_from_edges(e, mass, g, dphi)
+    return mass, first, _second_from_edges(table, mass, g, dphi)
 
 
-def _second_from_edges(e: dict, mass: np.ndarray, g: np.ndarray, tphi: np.ndarray) -> np.ndarray:
-    """S2 = M I - sum_edges n (foot g + u tphi)^T, n = (uy, -ux); edge arrays (r, K) -> (r, 2, 2)."""
-    ux, uy = e["ux"], e["uy"]
-    line_x = (e["ax"] - e["t_a"] * ux) * g + ux * tphi
-    line_y = (e["ay"] - e["t_a"] * uy) * g + uy * tphi
+def _second_from_edges(table: np.ndarray, mass, g: np.ndarray, tphi: np.ndarray) -> np.ndarray:
+    """S2 = M I - sum_edges n (foot g + u tphi)^T, n = (uy, -ux); (r, K) edges -> (r, 2, 2)."""
+    t_a, ux, uy, ax, ay = table[_T_A], table[_UX], table[_UY], table[_AX], table[_AY]
+    line_x = (ax - t_a * ux) * g + ux * tphi
+    line_y = (ay - t_a * uy) * g + uy * tphi
     sums = np.stack([uy * line_x, uy * line_y, -ux * line_x, -ux * line_y]).sum(axis=2)
     out = mass[:, None, None] * np.eye(2) - sums.T.reshape(-1, 2, 2)
     return 0.5 * (out + out.transpose(0, 2, 1))
@@ -256,7 +281,8 @@ def _second_from_edges(e: dict, mass: np.ndarray, g: np.ndarray, tphi: np.ndarra
 
 def _boundary_winding(edges: _Edges, rows: np.ndarray) -> np.ndarray:
     """Winding angle / 2 pi for cells whose boundary passes through the origin (0 if outside)."""
-    ax, ay, bx, by, h = (x[rows] for x in (edges.ax, edges.ay, edges.bx, edges.by, edges.h))
+    ax, ay, ux, uy, length, h = edges.table[[_AX, _AY, _UX, _UY, _LENGTH, _H]][:, rows]
+    bx, by = ax + length * ux, ay + length * uy
     angle = np.where(h != 0.0, np.arctan2(ax * by - ay * bx, ax * bx + ay * by), 0.0)
     outside = (h < 0.0).any(axis=1)
     return np.where(outside, 0.0, angle.sum(axis=1) / _TWO_PI)
@@ -271,64 +297,63 @@ def _piece_integrals(t0, t1, h2, log_pref):
     """Scaled integrals over ``t`` in [t0, t1] (0 <= t0 < t1) of an edge at distance^2 h2.
 
     Returns ``(G, K)``: ``exp(log_pref) * int exp(-(t^2 - t0^2) / 2) * [1, 1 / (h2 + t^2)] dt``,
-    shapes (P,). Pieces with ``t0 < _LINEAR_BELOW`` use Gauss-Legendre in ``t`` (cut at
-    ``t^2 <= t0^2 + 2 _DECAY_CUT``), others in ``v = sqrt((t^2 - t0^2) / 2)``.
+    shapes (P,). Gauss-Legendre in ``x`` in [0, 1] with ``t^2 = t0^2 + x (B + C x)``: pieces with
+    ``t0 < _LINEAR_BELOW`` are linear in ``x`` (``t = t0 + L x``, cut at
+    ``t^2 <= t0^2 + 2 _DECAY_CUT``), others linear in ``v = sqrt((t^2 - t0^2) / 2) = V x``.
     """
-    t0, t1 = t0[:, None], t1[:, None]
     t0_sq = t0 * t0
-    span = 0.5 * (t1 - t0) * (t1 + t0)
     linear = t0 < _LINEAR_BELOW
-    t_end = np.minimum(t1, np.sqrt(t0_sq + 2.0 * _DECAY_CUT))
-    v_end = np.sqrt(np.minimum(span, _DECAY_CUT))
-    v = v_end * _NODES
-    t_lin = t0 + (t_end - t0) * _NODES
-    t = np.where(linear, t_lin, np.sqrt(t0_sq + 2.0 * v * v))
-    decay = np.where(linear, 0.5 * (t_lin - t0) * (t_lin + t0), v * v)
-    jac = np.where(linear, t_end - t0, 2.0 * v_end * v / t)
-    f = (jac * _WEIGHTS) * np.exp(log_pref[:, None] - decay)
-    return f.sum(axis=1), (f / (h2[:, None] + t * t)).sum(axis=1)
+    span = np.minimum(0.5 * (t1 - t0) * (t1 + t0), _DECAY_CUT)
+    length = np.sqrt(t0_sq + 2.0 * span) - t0
+    b = np.where(linear, 2.0 * t0 * length, 0.0)[:, None]
+    c = np.where(linear, length * length, 2.0 * span)[:, None]
+    bcx = b + c * _NODES
+    t_sq = t0_sq[:, None] + _NODES * bcx
+    # dt/dx = (B + 2 C x) / (2 t); the decay exp(-(t^2 - t0^2) / 2) = exp(-x (B + C x) / 2)
+    f = (0.5 * _WEIGHTS) * (bcx + c * _NODES) / np.sqrt(t_sq)
+    f *= np.exp(log_pref[:, None] - 0.5 * _NODES * bcx)
+    return f.sum(axis=1), (f / (h2[:, None] + t_sq)).sum(axis=1)
 
 
-def _far_moments(e: dict, dist2: np.ndarray, second: bool):
+def _far_moments(table: np.ndarray, dist2: np.ndarray, second: bool):
     """Scaled moments ``exp(s^2 / 2) * (M, S1, S2)`` of N(0, I) over cells beyond the switch.
 
     Parameters
     ----------
-    e : dict
-        Edge arrays of the rows (see :meth:`_Edges.subset`), each of shape (r, K).
+    table : ndarray, shape (8, r, K)
+        Edge table of the rows (see :class:`_Edges`).
     dist2 : ndarray, shape (r,)
         Squared whitened distance s^2 from the origin to each cell (> 0).
     second : bool
         Also compute the second moments.
+
+    Pieces whose scaled density stays below ``exp(-_DECAY_CUT)`` are skipped.
     """
-    r, k = e["h"].shape
-    h, t_a, t_b = e["h"], e["t_a"], e["t_b"]
+    t_a, t_b, h, ux, uy = table[:5]
+    r, k = h.shape
     # pieces: [max(t_a, 0), max(t_b, 0)] and the mirrored [max(-t_b, 0), max(-t_a, 0)]
-    t0 = np.maximum(np.stack([t_a, -t_b], axis=2), 0.0).ravel()
-    t1 = np.maximum(np.stack([t_b, -t_a], axis=2), 0.0).ravel()
-    keep = np.flatnonzero(t1 > t0)
+    t0 = np.maximum(np.stack([t_a, -t_b], axis=2), 0.0)
+    t1 = np.maximum(np.stack([t_b, -t_a], axis=2), 0.0)
+    log_pref = 0.5 * (dist2[:, None, None] - (h * h)[:, :, None] - t0 * t0)
+    keep = np.flatnonzero((t1 > t0) & (log_pref > -_DECAY_CUT))
     edge = keep >> 1
     row = edge // k
-    t0, t1 = t0[keep], t1[keep]
-    h_p = h.ravel()[edge]
-    h2 = h_p * h_p
-    log_pref = 0.5 * (dist2[row] - h2 - t0 * t0)
-    g, kk = _piece_integrals(t0, t1, h2, log_pref)
-    ux, uy = e["ux"].ravel()[edge], e["uy"].ravel()[edge]
-    scale = 1.0 / _TWO_PI
-    mass = np.bincount(row, -h_p * kk, minlength=r) * scale
+    t0, t1, log_pref = t0.ravel()[keep], t1.ravel()[keep], log_pref.ravel()[keep]
+    h_p, ux_p, uy_p = h.ravel()[edge], ux.ravel()[edge], uy.ravel()[edge]
+    g, kk = _piece_integrals(t0, t1, h_p * h_p, log_pref)
+    g *= 1.0 / _TWO_PI
+    mass = np.bincount(row, -h_p * kk, minlength=r) / _TWO_PI
     first = np.stack(
-        [np.bincount(row, -uy * g, minlength=r), np.bincount(row, ux * g, minlength=r)], axis=1
+        [np.bincount(row, -uy_p * g, minlength=r), np.bincount(row, ux_p * g, minlength=r)], 1
     )
-    first *= scale
     if not second:
         return mass, first, None
     # int |t| phi over the piece in closed form; the mirrored pieces run along -t
-    tphi = np.exp(log_pref) * -np.expm1(-0.5 * (t1 - t0) * (t1 + t0))
+    tphi = np.exp(log_pref) * -np.expm1(-0.5 * (t1 - t0) * (t1 + t0)) / _TWO_PI
     tphi = np.where(keep & 1, -tphi, tphi)
-    g_edge = np.bincount(edge, g * scale, minlength=r * k).reshape(r, k)
-    tphi_edge = np.bincount(edge, tphi * scale, minlength=r * k).reshape(r, k)
-    return mass, first, _second_from_edges(e, mass, g_edge, tphi_edge)
+    g_edge = np.bincount(edge, g, minlength=r * k).reshape(r, k)
+    tphi_edge = np.bincount(edge, tphi, minlength=r * k).reshape(r, k)
+    return mass, first, _second_from_edges(table, mass, g_edge, tphi_edge)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -344,32 +369,34 @@ class _Moments:
             raise ValueError("cells must be a list of (k, 2) arrays, not a single array")
         cells = list(cells)
         n = len(cells)
+        self.n = n
         self.means = _as_means(mean, n)
         self.chol = _as_cholesky(cov, n)
         edges = _Edges(cells, self.means, self.chol)
-        self.n, self.nonempty = n, edges.nonempty
+        self.nonempty = edges.nonempty
         far = edges.nonempty & (edges.dist2 > FAR_DISTANCE**2)
         near = edges.nonempty & ~far
         self.log_scale = np.where(far, -0.5 * edges.dist2, 0.0)
         mass, first = np.zeros(n), np.zeros((n, 2))
         second_s = np.zeros((n, 2, 2)) if second else None
-        for rows, path in ((near, "near"), (far, "far")):
-            if not rows.any():
+        n_far = np.count_nonzero(far)
+        for rows, count in ((near, n - n_far), (far, n_far)):
+            if count == 0 or not rows.any():
                 continue
-            index = slice(None) if rows.all() else np.flatnonzero(rows)
-            e = edges.subset(index)
-            if path == "near":
+            index = slice(None) if count == n else np.flatnonzero(rows)
+            table = edges.table[:, index]
+            if rows is far:
+                m, f, s = _far_moments(table, edges.dist2[index], second)
+            else:
                 winding = edges.inside[index].astype(float)
                 if edges.boundary.any():
                     on = edges.boundary[index]
                     winding[on] = _boundary_winding(edges, np.flatnonzero(rows)[on])
-                m, f, s = _near_moments(e, winding, second)
-            else:
-                m, f, s = _far_moments(e, edges.dist2[index], second)
+                m, f, s = _near_moments(table, winding, second)
             mass[index], first[index] = m, f
             if second:
                 second_s[index] = s
-        self.mass_s = np.where(edges.nonempty, np.maximum(mass, 0.0), 0.0)
+        self.mass_s = np.maximum(mass, 0.0)
         self.first_s, self.second_s = first, second_s
         self.centroid_w = self._centroids(edges)
 
@@ -385,7 +412,8 @@ class _Moments:
         if outside.any():
             moved = edges.closest(*np.nan_to_num(centroid).T)
             centroid[outside] = moved[outside]
-        centroid[~self.nonempty] = np.nan
+        if not self.nonempty.all():
+            centroid[~self.nonempty] = np.nan
         return centroid
 
     def mass(self) -> np.ndarray:

@@ -16,16 +16,16 @@ import numpy as np
 from controllers.direct import DirectController
 from controllers.flight import TRACKING_MARGIN, FlightController
 from controllers.mpc import CellMPC, MPCConfig
-from oavc import metrics
 from oavc.density import configuration_cost
 from oavc.errors import InputError, ScenarioError
 from oavc.estimation import TargetEstimator, measure
 from oavc.geometry import compute_cells
+from oavc.metrics import StepFigures, StepMetrics
 from oavc.planners import registry
 from oavc.planners.base import PlannerInput, PlannerOutput
 from oavc.plant import Plant
 from oavc.recording import Frame, NullRecorder, Recorder
-from oavc.scenario import Layout, Scenario, realize, scenario_rng
+from oavc.scenario import Layout, Scenario, scenario_rng
 from oavc.target import make_target
 from oavc.world import build_world
 
@@ -117,12 +117,17 @@ class _Simulation:
             self.planner = registry.make(scenario.planner.name)
         except KeyError as exc:
             raise InputError(scenario.source, "planner.name", str(exc.args[0])) from None
-        self.layout: Layout = realize(scenario)
+        self.layout: Layout = scenario.layout()
         arena = scenario.arena
         self.bounds = tuple(float(v) for v in arena.bounds)
         self.obstacles = self.layout.obstacles
         self.world = build_world(
-            self.bounds, arena.altitude, self.obstacles, self.layout.agents, self.layout.target
+            self.bounds,
+            arena.altitude,
+            self.obstacles,
+            self.layout.agents,
+            self.layout.target,
+            timestep=scenario.physics.timestep,
         )
         self.plant = Plant(
             self.world,
@@ -142,6 +147,7 @@ class _Simulation:
             discretisation=max_accel * ctrl.dt**2 / 8.0,
         )
         self._check_starts()
+        self.metrics = StepMetrics(self.obstacles, self.margins.radius, self.plant.n_drones)
         self.flight = FlightController(params, self.n, arena.altitude)
         if ctrl.name == "mpc":
             config = MPCConfig(
@@ -171,7 +177,7 @@ class _Simulation:
         self.target = make_target(scenario.target, self.bounds)
         self.rng_sensing = scenario_rng(scenario.seed, "sensing")
         self.rng_target = scenario_rng(scenario.seed, "target")
-        dt = scenario.physics.timestep
+        dt = self.plant.timestep
         self.dt = dt
         self.every_sense = _ratio(sensing.rate, dt)
         self.every_plan = _ratio(scenario.planner.rate, dt)
@@ -283,17 +289,11 @@ class _Simulation:
                 state = plant.state()
                 c2 = time.perf_counter()
                 xy = state.position[:, :2]
-                excursion = metrics.cell_excursions(xy, A, b)
-                now_outside = excursion > self.margins.allowance
+                figures = self.metrics(xy, target_xy, A, b)
+                now_outside = figures.excursions > self.margins.allowance
                 log.cell_exits += int(np.count_nonzero(now_outside & ~outside))
                 outside = now_outside
-                log.step(
-                    step,
-                    metrics.obstacle_clearance(xy, self.obstacles, self.margins.radius),
-                    metrics.agent_clearance(xy, self.margins.radius),
-                    metrics.tracking_error(xy, target_xy),
-                    float(excursion.max()),
-                )
+                log.step(step, figures)
                 if plant.in_contact():
                     for event in log.contacts(plant.new_contacts()):
                         self.recorder.contact(event)
@@ -304,8 +304,8 @@ class _Simulation:
                 timers["flight"] += c1 - c0
                 timers["physics"] += c2 - c1
                 timers["metrics"] += c3 - c2
-                if bar is not None and step % 500 == 0:
-                    bar.update(min(500, self.n_steps - step))
+                if bar is not None and step % self.every_plan == 0:
+                    bar.update(self.every_plan * self.dt)
                     bar.set_postfix(contacts=log.n_contacts, refresh=False)
             step = self.n_steps
         except KeyboardInterrupt:
@@ -417,14 +417,14 @@ class _Log:
         self.samples_target: list[np.ndarray] = []
         self.samples_estimate: list[np.ndarray] = []
 
-    def step(self, k: int, obstacle_gap: float, agent_gap: float, track: float, excursion: float):
-        self.track[k] = track
-        self.last_obstacle_clearance = obstacle_gap
-        self.last_agent_clearance = agent_gap
+    def step(self, k: int, figures: StepFigures) -> None:
+        self.track[k] = figures.tracking_error
+        self.last_obstacle_clearance = figures.obstacle_clearance
+        self.last_agent_clearance = figures.agent_clearance
         self.n_logged = k + 1
-        self.min_obstacle_clearance = min(self.min_obstacle_clearance, obstacle_gap)
-        self.min_agent_clearance = min(self.min_agent_clearance, agent_gap)
-        self.max_excursion = max(self.max_excursion, excursion)
+        self.min_obstacle_clearance = min(self.min_obstacle_clearance, figures.obstacle_clearance)
+        self.min_agent_clearance = min(self.min_agent_clearance, figures.agent_clearance)
+        self.max_excursion = max(self.max_excursion, float(figures.excursions.max()))
 
     def contacts(self, contacts) -> list[dict]:
         """Count contact events and return this step's new ones.
@@ -539,4 +539,11 @@ def _progress_bar(n_steps: int, dt: float, *, enabled: bool):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=n_steps, unit="step", unit_scale=True, desc="sim", leave=False)
+    return tqdm(
+        total=round(n_steps * dt, 3),
+        unit="sim s",
+        desc="oavc run",
+        leave=False,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} sim s "
+        "[{elapsed}<{remaining}{postfix}]",
+    )

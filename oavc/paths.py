@@ -15,7 +15,7 @@ _REPO_ROOT = Path(__file__).resolve().parent.parent
 
 def _data_dir(name: str) -> Path:
     checkout = _REPO_ROOT / name
-    if checkout.is_dir():
+    if (_REPO_ROOT / "pyproject.toml").is_file() and checkout.is_dir():
         return checkout
     return Path(str(resources.files(f"oavc.data.{name}")))
 
@@ -33,3 +33,17 @@ def scenarios_dir() -> Path:
 def quadrotor_xml() -> Path:
     """Path of the quadrotor robot file."""
     return models_dir() / "quadrotor" / "quadrotor.xml"
+
+
+def resolve_scenario(name_or_path: str | Path) -> Path:
+    """A scenario file: the path as given if it exists, else a bundled scenario of that name.
+
+    ``"paper_moving_target"`` (no suffix, no such file here) resolves to the bundled
+    ``scenarios/paper_moving_target.toml``; anything else is returned unchanged, so the loader
+    reports a missing file under the name the user typed.
+    """
+    path = Path(name_or_path)
+    if path.exists() or path.suffix or len(path.parts) > 1:
+        return path
+    bundled = scenarios_dir() / f"{path.name}.toml"
+    return bundled if bundled.is_file() else path

@@ -127,6 +127,7 @@ def build_world(
     obstacle_height: float | None = None,
     *,
     robot_xml: str | Path | None = None,
+    timestep: float | None = None,
 ) -> World:
     """Build and compile the scene of a run.
 
@@ -147,6 +148,8 @@ def build_world(
         least 0.5 m so that flying over an obstacle is impossible.
     robot_xml : str or Path, optional
         Robot file to stamp; default the bundled quadrotor.
+    timestep : float, optional
+        Physics step, s; default the robot file's (0.002 s).
 
     Returns
     -------
@@ -165,6 +168,8 @@ def build_world(
     target = _check_point("target_xy", target_xy)
     height = _check_height(obstacle_height, altitude)
     robot = mujoco.MjSpec.from_file(str(robot_xml or quadrotor_xml()))
+    if timestep is not None:
+        robot.option.timestep = _check_positive("timestep", timestep)
     args = (robot, bounds_arr, altitude, obstacles_arr, starts, target, height)
     model = _compile_scene(*args, with_actuators=True)
     model_xfrc = _compile_scene(*args, with_actuators=False)

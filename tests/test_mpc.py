@@ -324,7 +324,7 @@ def test_halfplanes_from_vertices_describe_the_polygon():
 
 
 def test_start_outside_the_cell_recovers_within_the_funnel_and_matches_ipopt():
-    config = MPCConfig()
+    config = MPCConfig(recovery_steps=5)
     cell_a, cell_b = SQUARE_A[None], np.ones((1, 4))
     position, velocity = np.array([[1.02, 0.3]]), np.array([[0.05, 0.2]])  # 2 cm out, moving out
     goal = np.array([[2.0, 0.0]])
@@ -361,3 +361,21 @@ def test_emergency_tier_uses_the_acceleration_reserve_before_falling_back():
     closer_b = np.array([[0.15, 1.0, 1.0, 1.0]])  # impossible even at a_max
     again = mpc.solve(0.02, np.zeros((1, 2)), velocity, cell_a, closer_b, goal)
     assert again.status == ["failed"] and again.fallbacks == 1
+
+
+def test_speed_above_the_limit_is_brought_down_instead_of_failing():
+    velocity = np.array([[1.3, 0.0]])  # tracking error: 0.38 m/s above the octagon facet
+    step = CellMPC(CONFIG, 1).solve(
+        0.0, np.zeros((1, 2)), velocity, SQUARE_A[None], np.full((1, 4), 3.0), [[2.0, 0.0]]
+    )
+    assert step.ok.all()
+    speeds = np.linalg.norm(step.plan.velocity[0], axis=1)
+    assert speeds[1] < 1.3 and (speeds[4:] <= CONFIG.max_speed + 1e-6).all()  # from step R + 1
+    args = (
+        np.r_[0.0, 0.0, 1.3, 0.0],
+        *normalize_cells(SQUARE_A[None], np.full((1, 4), 3.0), 16)[:2],
+    )
+    args = (args[0], args[1][0], args[2][0], np.array([2.0, 0.0]), np.zeros(2), np.zeros(40))
+    u_dense = np.asarray(build_condensed_qp(CONFIG)(*args)).ravel()
+    u_ref = np.asarray(build_sparse_qp(CONFIG, "ipopt")(*args)).ravel()
+    np.testing.assert_allclose(u_dense, u_ref, atol=1e-4)

@@ -1,0 +1,41 @@
+"""The per-step figures against brute-force loops."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from oavc.metrics import StepMetrics
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_step_figures_match_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n, m, k, r = 7, 12, 6, 0.07
+    xy = rng.uniform(0, 10, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, 10, (m, 2)), rng.uniform(0.2, 1.0, m)])
+    target = rng.uniform(0, 10, 2)
+    normals = rng.normal(size=(n, k, 2))
+    A = normals / np.linalg.norm(normals, axis=2, keepdims=True)
+    b = rng.normal(size=(n, k))
+    A[:, -1], b[:, -1] = 0.0, 1.0  # a padded row
+    figures = StepMetrics(obstacles, r, n)(xy, target, A, b)
+    obstacle = min(
+        np.hypot(*(p - o[:2])) - o[2] - r for p in xy for o in obstacles
+    )  # fmt: skip
+    agent = min(np.hypot(*(xy[i] - xy[j])) - 2 * r for i in range(n) for j in range(i + 1, n))
+    tracking = min(np.hypot(*(p - target)) for p in xy)
+    excursions = [max(0.0, max(A[i, j] @ xy[i] - b[i, j] for j in range(k))) for i in range(n)]
+    assert figures.obstacle_clearance == pytest.approx(obstacle, abs=1e-12)
+    assert figures.agent_clearance == pytest.approx(agent, abs=1e-12)
+    assert figures.tracking_error == pytest.approx(tracking, abs=1e-12)
+    np.testing.assert_allclose(figures.excursions, excursions, atol=1e-12)
+
+
+def test_no_obstacles_and_one_agent_give_infinite_clearance():
+    figures = StepMetrics(np.zeros((0, 3)), 0.07, 1)(
+        np.array([[1.0, 1.0]]), np.array([2.0, 1.0]), np.zeros((1, 2, 2)), np.ones((1, 2))
+    )
+    assert figures.obstacle_clearance == np.inf and figures.agent_clearance == np.inf
+    assert figures.tracking_error == pytest.approx(1.0)
+    assert figures.excursions[0] == 0.0
