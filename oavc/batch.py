@@ -51,8 +51,8 @@ import math
 import os
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Generator, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -555,9 +555,12 @@ def run_batch(
     pending = [spec for spec in specs if spec.run_id not in done]
     bar = _progress(len(specs), len(done), enabled=progress)
     _update_bar(bar, outcome.records.values())
+    stream = _execute(pending, workers, backend, scheduler)
     try:
         with ResultsFile(results_path) as results:
-            for record in _execute(pending, workers, backend, scheduler):
+            for record in stream:
+                if record.get("status") == "interrupted":  # Ctrl-C reached the run first
+                    raise KeyboardInterrupt
                 results.append(record)
                 outcome.records[record["run_id"]] = record
                 outcome.ran += 1
@@ -567,6 +570,7 @@ def run_batch(
     except KeyboardInterrupt:
         outcome.interrupted = True
     finally:
+        stream.close()  # shut the pool or cluster down now, not at garbage collection
         if bar is not None:
             bar.close()
     from oavc.report import write_report
@@ -617,18 +621,16 @@ def _finished(
 
 def _execute(
     specs: Sequence[RunSpec], workers: int, backend: str, scheduler: str | None
-) -> Iterator[dict]:
-    """Result lines in completion order."""
-    if not specs:
-        return iter(())
-    if backend == "dask":
+) -> Generator[dict, None, None]:
+    """Result lines in completion order (a generator: ``close()`` shuts the workers down)."""
+    if backend == "dask" and specs:
         return _dask(specs, workers, scheduler)
-    if workers == 1:
+    if workers == 1 or not specs:
         return (execute_run(spec) for spec in specs)
     return _process_pool(specs, workers)
 
 
-def _process_pool(specs: Sequence[RunSpec], workers: int) -> Iterator[dict]:
+def _process_pool(specs: Sequence[RunSpec], workers: int) -> Generator[dict, None, None]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
@@ -642,7 +644,9 @@ def _process_pool(specs: Sequence[RunSpec], workers: int) -> Iterator[dict]:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask(specs: Sequence[RunSpec], workers: int, scheduler: str | None) -> Iterator[dict]:
+def _dask(
+    specs: Sequence[RunSpec], workers: int, scheduler: str | None
+) -> Generator[dict, None, None]:
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
@@ -689,14 +693,13 @@ def _result_or_error(spec: RunSpec, result: Callable[[], dict]) -> dict:
     try:
         return result()
     except Exception as exc:
-        line = asdict(spec)
         return finite_json(
             {
                 "run_id": spec.run_id,
                 "scenario_path": spec.path,
                 "requested_duration": spec.duration,
                 "capture_radius": spec.capture_radius,
-                "scenario": line["scenario"],
+                "scenario": spec.scenario,
                 "seed": spec.seed,
                 "planner": spec.planner,
                 "controller": spec.controller,

@@ -114,9 +114,9 @@ def _cmd_figure(args) -> int:
     from oavc.figures import cell_comparison_figure
 
     report = cell_comparison_figure(args.out, seed=args.seed)
+    print(f"cells meeting an obstacle: OAVC {report['oavc_cells_intersecting_obstacles']}, "
+          f"Voronoi {report['voronoi_cells_intersecting_obstacles']}")
     print(f"wrote {args.out}")
-    for key, value in report.items():
-        print(f"{key}: {value}")
     return EXIT_OK
 
 

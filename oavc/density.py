@@ -33,6 +33,8 @@ Near-singular covariances are regularized: ``cov + COV_REGULARIZATION * trace(co
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.special import erfc, owens_t
 
@@ -79,43 +81,57 @@ def _as_means(mean, n: int) -> np.ndarray:
     return m
 
 
-def _as_cholesky(cov, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _cov_error(c00, c01, c10, c11, xp) -> str | None:
+    """First reason why covariance entries (floats, or arrays with ``xp = np``) are invalid."""
+    trace = c00 + c11
+    off = 0.5 * (c01 + c10)
+    if xp.any(abs(c01 - c10) > 1e-9 * abs(trace)):
+        return "cov must be symmetric"
+    if xp.any((trace <= 0.0) | (c00 < 0.0) | (c11 < 0.0)):
+        return "cov must be positive semidefinite with a positive trace"
+    if xp.any(c00 * c11 - off * off < -1e-9 * trace * trace):
+        return "cov must be positive semidefinite"
+    return None
+
+
+def _as_cholesky(cov, n: int) -> tuple:
     """Validate a PSD ``cov`` (2, 2) or (n, 2, 2); regularize; return its Cholesky entries.
 
-    Returns ``l00, l10, l11`` of shape (1,) or (n,): ``cov + reg I = L L^T``, L lower triangular.
+    Returns ``l00, l10, l11``, floats for a shared (2, 2) covariance, else arrays of shape (n,):
+    ``cov + reg I = L L^T`` with L lower triangular.
     """
     c = np.asarray(cov, dtype=float)
     if c.shape == (2, 2):
-        c = c[None]
-    elif c.shape != (n, 2, 2):
+        entries = c.ravel().tolist()
+        if not all(map(math.isfinite, entries)):
+            raise ValueError("cov contains non-finite values")
+        error = _cov_error(*entries, xp=_Scalar)
+        sqrt, maximum = math.sqrt, max
+    elif c.shape == (n, 2, 2):
+        if not np.isfinite(c).all():
+            raise ValueError("cov contains non-finite values")
+        entries = (c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1])
+        error = _cov_error(*entries, xp=np)
+        sqrt, maximum = np.sqrt, np.maximum
+    else:
         raise ValueError(f"cov must have shape (2, 2) or ({n}, 2, 2), got {c.shape}")
-    c00, c01, c10, c11 = c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1]
-    trace = c00 + c11
-    off = 0.5 * (c01 + c10)
-    det = c00 * c11 - off * off
-    checks = np.array(
-        [
-            not np.isfinite(c).all(),
-            (np.abs(c01 - c10) > 1e-9 * np.abs(trace)).any(),
-            ((trace <= 0.0) | (c00 < 0.0) | (c11 < 0.0)).any(),
-            (det < -1e-9 * trace * trace).any(),
-        ]
-    )
-    if checks.any():
-        raise ValueError(
-            [
-                "cov contains non-finite values",
-                "cov must be symmetric",
-                "cov must be positive semidefinite with a positive trace",
-                "cov must be positive semidefinite",
-            ][int(np.argmax(checks))]
-        )
-    reg = COV_REGULARIZATION * trace
-    l00 = np.sqrt(c00 + reg)
-    l10 = off / l00
+    if error:
+        raise ValueError(error)
+    c00, c01, c10, c11 = entries
+    reg = COV_REGULARIZATION * (c00 + c11)
+    l00 = sqrt(c00 + reg)
+    l10 = 0.5 * (c01 + c10) / l00
     d11 = c11 + reg
-    l11 = np.sqrt(np.maximum(d11 - l10 * l10, COV_REGULARIZATION * d11))
+    l11 = sqrt(maximum(d11 - l10 * l10, COV_REGULARIZATION * d11))
     return l00, l10, l11
+
+
+class _Scalar:
+    """``any`` for plain Python booleans (the scalar twin of ``np.any`` in :func:`_cov_error`)."""
+
+    @staticmethod
+    def any(value: bool) -> bool:
+        return bool(value)
 
 
 def _padded_vertices(cells: list) -> tuple[np.ndarray, np.ndarray]:
@@ -175,25 +191,26 @@ class _Edges:
         clockwise = (table[_LENGTH] * table[_H]).sum(axis=1) < 0.0  # twice the signed area
         if clockwise.any():
             table = self._table(_reversed(padded, counts, clockwise), means, chol)
+        # padded / zero-length edges: h = +inf makes every edge formula give 0 for them
+        t_a, t_b, h = table[_T_A], table[_T_B], table[_H]
+        h[table[_LENGTH] == 0.0] = np.inf
         self.table = table
-        t_a, t_b, h, length = table[_T_A], table[_T_B], table[_H], table[_LENGTH]
-        zero = length == 0.0
         t_c = np.maximum(t_a, np.minimum(t_b, 0.0))
-        d2 = h * h + t_c * t_c
-        d2[zero] = np.inf  # padded edges repeat a vertex that a real edge starts from
-        h_min = (h + zero).min(axis=1)
+        h_min = h.min(axis=1)
+        dist2 = (h * h + t_c * t_c).min(axis=1)
+        dist2[h_min >= 0.0] = 0.0
         self.inside = h_min > 0.0
-        self.boundary = (h_min == 0.0) & self.nonempty
-        dist2 = d2.min(axis=1)
-        point = np.isinf(dist2) & self.nonempty  # all vertices coincide
-        if point.any():
-            dist2[point] = (table[_AX, point, 0] ** 2 + table[_AY, point, 0] ** 2)
-        self.dist2 = np.where(self.inside | self.boundary, 0.0, dist2)
+        self.boundary = h_min == 0.0
+        point = np.isinf(h_min)
+        if point.any():  # no edge of positive length: all vertices coincide (or empty)
+            self.inside[point] = False
+            dist2[point] = table[_AX, point, 0] ** 2 + table[_AY, point, 0] ** 2
+        self.dist2 = dist2
 
     @staticmethod
     def _table(padded: np.ndarray, means: np.ndarray, chol) -> np.ndarray:
         """The (8, n, K) edge table from padded world vertices (n, K + 1, 2)."""
-        l00, l10, l11 = (c[:, None] for c in chol)
+        l00, l10, l11 = (c[:, None] if isinstance(c, np.ndarray) else c for c in chol)
         wx = (padded[:, :, 0] - means[:, :1]) / l00
         wy = (padded[:, :, 1] - means[:, 1:] - l10 * wx) / l11
         table = np.empty((8,) + (wx.shape[0], wx.shape[1] - 1))
@@ -379,9 +396,9 @@ class _Moments:
         self.log_scale = np.where(far, -0.5 * edges.dist2, 0.0)
         mass, first = np.zeros(n), np.zeros((n, 2))
         second_s = np.zeros((n, 2, 2)) if second else None
-        n_far = np.count_nonzero(far)
-        for rows, count in ((near, n - n_far), (far, n_far)):
-            if count == 0 or not rows.any():
+        for rows in (near, far):
+            count = np.count_nonzero(rows)
+            if count == 0:
                 continue
             index = slice(None) if count == n else np.flatnonzero(rows)
             table = edges.table[:, index]

@@ -162,24 +162,13 @@ class _Simulation:
             self.controller = DirectController(
                 gain=scenario.planner.gain, max_speed=scenario.agents.max_speed
             )
-        sensing = scenario.sensing
-        centre = np.array(
-            [(self.bounds[0] + self.bounds[2]) / 2, (self.bounds[1] + self.bounds[3]) / 2]
-        )
-        self.estimator = TargetEstimator(
-            self.n,
-            centre,
-            sensing.noise_std,
-            sensing.process_noise,
-            sensing.initial_std,
-            mode=sensing.mode,
-        )
+        self.estimator = TargetEstimator.from_scenario(scenario)
         self.target = make_target(scenario.target, self.bounds)
         self.rng_sensing = scenario_rng(scenario.seed, "sensing")
         self.rng_target = scenario_rng(scenario.seed, "target")
         dt = self.plant.timestep
         self.dt = dt
-        self.every_sense = _ratio(sensing.rate, dt)
+        self.every_sense = _ratio(scenario.sensing.rate, dt)
         self.every_plan = _ratio(scenario.planner.rate, dt)
         self.every_mpc = _ratio(ctrl.rate, dt)
         self.every_record = _ratio(scenario.physics.record_rate, dt)

@@ -126,6 +126,28 @@ def test_a_batch_killed_halfway_resumes_to_the_uninterrupted_results(tmp_path, r
     assert comparable(results) == reference
 
 
+def test_ctrl_c_stops_the_batch_keeps_whole_runs_and_writes_the_report(tmp_path, reference):
+    out = tmp_path / "interrupted"
+    args = [sys.executable, "-m", "oavc", *batch_args(out, 2, "--workers", "1")]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / RESULTS_NAME
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and not (results.exists() and results.read_text().count("\n")):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    records = read_results(results)
+    assert 1 <= len(records) < 4 and all(r["status"] == "ok" for r in records)
+    assert {r["run_id"]: without_timing(r) for r in records} == {
+        r["run_id"]: reference[r["run_id"]] for r in records
+    }
+    assert (out / "report.md").exists()
+    resumed = oavc(*batch_args(out, 2, "--workers", "1"))
+    assert resumed.returncode == 0 and f"{len(records)} already done" in resumed.stdout
+
+
 def test_a_torn_last_line_is_ignored_and_cut_before_the_next_append(tmp_path):
     path = tmp_path / RESULTS_NAME
     with ResultsFile(path) as results:
