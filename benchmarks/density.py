@@ -8,10 +8,14 @@ shared, loaded machine affects both alike.
 Worlds are random from a seeded Generator at the paper's density (10 agents and 30 obstacles in
 8 m x 8 m, the side scaled with sqrt(n)); cells are OAVC cells. Cases:
 
-* ``near``: a wide density (sigma 3 m) so every cell is within 5 sigma (closed-form path only);
+* ``wide``: a wide density (sigma 3 m): at n = 10 every cell is within 5 sigma (closed-form
+  path only), at n = 200 (a 36 m arena) about half are;
 * ``far``: the tracking case, a sharp density (sigma 0.1 m) at the arena centre, so nearly every
   cell is beyond 5 sigma (the scaled path);
 * ``per-agent``: the loop's form, one mean and covariance per agent (slightly different each).
+
+The ``far`` column counts the cells beyond ``FAR_DISTANCE``; ``H us`` is ``configuration_cost``
+(which also builds the plain Voronoi cells; the ``(H: cells)`` row times that part alone).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import importlib.util
 import statistics
 import time
 from collections.abc import Callable
+from functools import partial
 from types import ModuleType
 
 import numpy as np
@@ -81,7 +86,7 @@ def cases(rng: np.random.Generator):
         agents, obstacles, bounds = random_world(rng, n_agents, n_obstacles)
         cells = compute_cells(agents, obstacles, bounds, "oavc", AGENT_RADIUS).vertices
         centre = np.array([bounds[2] / 2, bounds[3] / 2])
-        for label, sigma in (("near", 3.0), ("far", 0.1)):
+        for label, sigma in (("wide", 3.0), ("far", 0.1)):
             cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
             out.append((label, n_agents, cells, agents, bounds, centre, cov))
         means = centre + 0.05 * rng.normal(size=(n_agents, 2))
@@ -114,15 +119,18 @@ def main() -> None:
         all_covs = np.broadcast_to(covs, (n, 2, 2))
         far = far_count(oavc.density, cells, all_means, all_covs)
         for name, module in modules.items():
-            centroid_us = median_us(
-                lambda m=module: m.gaussian_mass_centroids(cells, means, covs), REPEATS[n]
-            )
+            centroids = partial(module.gaussian_mass_centroids, cells, means, covs)
+            centroid_us = median_us(centroids, REPEATS[n])
             cost_us = float("nan")
             if shared:
-                cost_us = median_us(
-                    lambda m=module: m.configuration_cost(agents, bounds, means, covs), REPEATS[n]
-                )
+                cost = partial(module.configuration_cost, agents, bounds, means, covs)
+                cost_us = median_us(cost, REPEATS[n])
             print(f"{label:>14} {n:>4} {far:>4} {name:>8} {centroid_us:>13.1f} {cost_us:>9.1f}")
+        if shared and label == "wide":
+            voronoi = partial(compute_cells, agents, np.zeros((0, 3)), bounds, "voronoi")
+            print(
+                f"{'(H: cells)':>14} {n:>4} {'':>4} {'':>8} {'':>13} {median_us(voronoi, REPEATS[n]):>9.1f}"
+            )
 
 
 if __name__ == "__main__":

@@ -23,13 +23,9 @@ from collections.abc import Callable
 import mujoco
 import numpy as np
 
+from controllers.flight import FlightController
 from oavc.plant import Plant
 from oavc.world import World, build_world
-
-try:
-    from controllers.flight import FlightController
-except ImportError:  # the flight controller may not exist yet
-    FlightController = None
 
 CASES = ((10, 30, 4000), (50, 150, 800), (200, 600, 200))  # drones, cylinders, steps per repeat
 ALTITUDE = 1.0
@@ -93,6 +89,20 @@ def plant_with_flight(plant: Plant, steps: int) -> Callable[[], None]:
     return run
 
 
+def flight_only(plant: Plant, steps: int) -> Callable[[], None]:
+    """The flight controller call alone, on a fixed state (its cost per physics step)."""
+    flight = FlightController(plant.params, plant.n_drones, ALTITUDE)
+    state = plant.state()
+    p_ref = state.position[:, :2].copy()
+    zero = np.zeros_like(p_ref)
+
+    def run() -> None:
+        for _ in range(steps):
+            flight(state, p_ref, zero, zero)
+
+    return run
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -107,14 +117,14 @@ def main() -> None:
         for mode, plant in plants.items():
             rows.append((f"plant {mode}", plant_only(plant, steps)))
         for mode, plant in plants.items():
-            label = f"+ flight ({mode})"
-            rows.append((label, plant_with_flight(plant, steps) if FlightController else None))
+            rows.append((f"+ flight ({mode})", plant_with_flight(plant, steps)))
+        rows.append(("flight controller alone", flight_only(plants["xfrc"], steps)))
+        rates = {}
         for label, run in rows:
-            if run is None:
-                print(f"{n_drones:>6} {n_obstacles:>4}  {label:<26} {'n/a':>10} {'n/a':>11}")
-                continue
-            rate = median_rate(run, steps, args.repeats)
+            rates[label] = rate = median_rate(run, steps, args.repeats)
             print(f"{n_drones:>6} {n_obstacles:>4}  {label:<26} {rate:>10.0f} {rate * dt:>11.1f}")
+        ratio = rates["plant xfrc"] / rates["flight controller alone"]
+        print(f"{'':>13}flight controller / physics (xfrc plant step) time ratio: {ratio:.2f}")
         contacts = sum(plant.contact_count() for plant in plants.values())
         print(f"{'':>13}contacts at the end: {contacts}")
 

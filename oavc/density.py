@@ -53,6 +53,7 @@ COV_REGULARIZATION = 1e-12
 FAR_DISTANCE = 5.0
 
 _TWO_PI = 2.0 * np.pi
+_FLUX_SIGN = np.array([-1.0, 1.0])
 _SQRT_HALF = np.sqrt(0.5)
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(20)
@@ -170,7 +171,9 @@ def _reversed(padded: np.ndarray, counts: np.ndarray, flip: np.ndarray) -> np.nd
 
 
 #: Rows of :attr:`_Edges.table`.
-_T_A, _T_B, _H, _UX, _UY, _AX, _AY, _LENGTH = range(8)
+_T_A, _T_B, _H, _UY, _UX, _AX, _AY, _LENGTH = range(8)
+#: Sign pattern turning (t_a, t_b) into the piece starts (t_a, -t_b) of the far path.
+_SIDES = np.array([1.0, -1.0])[:, None, None]
 
 
 class _Edges:
@@ -178,9 +181,10 @@ class _Edges:
 
     ``table`` (8, n, K) stacks, per edge: ``t_a, t_b`` the end positions along the line from the
     foot of the perpendicular from the origin; ``h`` the signed distance from the origin to the
-    line (> 0: origin on the inside side); ``ux, uy`` the unit direction (0 for padded edges);
-    ``ax, ay`` the start; ``length``. Per cell: ``dist2`` the squared distance from the origin
-    (0 inside or on the boundary), ``inside``, ``boundary`` (origin on it), ``nonempty``.
+    line (> 0: origin on the inside side; +inf for padded edges); ``uy, ux`` the unit direction
+    (0 for padded edges); ``ax, ay`` the start; ``length``. Per cell: ``dist2`` the squared
+    distance from the origin (0 inside or on the boundary), ``inside``, ``boundary`` (origin on
+    it), ``point`` (no edge of positive length), ``nonempty``.
     """
 
     def __init__(self, cells: list, means: np.ndarray, chol):
@@ -201,7 +205,7 @@ class _Edges:
         dist2[h_min >= 0.0] = 0.0
         self.inside = h_min > 0.0
         self.boundary = h_min == 0.0
-        point = np.isinf(h_min)
+        point = self.point = np.isinf(h_min)
         if point.any():  # no edge of positive length: all vertices coincide (or empty)
             self.inside[point] = False
             dist2[point] = table[_AX, point, 0] ** 2 + table[_AY, point, 0] ** 2
@@ -235,7 +239,7 @@ class _Edges:
         best = np.argmin(px * px + py * py, axis=1)[:, None]
         near_x = qx + np.take_along_axis(px, best, axis=1)[:, 0]
         near_y = qy + np.take_along_axis(py, best, axis=1)[:, 0]
-        inside = (ux * ry - uy * rx).max(axis=1) <= 0.0
+        inside = ((ux * ry - uy * rx).max(axis=1) <= 0.0) & ~self.point
         return np.stack([np.where(inside, qx, near_x), np.where(inside, qy, near_y)], axis=1)
 
     def outside(self, points: np.ndarray) -> np.ndarray:
@@ -266,17 +270,17 @@ def _near_moments(table: np.ndarray, winding: np.ndarray, second: bool):
     -------
     mass (r,), first (r, 2), second (r, 2, 2) or None.
     """
-    t_a, t_b, h, ux, uy = table[:5]
+    ends, h = table[:2], table[_H]
     h_abs = np.abs(h)
-    safe_h = np.maximum(h_abs, 1e-300)
     # M = winding - sum sign * (T(h, t_b / h) - T(h, t_a / h))
-    mass_e = np.sign(h) * (owens_t(h_abs, t_a / safe_h) - owens_t(h_abs, t_b / safe_h))
+    owen = owens_t(h_abs, ends / np.maximum(h_abs, 1e-300))
+    mass = winding + (np.sign(h) * (owen[0] - owen[1])).sum(axis=1)
     # g = int_edge phi ds = phi(h) (Phi(t_b) - Phi(t_a)), in the upper tail (no cancellation)
-    sign = np.where(t_b <= 0.0, -_SQRT_HALF, _SQRT_HALF)
-    g = np.exp(-0.5 * h * h) * (0.5 * _INV_SQRT_2PI / _SQRT_HALF) * sign
-    g *= erfc(sign * t_a) - erfc(sign * t_b)
-    mass = winding + mass_e.sum(axis=1)
-    first = np.stack([-(uy * g).sum(axis=1), (ux * g).sum(axis=1)], axis=1)
+    sign = np.where(ends[1] <= 0.0, -_SQRT_HALF, _SQRT_HALF)
+    tails = erfc(sign * ends)
+    g = np.exp(-0.5 * h * h) * (0.5 * _INV_SQRT_2PI / _SQRT_HALF) * sign * (tails[0] - tails[1])
+    # first moment -sum n g with the outward normal n = (uy, -ux)
+    first = (table[_UY : _UX + 1] * g).sum(axis=2).T * _FLUX_SIGN
     if not second:
         return mass, first, None
     # int_edge w phi ds = foot * g + u * (phi(a) - phi(b))
@@ -346,17 +350,19 @@ def _far_moments(table: np.ndarray, dist2: np.ndarray, second: bool):
 
     Pieces whose scaled density stays below ``exp(-_DECAY_CUT)`` are skipped.
     """
-    t_a, t_b, h, ux, uy = table[:5]
+    h = table[_H]
     r, k = h.shape
-    # pieces: [max(t_a, 0), max(t_b, 0)] and the mirrored [max(-t_b, 0), max(-t_a, 0)]
-    t0 = np.maximum(np.stack([t_a, -t_b], axis=2), 0.0)
-    t1 = np.maximum(np.stack([t_b, -t_a], axis=2), 0.0)
-    log_pref = 0.5 * (dist2[:, None, None] - (h * h)[:, :, None] - t0 * t0)
+    # pieces (side, row, edge): [max(t_a, 0), max(t_b, 0)], mirrored [max(-t_b, 0), max(-t_a, 0)]
+    t0 = table[:2] * _SIDES
+    t1 = -t0[::-1]
+    np.maximum(t0, 0.0, out=t0)
+    np.maximum(t1, 0.0, out=t1)
+    log_pref = 0.5 * (dist2[:, None] - h * h - t0 * t0)
     keep = np.flatnonzero((t1 > t0) & (log_pref > -_DECAY_CUT))
-    edge = keep >> 1
+    edge = keep % (r * k)
     row = edge // k
     t0, t1, log_pref = t0.ravel()[keep], t1.ravel()[keep], log_pref.ravel()[keep]
-    h_p, ux_p, uy_p = h.ravel()[edge], ux.ravel()[edge], uy.ravel()[edge]
+    h_p, uy_p, ux_p = table[_H : _UX + 1].reshape(3, -1)[:, edge]
     g, kk = _piece_integrals(t0, t1, h_p * h_p, log_pref)
     g *= 1.0 / _TWO_PI
     mass = np.bincount(row, -h_p * kk, minlength=r) / _TWO_PI
@@ -367,7 +373,7 @@ def _far_moments(table: np.ndarray, dist2: np.ndarray, second: bool):
         return mass, first, None
     # int |t| phi over the piece in closed form; the mirrored pieces run along -t
     tphi = np.exp(log_pref) * -np.expm1(-0.5 * (t1 - t0) * (t1 + t0)) / _TWO_PI
-    tphi = np.where(keep & 1, -tphi, tphi)
+    tphi = np.where(keep >= r * k, -tphi, tphi)
     g_edge = np.bincount(edge, g, minlength=r * k).reshape(r, k)
     tphi_edge = np.bincount(edge, tphi, minlength=r * k).reshape(r, k)
     return mass, first, _second_from_edges(table, mass, g_edge, tphi_edge)

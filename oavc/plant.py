@@ -147,6 +147,7 @@ class Plant:
         self._setup_indices()
         self._lag_factor = 1.0 - np.exp(-self.timestep / self.params.motor_time_constant)
         self._wrench_map = _rotor_wrench_map(self.params)
+        self._moment_map = np.ascontiguousarray(self._wrench_map[:, 1::2])  # (4, 3) body moments
         self.reset()
 
     # ----------------------------------------------------------------------------- set-up
@@ -187,6 +188,11 @@ class Plant:
         )
         self._qpos_rows = slice(qpos0, qpos0 + 7 * n) if consecutive else None
         self._qvel_rows = slice(qvel0, qvel0 + 6 * n) if consecutive else None
+        model = self.model
+        joints_at_com = np.allclose(model.body_ipos[bodies], 0.0) and np.allclose(
+            model.jnt_pos[model.body_jntadr[bodies]], 0.0
+        )
+        self._joint_fast_path = contiguous and consecutive and joints_at_com
 
     # ----------------------------------------------------------------------------- public API
     @property
@@ -264,7 +270,7 @@ class Plant:
         if self.actuation == "actuators" and not self._disturbed:
             mujoco.mj_step(model, data, int(nstep))
             return
-        if self.actuation == "xfrc" and not self._disturbed and isinstance(self._bodies, slice):
+        if self.actuation == "xfrc" and not self._disturbed and self._joint_fast_path:
             self._step_rotors(int(nstep))
             return
         for _ in range(int(nstep)):
@@ -275,18 +281,24 @@ class Plant:
                 self._thrust += (self._command - self._thrust) * self._lag_factor
 
     def _step_rotors(self, nstep: int) -> None:
-        """The xfrc fast path (no disturbances, consecutive drone bodies): same as ``step``."""
+        """The fast path (no disturbances, consecutive drones): the same physics as ``step``.
+
+        The rotor wrench is written as generalized forces of each drone's free joint instead of
+        ``xfrc_applied``: the joint sits at the centre of mass (checked at set-up), where the
+        translational dofs take the world-frame force ``T R e_z`` and the rotational dofs the
+        body-frame moment directly. This skips MuJoCo's per-body Jacobian for ``xfrc_applied``,
+        whose cost grows with bodies x dofs (measured 25% of the step at 200 drones).
+        """
         model, data, n = self.model, self.data, self.n_drones
-        rotation = data.xmat[self._bodies].reshape(n, 3, 3)  # views into MjData, live
-        applied = data.xfrc_applied[self._bodies].reshape(n, 2, 3)  # (force, torque) rows
+        body_z = data.xmat[self._bodies].reshape(n, 3, 3)[:, :, 2]  # view into MjData, live
+        applied = data.qfrc_applied[self._qvel_rows].reshape(n, 6)
         thrust, command, lag = self._thrust, self._command, self._lag_factor
-        wrench_map = self._wrench_map
-        world_wrench = np.empty((n, 3, 2))
+        moment_map = self._moment_map
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         for _ in range(nstep):
             step1(model, data)
-            np.matmul(rotation, (thrust @ wrench_map).reshape(n, 3, 2), out=world_wrench)
-            applied[:] = world_wrench.transpose(0, 2, 1)
+            np.multiply(body_z, thrust.sum(axis=1, keepdims=True), out=applied[:, :3])
+            np.matmul(thrust, moment_map, out=applied[:, 3:])
             step2(model, data)
             thrust += (command - thrust) * lag
 

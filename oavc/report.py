@@ -265,7 +265,7 @@ def _box_plot(rows: list[dict], key: str, ylabel: str, title: str, path: Path) -
             data[_label(row)].append(float(row[key]))
     if not data:
         return False
-    fig = Figure(figsize=(max(4.0, 1.4 * len(data)), 3.6), layout="constrained")
+    fig = Figure(figsize=(max(5.5, 1.4 * len(data)), 3.6), layout="constrained")
     ax = fig.add_subplot()
     ax.boxplot(list(data.values()), tick_labels=list(data.keys()))
     if key == "min_clearance":

@@ -142,6 +142,22 @@ def test_far_path_matches_quadrature_just_beyond_switch(distance):
     assert abs(cost / cost_ref - 1.0) <= 1e-5
 
 
+@pytest.mark.parametrize("distance", [12.0, 25.0])
+def test_far_path_stays_accurate_well_beyond_the_switch(distance):
+    """The scaled path is not only finite there: mass, centroid and cost match quadrature."""
+    rng = np.random.default_rng(int(distance))
+    poly = random_polygon(rng, 2.0)
+    cov = random_cov(rng, 0.5)
+    mean = mean_at_distance(poly, cov, rng.normal(size=2), distance)
+    position = poly[1]
+    mass_ref, centroid_ref, cost_ref = reference_moments(poly, mean, cov, position)
+    mass, centroid = gaussian_mass_centroid(poly, mean, cov)
+    cost = cell_costs([poly], position[None], mean, cov)[0]
+    assert abs(mass / mass_ref - 1.0) <= 1e-7
+    assert np.linalg.norm(centroid - centroid_ref) <= 1e-8 * diameter(poly)
+    assert abs(cost / cost_ref - 1.0) <= 1e-7
+
+
 def test_continuous_across_the_far_switch():
     poly = np.array([[0.0, 0.0], [3.0, -1.0], [4.0, 2.0], [1.0, 3.0]])
     cov = np.array([[0.3, 0.1], [0.1, 0.2]])
@@ -240,6 +256,15 @@ def test_sliver_cell():
     degenerate = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
     mass, centroid = gaussian_mass_centroid(degenerate, mean, cov)
     assert abs(mass) < 1e-15 and np.all(np.isfinite(centroid)) and 0 <= centroid[0] <= 2
+
+
+@pytest.mark.parametrize("where", [[0.3, -0.2], [40.0, 25.0]])
+def test_cell_of_coincident_vertices_has_zero_mass_and_its_point_as_centroid(where):
+    point = np.array(where)
+    cells = [np.array([point]), np.array([point, point, point])]
+    masses, centroids = gaussian_mass_centroids(cells, [0.0, 0.0], np.diag([1.0, 0.5]))
+    assert np.all(masses == 0.0)
+    np.testing.assert_allclose(centroids, [point, point], atol=1e-12)
 
 
 def test_mean_on_a_vertex_and_on_an_edge():
