@@ -83,11 +83,17 @@ def main(argv: list[str] | None = None) -> int:
 def _cmd_planners() -> int:
     from oavc.planners import registry
 
+    status = EXIT_OK
     for name in registry.names():
-        planner = registry.make(name)
+        try:
+            planner = registry.make(name)
+        except KeyError as exc:
+            print(f"oavc: error: {exc.args[0]}", file=sys.stderr)
+            status = EXIT_BAD_INPUT
+            continue
         safe = "obstacle-safe" if planner.obstacle_safe else "not obstacle-safe"
         print(f"{name:20s} {safe}")
-    return EXIT_OK
+    return status
 
 
 def _cmd_replay(args) -> int:

@@ -33,7 +33,7 @@ def available() -> dict[str, Callable[[], Planner]]:
     """Every registered planner factory by name: built-ins first, then entry-point plug-ins."""
     factories = _builtin()
     for ep in entry_points(group=ENTRY_POINT_GROUP):
-        factories.setdefault(ep.name, ep.load)
+        factories.setdefault(ep.name, lambda ep=ep: ep.load()())
     return factories
 
 
@@ -53,10 +53,10 @@ def make(name: str) -> Planner:
     factories = available()
     if name not in factories:
         raise KeyError(f"unknown planner {name!r}; known: {', '.join(sorted(factories))}")
-    factory = factories[name]
-    if not callable(factory):
-        raise KeyError(f"planner {name!r} entry point is not callable")
-    planner = factory()
+    try:
+        planner = factories[name]()
+    except Exception as exc:  # a broken plug-in must not take the command down
+        raise KeyError(f"planner {name!r} could not be built: {type(exc).__name__}: {exc}") from exc
     if not isinstance(planner, Planner):
         raise KeyError(f"planner {name!r} does not implement the Planner protocol")
     return planner
