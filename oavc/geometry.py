@@ -35,6 +35,7 @@ vertex) cannot cut the cell. Uncertified cells are recomputed with ``2 K`` candi
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,10 @@ _INITIAL_CANDIDATES = 12  # candidates per agent in the first pass
 _DENSE_LIMIT = 20_000  # n (n + m) above which candidates come from k-d trees
 _TREE_AGENTS = 10  # nearest agents per agent from the tree
 _TREE_OBSTACLES = 20  # nearest obstacle centres per agent from the tree
+_ARENA_ROWS = 4  # the arena sides x+, y+, x-, y- come first in every candidate table
 _ARENA_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+_ARENA_SIGNS = np.array([[-1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0]])  # p @ this + sides
+_NORMAL_AND_DIRECTION = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, -1.0, 0.0]])  # (x,y,-y,x)
 
 
 @dataclass(frozen=True)
@@ -166,14 +170,16 @@ def compute_cells(
     n = len(p)
     if n == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
-    world = _World(p, obs, np.concatenate([obs[:, :2], p]), kind, r_s, s)
-    use_tree = n * (n + len(obs)) > _DENSE_LIMIT
-    table = _tree_table(world) if use_tree else _dense_table(world, np.arange(n))
-    arena_h = _arena_offsets(p, box, r_s)
-    empty = (arena_h.min(axis=1) < 0.0) | (table.h.min(axis=1, initial=np.inf) <= 0.0)
-    scale = max(box[2] - box[0], box[3] - box[1])
-    result = _certified_cells(world, table, arena_h, ~empty, scale)
-    return _assemble(n, result, empty)
+    world = _make_world(p, obs, box, kind, r_s, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if n * (n + len(obs)) > _DENSE_LIMIT:
+            table = _candidate_table(world, np.arange(n), *_tree_candidates(world))
+        else:
+            table = _candidate_table(world, np.arange(n))
+        empty = (world.arena_h.min(axis=1) < 0.0) | _blocked(table)
+        scale = max(box[2] - box[0], box[3] - box[1])
+        passes = _certified_cells(world, table, np.flatnonzero(~empty), scale)
+    return _assemble(n, passes, empty)
 
 
 def _validate(positions, obstacles, bounds, kind, agent_radius, sensing_radius):
@@ -194,11 +200,12 @@ def _validate(positions, obstacles, bounds, kind, agent_radius, sensing_radius):
     if box.shape != (4,):
         raise ValueError(f"bounds must be (xmin, ymin, xmax, ymax), got shape {box.shape}")
     for name, values in (("positions", p), ("obstacles", obs), ("bounds", box)):
-        if not np.all(np.isfinite(values)):
+        if not np.isfinite(values).all():
             raise ValueError(f"{name} must be finite")
+    box = tuple(box.tolist())
     if not (box[0] < box[2] and box[1] < box[3]):
-        raise ValueError(f"bounds need xmin < xmax and ymin < ymax, got {box.tolist()}")
-    if np.any(obs[:, 2] < 0.0):
+        raise ValueError(f"bounds need xmin < xmax and ymin < ymax, got {list(box)}")
+    if (obs[:, 2] < 0.0).any():
         raise ValueError(f"obstacle radii must be >= 0, got {obs[obs[:, 2] < 0.0, 2].tolist()}")
     r_s = float(agent_radius)
     if not (np.isfinite(r_s) and r_s >= 0.0):
@@ -213,68 +220,142 @@ def _validate(positions, obstacles, bounds, kind, agent_radius, sensing_radius):
 
 @dataclass(frozen=True)
 class _World:
-    """Validated inputs shared by the candidate builders (internal)."""
+    """Validated inputs and per-site constants shared by the candidate builders (internal).
+
+    Site ``j`` (obstacle centres, then agents) bounds agent ``i`` by the offset
+    ``h = alpha_j d_ij - beta_j`` and is sensed when ``d_ij - gamma_j <= s``.
+    """
 
     p: np.ndarray  # (n, 2) agents
     obs: np.ndarray  # (m, 3) obstacles
     sites: np.ndarray  # (m + n, 2) obstacle centres then agents
+    alpha: np.ndarray  # (m + n,) slope of h in d
+    beta: np.ndarray  # (m + n,) h = alpha d - beta (m); -inf: the site is ignored
+    gamma: np.ndarray  # (m + n,) sensing reach = d - gamma (m): the radius for obstacles
+    columns: np.ndarray  # (4 + m + n,) source id per all-sites table column, -1 arena
+    arena_h: np.ndarray  # (n, 4) distances to the shrunken arena sides (x+, y+, x-, y-)
     kind: str
     r_s: float
     s: float | None
 
 
+def _make_world(p, obs, box, kind, r_s, s):
+    """The :class:`_World` of validated inputs (per-site constants of the table above)."""
+    m, n = len(obs), len(p)
+    shift = 0.0 if kind in ("voronoi", "voronoi_obstacles") else r_s
+    if kind == "voronoi":
+        obstacle_alpha, obstacle_beta = 0.0, np.full(m, -np.inf)
+    elif kind == "oavc":
+        obstacle_alpha, obstacle_beta = 1.0, obs[:, 2] + r_s
+    else:
+        obstacle_alpha, obstacle_beta = 0.5, np.full(m, shift)
+    alpha = np.concatenate([np.full(m, obstacle_alpha), np.full(n, 0.5)])
+    beta = np.concatenate([obstacle_beta, np.full(n, shift)])
+    gamma = np.concatenate([obs[:, 2], np.zeros(n)])
+    columns = np.arange(-_ARENA_ROWS, m + n)
+    columns[:_ARENA_ROWS] = ARENA_SOURCE
+    sides = np.array([box[2] - r_s, box[3] - r_s, -box[0] - r_s, -box[1] - r_s])
+    arena_h = p @ _ARENA_SIGNS + sides
+    sites = np.concatenate([obs[:, :2], p])
+    return _World(p, obs, sites, alpha, beta, gamma, columns, arena_h, kind, r_s, s)
+
+
 @dataclass(frozen=True)
 class _Table:
-    """Candidate half-planes per agent (internal).
+    """Candidate half-planes per agent, the 4 arena sides first (internal).
 
-    ids (b, M) site index (0..m-1 obstacle, m + k agent); dist (b, M) distance to the site (m);
-    h (b, M) offset of the boundary line (m), inf for unusable entries; outside (b,) a lower
-    bound on h of every site missing from the row.
+    Per agent ``b`` and column ``c`` (``W = 4 +`` candidates): ``frames (b, W, 4)`` the unit
+    normal and its counter-clockwise direction ``(n_x, n_y, -n_y, n_x)``, zero for unusable
+    rows; ``offsets (b, W)`` the offset h (m) in coordinates local to the agent, 1 for unusable
+    rows; ``key (b, W)`` h for ranking, ``-inf`` for the arena, ``inf`` for unusable rows;
+    ``ids (b, W)`` the source (-1 arena, else site index); ``angles (b, W)`` normal angles (rad);
+    ``outside (b,)`` a lower bound on h of every site missing from the row (m).
     """
 
+    frames: np.ndarray
+    offsets: np.ndarray
+    key: np.ndarray
     ids: np.ndarray
-    dist: np.ndarray
-    h: np.ndarray
+    angles: np.ndarray
     outside: np.ndarray
 
     def rows(self, index):
-        return _Table(self.ids[index], self.dist[index], self.h[index], self.outside[index])
+        return _Table(*(np.asarray(field)[index] for field in _table_fields(self)))
 
 
-def _offsets(world, agents, ids, dist):
-    """Boundary offsets h (b, M) of the half-planes of ``agents`` towards sites ``ids``."""
-    m = len(world.obs)
-    shift = 0.0 if world.kind in ("voronoi", "voronoi_obstacles") else world.r_s
-    is_agent = ids >= m
-    radius = world.obs[np.minimum(ids, max(m - 1, 0)), 2] if m else np.zeros(ids.shape)
-    if world.kind == "voronoi":
-        obstacle_h = np.full(ids.shape, np.inf)
-    elif world.kind == "oavc":
-        obstacle_h = dist - radius - world.r_s
-    else:
-        obstacle_h = 0.5 * dist - shift
-    h = np.where(is_agent, 0.5 * dist - shift, obstacle_h)
-    h[ids == m + agents[:, None]] = np.inf
-    if world.s is not None:
-        reach = np.where(is_agent, dist, dist - radius)
-        h[reach > world.s] = np.inf
-    return h
+def _table_fields(table):
+    return (table.frames, table.offsets, table.key, table.ids, table.angles, table.outside)
 
 
-def _dense_table(world, agents):
-    """Every site as a candidate of every agent in ``agents`` (exact, O(b (n + m)))."""
+def _candidate_table(world, agents, site_ids=None, outside=None):
+    """Arena rows and candidate sites of ``agents``: all sites, or ``site_ids (b, M)`` per agent.
+
+    Raises ValueError for two coincident agents when all sites are candidates.
+    """
     p = world.p[agents]
-    sites = world.sites
-    dist = np.hypot(sites[None, :, 0] - p[:, None, 0], sites[None, :, 1] - p[:, None, 1])
-    m = len(world.obs)
-    _check_coincident(world.p, agents, dist[:, m:])
-    ids = np.broadcast_to(np.arange(len(sites)), dist.shape)
-    h = _offsets(world, agents, ids, dist)
-    return _Table(ids, dist, h, np.full(len(agents), np.inf))
+    b, m = len(agents), len(world.obs)
+    if site_ids is None:
+        xy, alpha, beta, gamma = world.sites, world.alpha, world.beta, world.gamma
+        ids = world.columns
+    else:
+        xy, alpha, beta, gamma = (
+            a[site_ids] for a in (world.sites, world.alpha, world.beta, world.gamma)
+        )
+        ids = np.concatenate([np.full((b, _ARENA_ROWS), ARENA_SOURCE), site_ids], axis=1)
+    width = _ARENA_ROWS + xy.shape[-2]
+    diff = np.empty((b, width, 2))
+    diff[:, :_ARENA_ROWS] = _ARENA_NORMALS
+    np.subtract(xy, p[:, None, :], out=diff[:, _ARENA_ROWS:])
+    dist = np.ones((b, width))
+    site_dist = dist[:, _ARENA_ROWS:]
+    np.sqrt(np.einsum("bmi,bmi->bm", diff[:, _ARENA_ROWS:], diff[:, _ARENA_ROWS:]), out=site_dist)
+    _mark_self(site_dist, world.p, agents, m, site_ids)
+    key = np.empty((b, width))
+    key[:, :_ARENA_ROWS] = -np.inf
+    h = key[:, _ARENA_ROWS:]
+    np.multiply(site_dist, alpha, out=h)
+    h -= beta
+    if world.s is not None:
+        np.copyto(h, np.inf, where=site_dist - gamma > world.s)
+    usable = key < np.inf
+    offsets = np.where(usable, key, 1.0)
+    offsets[:, :_ARENA_ROWS] = world.arena_h[agents]
+    frames = (diff @ _NORMAL_AND_DIRECTION) / dist[..., None]
+    frames *= usable[..., None]
+    angles = np.arctan2(frames[..., 1], frames[..., 0])
+    ids = np.broadcast_to(ids, key.shape)
+    if outside is None:
+        outside = np.full(b, np.inf)
+    return _Table(frames, offsets, key, ids, angles, outside)
 
 
-def _tree_table(world):
-    """Nearest agents and obstacle centres from k-d trees, plus every large obstacle."""
+def _mark_self(site_dist, p, agents, m, site_ids):
+    """Set the distance of each agent to itself to inf (which makes that row unusable).
+
+    With all sites as candidates, also raise ValueError for coincident agents.
+    """
+    if site_ids is None:
+        site_dist[np.arange(len(agents)), m + agents] = np.inf
+        agent_dist = site_dist[:, m:]
+        if (agent_dist <= COINCIDENCE_TOLERANCE).any():
+            row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
+            i = agents[row]
+            raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
+    else:
+        site_dist[site_ids == (m + agents)[:, None]] = np.inf
+
+
+def _blocked(table):
+    """(b,) True where an agent lies on or beyond one of its candidate boundary lines."""
+    return table.key[:, _ARENA_ROWS:].min(axis=1, initial=np.inf) <= 0.0
+
+
+def _tree_candidates(world):
+    """Nearest agents and obstacle centres from k-d trees, plus every large obstacle.
+
+    Returns ``site_ids (n, M)`` (unreturned neighbours repeat the agent itself or a small
+    obstacle) and ``outside (n,)``, a lower bound on h of every site not in the row (m).
+    """
     from scipy.spatial import cKDTree
 
     p, obs, m, n = world.p, world.obs, len(world.obs), len(world.p)
@@ -302,11 +383,7 @@ def _tree_table(world):
             seen = np.isfinite(d_o)
             ids.append(np.where(seen, small[np.minimum(i_o, small.size - 1)], small[0]))
         ids.append(np.broadcast_to(np.flatnonzero(large), (n, int(large.sum()))))
-    ids = np.concatenate(ids, axis=1)
-    sites = world.sites[ids]
-    dist = np.hypot(sites[..., 0] - p[:, None, 0], sites[..., 1] - p[:, None, 1])
-    h = _offsets(world, np.arange(n), ids, dist)
-    return _Table(ids, dist, h, outside)
+    return np.concatenate(ids, axis=1), outside
 
 
 def _tree_bound(distances, truncated, alpha, beta):
@@ -326,109 +403,79 @@ def _check_coincident_tree(p, d_a, i_a):
         raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
 
 
-def _check_coincident(p, agents, agent_dist):
-    """Raise ValueError naming the first pair of agents closer than COINCIDENCE_TOLERANCE."""
-    close = agent_dist <= COINCIDENCE_TOLERANCE
-    close[np.arange(len(agents)), agents] = False
-    if close.any():
-        row, k = np.argwhere(close)[0]
-        i = agents[row]
-        x, y = p[i]
-        raise ValueError(f"agents {i} and {k} coincide at ({x:.6g}, {y:.6g})")
+@dataclass(frozen=True)
+class _Pass:
+    """Certified cells of one pass, rows flattened in agent then counter-clockwise order.
+
+    agents (c,) certified agents; counts (c,) rows per agent; vertices (r, 2) (m); normals
+    (r, 2); b (r,) (m); sources (r,). Row ``e`` of an agent carries the edge from its vertex
+    ``e`` to vertex ``e + 1``.
+    """
+
+    agents: np.ndarray
+    counts: np.ndarray
+    vertices: np.ndarray
+    normals: np.ndarray
+    b: np.ndarray
+    sources: np.ndarray
 
 
-def _arena_offsets(p, box, r_s):
-    """(n, 4) distances from each agent to the shrunken arena sides (x+, y+, x-, y-), m."""
-    return np.stack(
-        [
-            box[2] - r_s - p[:, 0],
-            box[3] - r_s - p[:, 1],
-            p[:, 0] - box[0] - r_s,
-            p[:, 1] - box[1] - r_s,
-        ],
-        axis=1,
+def _certified_cells(world, table, agents, scale):
+    """Cut the cells of ``agents`` from their nearest candidates until certified exact.
+
+    A cell cut from the arena and the k nearest candidates is exact once its rho (farthest
+    vertex distance) is at most the smallest offset h left out (and at most ``outside``). An
+    uncertified cell is redone with every candidate of h < rho (which then certifies it, since
+    rho can only shrink), from all sites if its table row was truncated (k-d tree path).
+
+    Returns the list of :class:`_Pass` results.
+    """
+    passes = []
+    if agents.size < len(table.key):
+        table = table.rows(agents)
+    k = min(_ARENA_ROWS + _INITIAL_CANDIDATES, table.key.shape[1])
+    while agents.size:
+        frames, offsets, ids, bound = _select_sorted(table, k)
+        active, lower, rho = _intersect_halfplanes(frames, offsets, _EDGE_TOLERANCE * scale)
+        certified = rho <= np.minimum(bound, table.outside)
+        if certified.any():
+            passes.append(_emit(agents, world.p, frames, offsets, ids, active, lower, certified))
+        if certified.all():
+            break
+        agents, table, rho = agents[~certified], table.rows(~certified), rho[~certified]
+        if np.any(rho > table.outside):  # the truncated table was not enough
+            table = _candidate_table(world, agents)
+            keep = ~_blocked(table)  # a site missing from the tree may block the agent
+            agents, table, rho = agents[keep], table.rows(keep), rho[keep]
+        needed = int(np.count_nonzero(table.key < rho[:, None], axis=1).max(initial=0))
+        k = min(max(needed, k + 1), table.key.shape[1])
+    return passes
+
+
+def _select_sorted(table, k):
+    """The k rows of smallest key per agent, sorted by normal angle (counter-clockwise).
+
+    Returns frames (b, k, 4), offsets (b, k), ids (b, k) and bound (b,), the (k+1)-th smallest
+    key (``inf`` if none is left).
+    """
+    b, width = table.key.shape
+    batch = np.arange(b)[:, None]
+    if k >= width:
+        columns, bound = np.argsort(table.angles, axis=1), np.full(b, np.inf)
+    else:
+        part = np.argpartition(table.key, k, axis=1)
+        bound = table.key[batch[:, 0], part[:, k]]
+        part = part[:, :k]
+        columns = part[batch, np.argsort(table.angles[batch, part], axis=1)]
+    return (
+        table.frames[batch, columns],
+        table.offsets[batch, columns],
+        table.ids[batch, columns],
+        bound,
     )
 
 
-def _certified_cells(world, table, arena_h, todo, scale):
-    """Cut the cells of the agents in ``todo`` with growing candidate sets until certified.
-
-    A cell cut from the arena and the k nearest candidates is exact once its rho (farthest
-    vertex distance) is at most the smallest offset h left out. Uncertified cells are redone with
-    2 k candidates, and from all sites if the table itself was truncated (k-d tree path).
-
-    Returns a dict agent -> (vertices (k, 2), normals (k, 2), offsets b (k,), site ids (k,)),
-    global coordinates, edges counter-clockwise; site id -1 marks an arena side.
-    """
-    result = {}
-    agents = np.flatnonzero(todo)
-    if agents.size < len(todo):
-        table = table.rows(agents)
-    k = min(_INITIAL_CANDIDATES, table.h.shape[1])
-    while agents.size:
-        columns, bound = _nearest_candidates(table.h, k)
-        bound = np.minimum(bound, table.outside)
-        batch = np.arange(len(agents))[:, None]
-        ids = table.ids[batch, columns]
-        rows = _stack_rows(
-            world.p[agents],
-            world.sites,
-            table.dist[batch, columns],
-            table.h[batch, columns],
-            arena_h[agents],
-            ids,
-        )
-        active, starts, rho = _intersect_halfplanes(*rows[:3], _EDGE_TOLERANCE * scale)
-        certified = rho <= bound
-        done = np.flatnonzero(certified)
-        if done.size:
-            chosen = [array[done] for array in (active, starts, rows[0], rows[1], rows[3])]
-            result.update(_sorted_polygons(agents[done], world.p, *chosen))
-        agents, table = agents[~certified], table.rows(~certified)
-        if k >= table.h.shape[1] and agents.size:
-            table = _dense_table(world, agents)  # the truncated table was not enough
-        k = min(2 * k, table.h.shape[1])
-    return result
-
-
-def _nearest_candidates(h, k):
-    """The k columns of smallest h per row and a lower bound on h of all other columns.
-
-    Parameters
-    ----------
-    h : (b, M) boundary offsets (m).
-    k : number of columns to keep, ``k <= M``.
-
-    Returns
-    -------
-    columns : (b, k) int; bound : (b,) the (k+1)-th smallest offset, ``inf`` if none is left.
-    """
-    b, total = h.shape
-    if k >= total:
-        return np.broadcast_to(np.arange(total), (b, total)), np.full(b, np.inf)
-    part = np.argpartition(h, k, axis=1)
-    bound = h[np.arange(b), part[:, k]]
-    return part[:, :k], bound
-
-
-def _stack_rows(p, sites, chosen_d, chosen_h, arena_h, ids):
-    """Normals, offsets, validity and site ids of the arena rows plus the chosen candidates.
-
-    All rows are in coordinates local to each agent: ``normal . (q - p_i) <= offset``. Rows
-    beyond the sensing radius (``h = inf``) are invalid and get a zero normal and offset 1, which
-    constrains nothing.
-    """
-    b = len(p)
-    valid = np.isfinite(chosen_h)
-    normals = (sites[ids] - p[:, None, :]) / np.where(valid, chosen_d, np.inf)[..., None]
-    normals = np.concatenate([np.broadcast_to(_ARENA_NORMALS, (b, 4, 2)), normals], axis=1)
-    offsets = np.concatenate([arena_h, np.where(valid, chosen_h, 1.0)], axis=1)
-    valid = np.concatenate([np.ones((b, 4), dtype=bool), valid], axis=1)
-    column_ids = np.concatenate([np.full((b, 4), -1), ids], axis=1)
-    return normals, offsets, valid, column_ids
-
-
-def _intersect_halfplanes(normals, offsets, valid, edge_tolerance):
+def _intersect_halfplanes(frames, offsets, edge_tolerance):
     """Batched intersection of half-planes ``normal . x <= offset`` that all contain x = 0.
 
     Each line ``k`` is walked counter-clockwise, ``x(t) = offset_k normal_k + t dir_k`` with
@@ -439,79 +486,79 @@ def _intersect_halfplanes(normals, offsets, valid, edge_tolerance):
 
     Parameters
     ----------
-    normals : (b, C, 2) unit normals (zero for invalid rows).
+    frames : (b, C, 4) unit normals and directions ``(n_x, n_y, -n_y, n_x)``, zero if unusable.
     offsets : (b, C) offsets >= 0 (m).
-    valid : (b, C) bool.
     edge_tolerance : shortest edge kept (m).
 
     Returns
     -------
     active : (b, C) bool, the rows that support an edge.
-    starts : (b, C, 2) start of each active row's edge, local coordinates (m).
+    lower : (b, C) start of each active row's edge along its direction (m), 0 if inactive.
     rho : (b,) distance from x = 0 to the farthest vertex (m).
     """
-    nx, ny = normals[..., 0], normals[..., 1]
-    directions = np.stack([-ny, nx], axis=-1)
+    b, c = offsets.shape
     # Layout [batch, l (bounding row), k (line walked)]: reductions run over axis 1.
-    cosine = normals @ normals.transpose(0, 2, 1)
-    slope = normals @ directions.transpose(0, 2, 1)
+    pairs = frames[..., :2] @ frames.reshape(b, 2 * c, 2).transpose(0, 2, 1)
+    cosine, slope = pairs[..., 0::2], pairs[..., 1::2]
     rest = offsets[:, :, None] - offsets[:, None, :] * cosine
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = rest / slope
+    t = rest / slope
     upper = np.where(slope > _PARALLEL_TOLERANCE, t, np.inf).min(axis=1)
     lower = np.where(slope < -_PARALLEL_TOLERANCE, t, -np.inf).max(axis=1)
     parallel_shadow = (np.abs(slope) <= _PARALLEL_TOLERANCE) & (
-        rest < _tie_thresholds(normals.shape[1], 1e-3 * edge_tolerance)
+        rest < _tie_thresholds(c, 1e-3 * edge_tolerance)
     )
-    active = valid & ~parallel_shadow.any(axis=1) & (upper - lower > edge_tolerance)
+    interval = upper - lower
+    active = (interval > edge_tolerance) & (interval < np.inf) & ~parallel_shadow.any(axis=1)
     lower = np.where(active, lower, 0.0)
-    starts = np.stack([offsets * nx - lower * ny, offsets * ny + lower * nx], axis=-1)
-    rho = np.where(active, np.hypot(starts[..., 0], starts[..., 1]), 0.0).max(axis=1)
-    return active, starts, rho
+    rho = np.sqrt((np.where(active, offsets, 0.0) ** 2 + lower**2).max(axis=1))
+    return active, lower, rho
 
 
+@functools.lru_cache(maxsize=64)
 def _tie_thresholds(n_rows, tie):
     """(C, C) shadow thresholds [l, k]: a parallel row l shadows line k if its offset is smaller
     by more than ``tie``, or if it is an earlier row (l < k) within ``tie`` (identical lines)."""
     earlier = np.tri(n_rows, k=-1, dtype=bool).T  # [l, k] True where l < k
-    return np.where(earlier, tie, -tie)
+    thresholds = np.where(earlier, tie, -tie)
+    thresholds.flags.writeable = False
+    return thresholds
 
 
-def _sorted_polygons(agents, p, active, starts, normals, offsets, column_ids):
-    """Per agent its active rows in counter-clockwise order, in global coordinates.
-
-    Returns a dict agent -> (vertices (k, 2), normals (k, 2), b (k,), columns (k,)).
-    """
-    count = active.sum(axis=1)
-    angle = np.where(active, np.arctan2(normals[..., 1], normals[..., 0]), np.inf)
-    order = np.argsort(angle, axis=1, kind="stable")[:, : int(count.max())]
-    origin = p[agents]
-    batch = np.arange(len(agents))[:, None]
-    vertices = starts[batch, order] + origin[:, None, :]
-    rows = normals[batch, order]
-    b = offsets[batch, order]
-    b = b + rows[..., 0] * origin[:, None, 0] + rows[..., 1] * origin[:, None, 1]
-    ids = column_ids[batch, order]
-    return {
-        agent: (vertices[j, :c], rows[j, :c], b[j, :c], ids[j, :c])
-        for j, (agent, c) in enumerate(zip(agents.tolist(), count.tolist(), strict=True))
-    }
+def _emit(agents, p, frames, offsets, ids, active, lower, certified):
+    """Flatten the edges of the certified agents into a :class:`_Pass`, global coordinates."""
+    rows = active & certified[:, None]
+    flat = np.flatnonzero(rows)
+    done = np.flatnonzero(certified)
+    counts = np.count_nonzero(rows[done], axis=1)
+    frame = frames.reshape(-1, 4)[flat]
+    offset = offsets.reshape(-1)[flat]
+    along = lower.reshape(-1)[flat]
+    origin = np.repeat(p[agents[done]], counts, axis=0)
+    normals = np.ascontiguousarray(frame[:, :2])
+    vertices = offset[:, None] * normals + along[:, None] * frame[:, 2:] + origin
+    b = offset + np.einsum("ri,ri->r", normals, origin)
+    return _Pass(agents[done], counts, vertices, normals, b, ids.reshape(-1)[flat])
 
 
-def _assemble(n, result, empty):
-    """Build the public CellSet from the certified per-agent polygons."""
-    vertices, halfplanes, sources = [], [], []
+def _assemble(n, passes, empty):
+    """Build the public CellSet from the certified passes."""
+    vertices, halfplanes, sources = [None] * n, [None] * n, [None] * n
     empty = empty.copy()
+    for result in passes:
+        ends = np.cumsum(result.counts).tolist()
+        for agent, count, end in zip(
+            result.agents.tolist(), result.counts.tolist(), ends, strict=True
+        ):
+            if count < 3:
+                continue
+            start = end - count
+            vertices[agent] = result.vertices[start:end]
+            halfplanes[agent] = (result.normals[start:end], result.b[start:end])
+            sources[agent] = result.sources[start:end]
     for i in range(n):
-        polygon = result.get(i)
-        if polygon is None or len(polygon[0]) < 3:
+        if vertices[i] is None:
             empty[i] = True
-            vertices.append(np.zeros((0, 2)))
-            halfplanes.append((np.zeros((0, 2)), np.zeros(0)))
-            sources.append(np.zeros(0, dtype=np.intp))
-            continue
-        polygon_vertices, normals, b, columns = polygon
-        vertices.append(polygon_vertices)
-        halfplanes.append((normals, b))
-        sources.append(columns)
+            vertices[i] = np.zeros((0, 2))
+            halfplanes[i] = (np.zeros((0, 2)), np.zeros(0))
+            sources[i] = np.zeros(0, dtype=np.intp)
     return CellSet(vertices, halfplanes, sources, empty)
