@@ -120,8 +120,10 @@ def _cmd_figure(args) -> int:
     from oavc.figures import cell_comparison_figure
 
     report = cell_comparison_figure(args.out, seed=args.seed)
-    print(f"cells meeting an obstacle: OAVC {report['oavc_cells_intersecting_obstacles']}, "
-          f"Voronoi {report['voronoi_cells_intersecting_obstacles']}")
+    print(
+        f"cells meeting an obstacle: OAVC {report['oavc_cells_intersecting_obstacles']}, "
+        f"Voronoi {report['voronoi_cells_intersecting_obstacles']}"
+    )
     print(f"wrote {args.out}")
     return EXIT_OK
 
@@ -162,34 +164,36 @@ def _cmd_run(args) -> int:
         result = run(scenario, recorder=recorder, progress=not args.quiet)
     except InputError:
         raise
-    except Exception as exc:  # a failure inside the run: keep a summary that says so
-        write_json(
-            out / "summary.json",
-            {
-                "scenario": scenario.name,
-                "seed": scenario.seed,
-                "planner": scenario.planner.name,
-                "controller": scenario.controller.name,
-                "status": "error",
-                "error": f"{type(exc).__name__}: {exc}",
-            },
-        )
-        print(f"oavc: run failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+    except Exception as exc:  # the world could not be set up: say so in summary.json too
+        error = f"{type(exc).__name__}: {exc}"
+        write_json(out / "summary.json", _identity(scenario) | {"status": "error", "error": error})
+        print(f"oavc: run failed: {error}", file=sys.stderr)
         return EXIT_ERROR
     finally:
         signal.signal(signal.SIGTERM, previous)
     write_npz(out / "trajectory.npz", result.trajectory)
     write_json(out / "summary.json", result.summary)
     written = ["summary.json", "trajectory.npz"] + ([] if args.no_record else ["recording.rrd"])
-    if args.plots:
+    if args.plots and len(result.trajectory["t"]):
         from oavc.plots import write_run_figures
 
         written += [path.name for path in write_run_figures(result, out)]
     _print_summary(result.summary, out, written)
     status = result.summary["status"]
-    if status == "interrupted":
-        return EXIT_INTERRUPTED
-    return EXIT_COLLISION if status == "collision" else EXIT_OK
+    if status == "error":
+        print(f"oavc: run failed: {result.summary['error']}", file=sys.stderr)
+    return {"interrupted": EXIT_INTERRUPTED, "error": EXIT_ERROR, "collision": EXIT_COLLISION}.get(
+        status, EXIT_OK
+    )
+
+
+def _identity(scenario) -> dict:
+    return {
+        "scenario": scenario.name,
+        "seed": scenario.seed,
+        "planner": scenario.planner.name,
+        "controller": scenario.controller.name,
+    }
 
 
 def _raise_interrupt(signum, frame):

@@ -53,6 +53,7 @@ _ARENA_ROWS = 4  # the arena sides x+, y+, x-, y- come first in every candidate 
 _ARENA_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 _ARENA_SIGNS = np.array([[-1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0]])  # p @ this + sides
 _NORMAL_AND_DIRECTION = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, -1.0, 0.0]])  # (x,y,-y,x)
+_ARENA_FRAMES = _ARENA_NORMALS @ _NORMAL_AND_DIRECTION
 
 
 @dataclass(frozen=True)
@@ -232,7 +233,6 @@ class _World:
     alpha: np.ndarray  # (m + n,) slope of h in d
     beta: np.ndarray  # (m + n,) h = alpha d - beta (m); -inf: the site is ignored
     gamma: np.ndarray  # (m + n,) sensing reach = d - gamma (m): the radius for obstacles
-    columns: np.ndarray  # (4 + m + n,) source id per all-sites table column, -1 arena
     arena_h: np.ndarray  # (n, 4) distances to the shrunken arena sides (x+, y+, x-, y-)
     kind: str
     r_s: float
@@ -252,102 +252,77 @@ def _make_world(p, obs, box, kind, r_s, s):
     alpha = np.concatenate([np.full(m, obstacle_alpha), np.full(n, 0.5)])
     beta = np.concatenate([obstacle_beta, np.full(n, shift)])
     gamma = np.concatenate([obs[:, 2], np.zeros(n)])
-    columns = np.arange(-_ARENA_ROWS, m + n)
-    columns[:_ARENA_ROWS] = ARENA_SOURCE
     sides = np.array([box[2] - r_s, box[3] - r_s, -box[0] - r_s, -box[1] - r_s])
     arena_h = p @ _ARENA_SIGNS + sides
     sites = np.concatenate([obs[:, :2], p])
-    return _World(p, obs, sites, alpha, beta, gamma, columns, arena_h, kind, r_s, s)
+    return _World(p, obs, sites, alpha, beta, gamma, arena_h, kind, r_s, s)
 
 
 @dataclass(frozen=True)
 class _Table:
-    """Candidate half-planes per agent, the 4 arena sides first (internal).
+    """Candidate sites per agent (internal).
 
-    Per agent ``b`` and column ``c`` (``W = 4 +`` candidates): ``frames (b, W, 4)`` the unit
-    normal and its counter-clockwise direction ``(n_x, n_y, -n_y, n_x)``, zero for unusable
-    rows; ``offsets (b, W)`` the offset h (m) in coordinates local to the agent, 1 for unusable
-    rows; ``key (b, W)`` h for ranking, ``-inf`` for the arena, ``inf`` for unusable rows;
-    ``ids (b, W)`` the source (-1 arena, else site index); ``angles (b, W)`` normal angles (rad);
-    ``outside (b,)`` a lower bound on h of every site missing from the row (m).
+    ``h (b, M)`` offsets of the boundary lines (m), ``inf`` for unusable entries (the agent
+    itself, sites out of sensing range, ignored obstacles); ``dist (b, M)`` distances to the
+    sites (m), ``inf`` where h is; ``ids (b, M)`` site indices, or None when column ``j`` is site
+    ``j`` (all sites); ``outside (b,)`` a lower bound on h of every site missing from the row.
     """
 
-    frames: np.ndarray
-    offsets: np.ndarray
-    key: np.ndarray
-    ids: np.ndarray
-    angles: np.ndarray
+    h: np.ndarray
+    dist: np.ndarray
+    ids: np.ndarray | None
     outside: np.ndarray
 
     def rows(self, index):
-        return _Table(*(np.asarray(field)[index] for field in _table_fields(self)))
-
-
-def _table_fields(table):
-    return (table.frames, table.offsets, table.key, table.ids, table.angles, table.outside)
+        ids = None if self.ids is None else self.ids[index]
+        return _Table(self.h[index], self.dist[index], ids, self.outside[index])
 
 
 def _candidate_table(world, agents, site_ids=None, outside=None):
-    """Arena rows and candidate sites of ``agents``: all sites, or ``site_ids (b, M)`` per agent.
+    """Candidate half-planes of ``agents``: every site, or ``site_ids (b, M)`` per agent.
 
-    Raises ValueError for two coincident agents when all sites are candidates.
+    Raises ValueError for two coincident agents when every site is a candidate.
     """
     p = world.p[agents]
-    b, m = len(agents), len(world.obs)
+    m = len(world.obs)
     if site_ids is None:
         xy, alpha, beta, gamma = world.sites, world.alpha, world.beta, world.gamma
-        ids = world.columns
+        dx, dy = xy[:, 0] - p[:, 0, None], xy[:, 1] - p[:, 1, None]
     else:
-        xy, alpha, beta, gamma = (
-            a[site_ids] for a in (world.sites, world.alpha, world.beta, world.gamma)
-        )
-        ids = np.concatenate([np.full((b, _ARENA_ROWS), ARENA_SOURCE), site_ids], axis=1)
-    width = _ARENA_ROWS + xy.shape[-2]
-    diff = np.empty((b, width, 2))
-    diff[:, :_ARENA_ROWS] = _ARENA_NORMALS
-    np.subtract(xy, p[:, None, :], out=diff[:, _ARENA_ROWS:])
-    dist = np.ones((b, width))
-    site_dist = dist[:, _ARENA_ROWS:]
-    np.sqrt(np.einsum("bmi,bmi->bm", diff[:, _ARENA_ROWS:], diff[:, _ARENA_ROWS:]), out=site_dist)
-    _mark_self(site_dist, world.p, agents, m, site_ids)
-    key = np.empty((b, width))
-    key[:, :_ARENA_ROWS] = -np.inf
-    h = key[:, _ARENA_ROWS:]
-    np.multiply(site_dist, alpha, out=h)
+        alpha, beta, gamma = (a[site_ids] for a in (world.alpha, world.beta, world.gamma))
+        dx = world.sites[:, 0][site_ids] - p[:, 0, None]
+        dy = world.sites[:, 1][site_ids] - p[:, 1, None]
+    dist = np.sqrt(dx * dx + dy * dy)
+    _mark_self(dist, world.p, agents, m, site_ids)
+    h = dist * alpha
     h -= beta
     if world.s is not None:
-        np.copyto(h, np.inf, where=site_dist - gamma > world.s)
-    usable = key < np.inf
-    offsets = np.where(usable, key, 1.0)
-    offsets[:, :_ARENA_ROWS] = world.arena_h[agents]
-    frames = (diff @ _NORMAL_AND_DIRECTION) / dist[..., None]
-    frames *= usable[..., None]
-    angles = np.arctan2(frames[..., 1], frames[..., 0])
-    ids = np.broadcast_to(ids, key.shape)
+        np.copyto(h, np.inf, where=dist - gamma > world.s)
+    np.copyto(dist, np.inf, where=h == np.inf)
     if outside is None:
-        outside = np.full(b, np.inf)
-    return _Table(frames, offsets, key, ids, angles, outside)
+        outside = np.full(len(agents), np.inf)
+    return _Table(h, dist, site_ids, outside)
 
 
-def _mark_self(site_dist, p, agents, m, site_ids):
-    """Set the distance of each agent to itself to inf (which makes that row unusable).
+def _mark_self(dist, p, agents, m, site_ids):
+    """Set the distance of each agent to itself to inf (which makes that entry unusable).
 
-    With all sites as candidates, also raise ValueError for coincident agents.
+    With every site as a candidate, also raise ValueError for coincident agents.
     """
     if site_ids is None:
-        site_dist[np.arange(len(agents)), m + agents] = np.inf
-        agent_dist = site_dist[:, m:]
+        dist[np.arange(len(agents)), m + agents] = np.inf
+        agent_dist = dist[:, m:]
         if (agent_dist <= COINCIDENCE_TOLERANCE).any():
             row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
             i = agents[row]
             raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
     else:
-        site_dist[site_ids == (m + agents)[:, None]] = np.inf
+        dist[site_ids == (m + agents)[:, None]] = np.inf
 
 
 def _blocked(table):
     """(b,) True where an agent lies on or beyond one of its candidate boundary lines."""
-    return table.key[:, _ARENA_ROWS:].min(axis=1, initial=np.inf) <= 0.0
+    return table.h.min(axis=1, initial=np.inf) <= 0.0
 
 
 def _tree_candidates(world):
@@ -431,11 +406,11 @@ def _certified_cells(world, table, agents, scale):
     Returns the list of :class:`_Pass` results.
     """
     passes = []
-    if agents.size < len(table.key):
+    if agents.size < len(table.h):
         table = table.rows(agents)
-    k = min(_ARENA_ROWS + _INITIAL_CANDIDATES, table.key.shape[1])
+    k = min(_INITIAL_CANDIDATES, table.h.shape[1])
     while agents.size:
-        frames, offsets, ids, bound = _select_sorted(table, k)
+        frames, offsets, ids, bound = _select_sorted(world, agents, table, k)
         active, lower, rho = _intersect_halfplanes(frames, offsets, _EDGE_TOLERANCE * scale)
         certified = rho <= np.minimum(bound, table.outside)
         if certified.any():
@@ -447,32 +422,43 @@ def _certified_cells(world, table, agents, scale):
             table = _candidate_table(world, agents)
             keep = ~_blocked(table)  # a site missing from the tree may block the agent
             agents, table, rho = agents[keep], table.rows(keep), rho[keep]
-        needed = int(np.count_nonzero(table.key < rho[:, None], axis=1).max(initial=0))
-        k = min(max(needed, k + 1), table.key.shape[1])
+        needed = int(np.count_nonzero(table.h < rho[:, None], axis=1).max(initial=0))
+        k = min(max(needed, k + 1), table.h.shape[1])
     return passes
 
 
-def _select_sorted(table, k):
-    """The k rows of smallest key per agent, sorted by normal angle (counter-clockwise).
+def _select_sorted(world, agents, table, k):
+    """Arena sides and the k candidates of smallest h per agent, sorted by normal angle.
 
-    Returns frames (b, k, 4), offsets (b, k), ids (b, k) and bound (b,), the (k+1)-th smallest
-    key (``inf`` if none is left).
+    Returns frames (b, C, 4) (normal and direction, zero for unusable rows), offsets (b, C) (m,
+    local to each agent; 1 for unusable rows), source ids (b, C) (-1 arena) and bound (b,), the
+    (k+1)-th smallest h (``inf`` if none is left); ``C = 4 + k``.
     """
-    b, width = table.key.shape
+    b, width = table.h.shape
     batch = np.arange(b)[:, None]
     if k >= width:
-        columns, bound = np.argsort(table.angles, axis=1), np.full(b, np.inf)
+        h, dist, ids, bound = table.h, table.dist, table.ids, np.full(b, np.inf)
+        if ids is None:
+            ids = np.broadcast_to(np.arange(width), (b, width))
     else:
-        part = np.argpartition(table.key, k, axis=1)
-        bound = table.key[batch[:, 0], part[:, k]]
-        part = part[:, :k]
-        columns = part[batch, np.argsort(table.angles[batch, part], axis=1)]
-    return (
-        table.frames[batch, columns],
-        table.offsets[batch, columns],
-        table.ids[batch, columns],
-        bound,
-    )
+        part = np.argpartition(table.h, k, axis=1)
+        bound = table.h[batch[:, 0], part[:, k]]
+        columns = part[:, :k]
+        h, dist = table.h[batch, columns], table.dist[batch, columns]
+        ids = columns if table.ids is None else table.ids[batch, columns]
+    c = _ARENA_ROWS + h.shape[1]
+    normals = (world.sites[ids] - world.p[agents][:, None, :]) / dist[..., None]
+    frames = np.empty((b, c, 4))
+    frames[:, :_ARENA_ROWS] = _ARENA_FRAMES
+    frames[:, _ARENA_ROWS:] = normals @ _NORMAL_AND_DIRECTION
+    offsets = np.empty((b, c))
+    offsets[:, :_ARENA_ROWS] = world.arena_h[agents]
+    offsets[:, _ARENA_ROWS:] = np.where(h < np.inf, h, 1.0)
+    sources = np.empty((b, c), dtype=np.intp)
+    sources[:, :_ARENA_ROWS] = ARENA_SOURCE
+    sources[:, _ARENA_ROWS:] = ids
+    order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
+    return frames[batch, order], offsets[batch, order], sources[batch, order], bound
 
 
 def _intersect_halfplanes(frames, offsets, edge_tolerance):

@@ -95,7 +95,9 @@ def run(
     """Fly ``scenario`` in MuJoCo and return its summary and trajectory.
 
     A ``KeyboardInterrupt`` (SIGINT, or SIGTERM turned into one by the CLI) ends the run early with
-    status ``"interrupted"``: the result then covers everything up to the stop.
+    status ``"interrupted"``; an exception inside a stage (a planner plug-in that raises, say) ends
+    it with status ``"error"`` and the message in ``summary["error"]``. Either way the result
+    covers everything up to the stop.
 
     Raises
     ------
@@ -212,7 +214,7 @@ class _Simulation:
         plan_steps = np.arange(0, self.n_steps, self.every_plan)
         wanted = np.linspace(0, plan_steps[-1], N_SNAPSHOTS)
         snapshot_steps = set(plan_steps[np.searchsorted(plan_steps, wanted)].tolist())
-        status = Status.OK
+        status, error = Status.OK, None
         plan_out: PlannerOutput | None = None
         A = np.zeros((n, MAX_HALFPLANES, 2))
         b = np.ones((n, MAX_HALFPLANES))
@@ -299,6 +301,9 @@ class _Simulation:
             step = self.n_steps
         except KeyboardInterrupt:
             status = Status.INTERRUPTED
+        except Exception as exc:  # a failing stage ends the run; what came before is kept
+            status = Status.ERROR
+            error = f"{type(exc).__name__}: {exc}"
         except BaseException:
             self.recorder.end(None)
             raise
@@ -310,6 +315,8 @@ class _Simulation:
             status = Status.COLLISION
         sim_time = step * self.dt
         summary = self._summary(log, status, sim_time, wall, timers)
+        if error is not None:
+            summary["error"] = error
         self.recorder.end(summary)
         return RunResult(summary=summary, trajectory=log.trajectory(self), snapshots=log.snapshots)
 

@@ -6,9 +6,11 @@ an installed distribution for subprocesses only (see its docstring for why not `
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
+import numpy as np
 from conftest import scenario_path
 from plugin_pkg.plugin_site import plugin_env
 
@@ -47,3 +49,17 @@ def test_a_plugin_planner_flies_in_a_batch(tmp_path):
     # its own law, not an alias of oavc: same start, different flight
     assert greedy["mean_tracking_error"] != paper["mean_tracking_error"]
     assert "| greedy_oavc | mpc | 1 | 0 | 100% |" in (out / "report.md").read_text()
+
+
+def test_a_planner_that_raises_mid_run_keeps_the_outputs_so_far(tmp_path):
+    out = tmp_path / "fail"
+    proc = oavc(
+        "run", str(STATIC), "--planner", "failing_planner", "--duration", "2", "--out", str(out),
+        "--no-record", "--quiet", env=plugin_env(tmp_path / "site"),
+    )  # fmt: skip
+    assert proc.returncode == 3, proc.stderr
+    assert "Traceback" not in proc.stderr and "run failed" in proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "error" and summary["error"]
+    with np.load(out / "trajectory.npz") as traj:
+        assert len(traj["t"]) == len(traj["agents"])
