@@ -247,6 +247,14 @@ class Plan:
     def __post_init__(self) -> None:
         if self.start_time is None:
             self.start_time = np.full(self.accel.shape[0], float(self.t0))
+        # Lookup tables for ``reference`` (called every physics step): one extra grid point at the
+        # end of the horizon holds the rest state (zero input, zero velocity), so that past the
+        # horizon the same formula gives ``position[:, N]`` at rest. Plans are not mutated.
+        n_agents = self.accel.shape[0]
+        self._accel_table = np.concatenate([self.accel, np.zeros((n_agents, 1, 2))], axis=1)
+        self._velocity_table = self.velocity.copy()
+        self._velocity_table[:, -1] = 0.0
+        self._rows = np.arange(n_agents)
 
     @property
     def horizon(self) -> int:
@@ -270,20 +278,14 @@ class Plan:
         """
         if not t >= self.t0 - 1e-9:
             raise ValueError(f"reference time {t} is before the plan time {self.t0}")
-        n_agents, n_steps = self.accel.shape[:2]
         elapsed = np.maximum(t - self.start_time, 0.0)
-        step = np.minimum(np.floor(elapsed / self.dt + 1e-9).astype(int), n_steps)
-        rows = np.arange(n_agents)
-        done = step >= n_steps
-        step_c = np.minimum(step, n_steps - 1)
-        tau = np.where(done, 0.0, elapsed - step_c * self.dt)[:, None]
-        accel = np.where(done[:, None], 0.0, self.accel[rows, step_c])
-        p_k = self.position[rows, step_c]
-        v_k = self.velocity[rows, step_c]
-        position = np.where(
-            done[:, None], self.position[:, -1], p_k + v_k * tau + 0.5 * accel * tau**2
-        )
-        velocity = np.where(done[:, None], 0.0, v_k + accel * tau)
+        step = np.minimum((elapsed / self.dt + 1e-9).astype(np.intp), self.accel.shape[1])
+        tau = (elapsed - step * self.dt)[:, None]
+        rows = self._rows
+        accel = self._accel_table[rows, step]
+        v_k = self._velocity_table[rows, step]
+        position = self.position[rows, step] + (v_k + 0.5 * accel * tau) * tau
+        velocity = v_k + accel * tau
         return position, velocity, accel
 
 

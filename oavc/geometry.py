@@ -28,9 +28,10 @@ Defined behaviour at the edges of validity (each is tested):
   satisfies all half-planes (to rounding), so the polygon never exceeds the exact cell.
 
 Speed: candidates are ranked by ``h``; the cell is first cut from the arena box and the ``K``
-nearest candidates of every agent at once (one batched numpy pass), then certified exactly by the
-rho rule: a half-plane at distance ``h >= rho`` (rho = distance from ``p_i`` to the farthest
-vertex) cannot cut the cell. Uncertified cells are recomputed with ``2 K`` candidates.
+nearest candidates of every agent at once (one batched numpy pass over rows sorted by angle, in
+cache-sized groups of agents), then certified exactly by the rho rule: a half-plane at distance
+``h >= rho`` (rho = distance from ``p_i`` to the farthest vertex) cannot cut the cell.
+Uncertified cells are recomputed with the candidates of ``h < rho`` (at most twice as many).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ _EDGE_TOLERANCE = 1e-9  # relative to the arena size: shorter edges are merged
 _PARALLEL_TOLERANCE = 1e-13  # |sin| of the angle below which two lines are parallel
 _INITIAL_CANDIDATES = 12  # candidates per agent in the first pass
 _DENSE_LIMIT = 20_000  # n (n + m) above which candidates come from k-d trees
+_CHUNK_ELEMENTS = 25_000  # agents x rows^2 per batched intersection (cache-sized temporaries)
 _TREE_AGENTS = 10  # nearest agents per agent from the tree
 _TREE_OBSTACLES = 20  # nearest obstacle centres per agent from the tree
 _ARENA_ROWS = 4  # the arena sides x+, y+, x-, y- come first in every candidate table
@@ -401,7 +403,8 @@ def _certified_cells(world, table, agents, scale):
     A cell cut from the arena and the k nearest candidates is exact once its rho (farthest
     vertex distance) is at most the smallest offset h left out (and at most ``outside``). An
     uncertified cell is redone with every candidate of h < rho (which then certifies it, since
-    rho can only shrink), from all sites if its table row was truncated (k-d tree path).
+    rho can only shrink), but at most twice as many as before, from all sites if its table row
+    was truncated (k-d tree path).
 
     Returns the list of :class:`_Pass` results.
     """
@@ -411,7 +414,7 @@ def _certified_cells(world, table, agents, scale):
     k = min(_INITIAL_CANDIDATES, table.h.shape[1])
     while agents.size:
         frames, offsets, ids, bound = _select_sorted(world, agents, table, k)
-        active, lower, rho = _intersect_halfplanes(frames, offsets, _EDGE_TOLERANCE * scale)
+        active, lower, rho = _intersect_in_chunks(frames, offsets, _EDGE_TOLERANCE * scale)
         certified = rho <= np.minimum(bound, table.outside)
         if certified.any():
             passes.append(_emit(agents, world.p, frames, offsets, ids, active, lower, certified))
@@ -423,8 +426,21 @@ def _certified_cells(world, table, agents, scale):
             keep = ~_blocked(table)  # a site missing from the tree may block the agent
             agents, table, rho = agents[keep], table.rows(keep), rho[keep]
         needed = int(np.count_nonzero(table.h < rho[:, None], axis=1).max(initial=0))
-        k = min(max(needed, k + 1), table.h.shape[1])
+        k = min(max(min(needed, 2 * k), k + 1), table.h.shape[1])
     return passes
+
+
+def _intersect_in_chunks(frames, offsets, edge_tolerance):
+    """:func:`_intersect_halfplanes` over groups of agents small enough to stay in cache."""
+    b, c = offsets.shape
+    size = max(1, _CHUNK_ELEMENTS // (c * c))
+    if b <= size:
+        return _intersect_halfplanes(frames, offsets, edge_tolerance)
+    parts = [
+        _intersect_halfplanes(frames[i : i + size], offsets[i : i + size], edge_tolerance)
+        for i in range(0, b, size)
+    ]
+    return tuple(np.concatenate(arrays) for arrays in zip(*parts, strict=True))
 
 
 def _select_sorted(world, agents, table, k):
@@ -483,18 +499,20 @@ def _intersect_halfplanes(frames, offsets, edge_tolerance):
     rho : (b,) distance from x = 0 to the farthest vertex (m).
     """
     b, c = offsets.shape
-    # Layout [batch, l (bounding row), k (line walked)]: reductions run over axis 1.
-    pairs = frames[..., :2] @ frames.reshape(b, 2 * c, 2).transpose(0, 2, 1)
-    cosine, slope = pairs[..., 0::2], pairs[..., 1::2]
-    rest = offsets[:, :, None] - offsets[:, None, :] * cosine
+    # Layout [l (bounding row), batch, k (line walked)]: reductions over axis 0 are fast.
+    columns = frames.reshape(b, c, 2, 2).transpose(0, 3, 2, 1).reshape(b, 2, 2 * c)
+    pairs = np.empty((c, b, 2 * c))
+    np.matmul(frames[..., :2], columns, out=pairs.transpose(1, 0, 2))
+    cosine, slope = pairs[..., :c], pairs[..., c:]  # [l, b, k]: n_l . n_k and n_l . dir_k
+    rest = offsets.T[:, :, None] - offsets * cosine
     t = rest / slope
-    upper = np.where(slope > _PARALLEL_TOLERANCE, t, np.inf).min(axis=1)
-    lower = np.where(slope < -_PARALLEL_TOLERANCE, t, -np.inf).max(axis=1)
+    upper = np.where(slope > _PARALLEL_TOLERANCE, t, np.inf).min(axis=0)
+    lower = np.where(slope < -_PARALLEL_TOLERANCE, t, -np.inf).max(axis=0)
     parallel_shadow = (np.abs(slope) <= _PARALLEL_TOLERANCE) & (
-        rest < _tie_thresholds(c, 1e-3 * edge_tolerance)
+        rest < _tie_thresholds(c, 1e-3 * edge_tolerance)[:, None, :]
     )
     interval = upper - lower
-    active = (interval > edge_tolerance) & (interval < np.inf) & ~parallel_shadow.any(axis=1)
+    active = (interval > edge_tolerance) & (interval < np.inf) & ~parallel_shadow.any(axis=0)
     lower = np.where(active, lower, 0.0)
     rho = np.sqrt((np.where(active, offsets, 0.0) ** 2 + lower**2).max(axis=1))
     return active, lower, rho
