@@ -466,6 +466,204 @@ class _Moments:
 
 
 # ----------------------------------------------------------------------------------------------
+# fast path for the planner tick: ordinary cells, edges in one flat complex array
+# ----------------------------------------------------------------------------------------------
+
+
+def _collapse_identical(values, n: int, shape: tuple):
+    """``values[0]`` when ``values`` has shape ``(n,) + shape`` with all rows equal, else values.
+
+    The loop passes per-agent means and covariances that are often all the same; the shared form
+    is cheaper. Rows with NaN never compare equal, so bad input still reaches the validation.
+    """
+    array = np.asarray(values, dtype=float)
+    if n > 1 and array.shape == (n,) + shape and (array == array[0]).all():
+        return array[0]
+    return array
+
+
+class _FlatCells:
+    """Non-empty polygons of at least 3 vertices, stacked: ``verts`` (E, 2), ``counts`` (c,).
+
+    ``starts`` (c,) index each polygon's first vertex (and edge); ``following`` (E,) indexes the
+    next vertex around the polygon, so edge ``e`` runs from ``verts[e]`` to
+    ``verts[following[e]]``.
+    """
+
+    def __init__(self, arrays: list[np.ndarray], counts: list[int]):
+        self.verts = np.concatenate(arrays) if len(arrays) > 1 else arrays[0]
+        self.counts = np.array(counts)
+        ends = np.cumsum(self.counts)
+        self.starts = ends - self.counts
+        following = np.arange(1, ends[-1] + 1)
+        following[ends - 1] = self.starts
+        self.following = following
+
+    def repeat(self, per_cell: np.ndarray) -> np.ndarray:
+        """Per-cell values (c, ...) repeated onto the edges (E, ...)."""
+        return np.repeat(per_cell, self.counts, axis=0)
+
+    def whitened(self, means: np.ndarray, chol) -> np.ndarray:
+        """Vertices ``L^{-1} (q - mean)`` as complex numbers ``wx + i wy``, shape (E,)."""
+        l00, l10, l11 = chol
+        if isinstance(l00, float):  # shared density: one 2 x 2 map
+            inverse_t = np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
+            w = (self.verts - means) @ inverse_t
+            return w.view(np.complex128)[:, 0]
+        rel = self.verts - self.repeat(means)
+        l00, l10, l11 = (self.repeat(c) for c in chol)
+        wx = rel[:, 0] / l00
+        return wx + 1j * ((rel[:, 1] - l10 * wx) / l11)
+
+
+def _flat_cells(cells: list) -> tuple[_FlatCells | None, np.ndarray | None]:
+    """Stack the cells; ``(None, None)`` unless every non-empty cell is a finite (k >= 3, 2) array.
+
+    Also returns the indices of the non-empty cells, or None when all are non-empty.
+    """
+    arrays, counts, filled = [], [], []
+    for i, cell in enumerate(cells):
+        x = np.asarray(cell, dtype=float)
+        if x.size == 0:
+            continue
+        if x.ndim != 2 or x.shape[1] != 2 or len(x) < 3:
+            return None, None
+        arrays.append(x)
+        counts.append(len(x))
+        filled.append(i)
+    if not arrays:
+        return None, None
+    flat = _FlatCells(arrays, counts)
+    if not np.isfinite(flat.verts).all():
+        return None, None
+    return flat, (None if len(filled) == len(cells) else np.array(filled))
+
+
+def _flat_edges(w: np.ndarray, flat: _FlatCells):
+    """Per edge: conj of the unit direction (E,), ``ends`` = (t_a, t_b) (2, E), ``h`` (E,).
+
+    None when an edge has zero length, a polygon is clockwise or the origin is on a boundary
+    (the general path handles those).
+    """
+    direction = w[flat.following] - w
+    length = np.abs(direction)
+    if not length.all():
+        return None
+    u_conj = direction.conj() / length
+    foot = w * u_conj  # t_a - i h
+    h = -foot.imag
+    ends = np.empty((2, len(w)))
+    ends[0] = foot.real
+    np.add(ends[0], length, out=ends[1])
+    twice_area = np.add.reduceat(length * h, flat.starts)
+    if (twice_area < 0.0).any():
+        return None
+    return u_conj, ends, h
+
+
+def _near_edge_terms(ends: np.ndarray, h: np.ndarray, h2: np.ndarray):
+    """Closed-form per-edge mass term and ``g = int_edge phi ds`` (both (E,)); see _near_moments."""
+    h_abs = np.abs(h)
+    owen = owens_t(h_abs, ends / np.maximum(h_abs, 1e-300))
+    mass = np.sign(h) * (owen[0] - owen[1])
+    sign = np.where(ends[1] <= 0.0, -_SQRT_HALF, _SQRT_HALF)
+    tails = erfc(sign * ends)
+    g = (tails[0] - tails[1]) * sign
+    g *= np.exp(-0.5 * h2)
+    g *= 0.5 * _INV_SQRT_2PI / _SQRT_HALF
+    return mass, g
+
+
+def _far_edge_terms(ends, h, h2, dist2_edges, far_edges):
+    """Scaled far-path per-edge mass term and g (both (E,), zero off the far edges)."""
+    count = len(h)
+    t0 = ends * _SIDES[:, 0]
+    t1 = -t0[::-1]
+    np.maximum(t0, 0.0, out=t0)
+    np.maximum(t1, 0.0, out=t1)
+    log_pref = 0.5 * (dist2_edges - h2 - t0 * t0)
+    keep = np.flatnonzero((t1 > t0) & (log_pref > -_DECAY_CUT) & far_edges)
+    edge = keep % count
+    g, kk = _piece_integrals(t0.ravel()[keep], t1.ravel()[keep], h2[edge], log_pref.ravel()[keep])
+    mass = np.bincount(edge, h[edge] * kk, minlength=count) * (-1.0 / _TWO_PI)
+    return mass, np.bincount(edge, g, minlength=count) * (1.0 / _TWO_PI)
+
+
+def _flat_moments(flat: _FlatCells, means: np.ndarray, chol):
+    """Whitened (log_scale, mass_s, centroid_w as complex) of the flat cells, or None if unusual."""
+    w = flat.whitened(means, chol)
+    edges = _flat_edges(w, flat)
+    if edges is None:
+        return None
+    u_conj, ends, h = edges
+    h_min = np.minimum.reduceat(h, flat.starts)
+    if not h_min.all():  # origin on a boundary: needs the winding angle
+        return None
+    inside = h_min > 0.0
+    h2 = h * h
+    t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
+    dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
+    dist2[inside] = 0.0
+    far = dist2 > FAR_DISTANCE**2
+    mass_e, g = _near_edge_terms(ends, h, h2)
+    log_scale = 0.0
+    if far.any():
+        far_edges = flat.repeat(far)
+        far_mass, far_g = _far_edge_terms(ends, h, h2, flat.repeat(dist2), far_edges)
+        np.copyto(mass_e, far_mass, where=far_edges)
+        np.copyto(g, far_g, where=far_edges)
+        log_scale = np.where(far, -0.5 * dist2, 0.0)
+    mass = np.maximum(inside + np.add.reduceat(mass_e, flat.starts), 0.0)
+    # first moment -sum n g, outward normal n = -i u: i * sum(u g) = i * conj(sum(conj(u) g))
+    centroid = 1j * np.add.reduceat(u_conj * g, flat.starts).conj() / mass
+    if not (mass > 0.0).all() or not np.isfinite(centroid).all():
+        return None
+    side = (u_conj * (flat.repeat(centroid) - w)).imag  # cross(u, c - a) >= 0 inside
+    if (np.minimum.reduceat(side, flat.starts) < 0.0).any():
+        return None
+    return log_scale, mass, centroid
+
+
+def _fast_mass_centroids(cells: list, mean, cov):
+    """:func:`gaussian_mass_centroids` for ordinary cells, or None (use :class:`_Moments`).
+
+    Ordinary: every non-empty cell has >= 3 vertices and no zero-length edge, is counter-clockwise,
+    does not have the mean on its boundary, and gets a positive mass and an inside centroid.
+    """
+    n = len(cells)
+    mean = _collapse_identical(mean, n, (2,))
+    cov = _collapse_identical(cov, n, (2, 2))
+    means, chol = _as_means(mean, n), _as_cholesky(cov, n)
+    flat, filled = _flat_cells(cells)
+    if flat is None:
+        return None
+    if filled is not None and len(means) > 1:
+        means = means[filled]
+    if filled is not None and isinstance(chol[0], np.ndarray):
+        chol = tuple(c[filled] for c in chol)
+    moments = _flat_moments(flat, means, chol)
+    if moments is None:
+        return None
+    log_scale, mass, centroid_w = moments
+    masses = mass * np.exp(log_scale) if isinstance(log_scale, np.ndarray) else mass
+    centroids = _unwhitened(centroid_w, means, chol)
+    if filled is None:
+        return masses, centroids
+    all_masses, all_centroids = np.zeros(n), np.full((n, 2), np.nan)
+    all_masses[filled], all_centroids[filled] = masses, centroids
+    return all_masses, all_centroids
+
+
+def _unwhitened(centroid_w: np.ndarray, means: np.ndarray, chol) -> np.ndarray:
+    """World points ``mean + L c`` (c, 2) from whitened complex points (c,)."""
+    l00, l10, l11 = chol
+    cx, cy = centroid_w.real, centroid_w.imag
+    if isinstance(l00, float):
+        return np.stack([cx, cy], axis=1) @ np.array([[l00, l10], [0.0, l11]]) + means
+    return means + np.stack([l00 * cx, l10 * cx + l11 * cy], axis=1)
+
+
+# ----------------------------------------------------------------------------------------------
 # public API
 # ----------------------------------------------------------------------------------------------
 
@@ -505,6 +703,12 @@ def gaussian_mass_centroids(cells: list[np.ndarray], mean, cov) -> tuple[np.ndar
     >>> np.round(masses, 6).tolist()
     [0.466065, 0.227767]
     """
+    if isinstance(cells, np.ndarray) and cells.ndim == 2:
+        raise ValueError("cells must be a list of (k, 2) arrays, not a single array")
+    cells = list(cells)
+    fast = _fast_mass_centroids(cells, mean, cov)
+    if fast is not None:
+        return fast
     moments = _Moments(cells, mean, cov)
     return moments.mass(), moments.centroid()
 

@@ -37,7 +37,9 @@ Uncertified cells are recomputed with the candidates of ``h < rho`` (at most twi
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,6 +86,104 @@ class CellSet:
     empty: np.ndarray
 
 
+class ObstacleSet:
+    """Validated, read-only circular obstacles, reusable across ticks of a run.
+
+    Obstacles are static during a run: a planner builds this once and passes it to
+    :func:`compute_cells` in place of the ``(m, 3)`` array, which skips re-validating the
+    obstacles and re-deriving their per-kind constants every tick. The cells are identical.
+
+    Parameters
+    ----------
+    obstacles : array_like, shape (m, 3)
+        Rows ``x, y, R`` (m): circle centres and radii ``R >= 0``; ``m`` may be 0; None is
+        the empty set.
+
+    Attributes
+    ----------
+    array : numpy.ndarray
+        ``(m, 3)`` read-only float copy of the rows ``x, y, R`` (m).
+    centres : numpy.ndarray
+        ``(m, 2)`` read-only contiguous centres (m).
+
+    Raises
+    ------
+    ValueError
+        Malformed shape, non-finite values or negative radii.
+
+    Examples
+    --------
+    >>> obstacles = ObstacleSet([[2.0, 1.0, 0.5]])
+    >>> len(obstacles), obstacles.array.flags.writeable
+    (1, False)
+    """
+
+    __slots__ = ("array", "centres", "_constants")
+
+    def __init__(self, obstacles) -> None:
+        obs = np.array([] if obstacles is None else obstacles, dtype=float)
+        if obs.size == 0:
+            obs = obs.reshape(0, 3)
+        if obs.ndim != 2 or obs.shape[1] != 3:
+            raise ValueError(f"obstacles must have shape (m, 3) rows x, y, R; got {obs.shape}")
+        if not np.isfinite(obs).all():
+            raise ValueError("obstacles must be finite")
+        if (obs[:, 2] < 0.0).any():
+            raise ValueError(
+                f"obstacle radii must be >= 0, got {obs[obs[:, 2] < 0.0, 2].tolist()}"
+            )
+        centres = np.ascontiguousarray(obs[:, :2])
+        obs.flags.writeable = False
+        centres.flags.writeable = False
+        self.array = obs
+        self.centres = centres
+        self._constants: dict[tuple[str, float, int], tuple[np.ndarray, ...]] = {}
+
+    @classmethod
+    def from_array(cls, obstacles) -> ObstacleSet:
+        """The set of ``obstacles`` (an ``(m, 3)`` array_like), or ``obstacles`` itself if it is
+        already an :class:`ObstacleSet`."""
+        return obstacles if isinstance(obstacles, cls) else cls(obstacles)
+
+    def __len__(self) -> int:
+        return len(self.array)
+
+    def __repr__(self) -> str:
+        return f"ObstacleSet(m={len(self.array)})"
+
+    def site_constants(self, kind: str, r_s: float, n: int) -> tuple[np.ndarray, ...]:
+        """Per-site ``alpha, beta, gamma``, each ``(m + n,)``, obstacles first (see ``_World``).
+
+        Cached per ``(kind, r_s, n)`` (a few entries); the arrays are read-only.
+        """
+        key = (kind, r_s, n)
+        constants = self._constants.get(key)
+        if constants is None:
+            if len(self._constants) >= 8:
+                self._constants.clear()
+            constants = _site_constants(self.array, kind, r_s, n)
+            self._constants[key] = constants
+        return constants
+
+
+def _site_constants(obs, kind, r_s, n):
+    """Read-only ``alpha, beta, gamma`` of the ``m`` obstacle centres then the ``n`` agents."""
+    m = len(obs)
+    shift = 0.0 if kind in ("voronoi", "voronoi_obstacles") else r_s
+    if kind == "voronoi":
+        obstacle_alpha, obstacle_beta = 0.0, np.full(m, -np.inf)
+    elif kind == "oavc":
+        obstacle_alpha, obstacle_beta = 1.0, obs[:, 2] + r_s
+    else:
+        obstacle_alpha, obstacle_beta = 0.5, np.full(m, shift)
+    alpha = np.concatenate([np.full(m, obstacle_alpha), np.full(n, 0.5)])
+    beta = np.concatenate([obstacle_beta, np.full(n, shift)])
+    gamma = np.concatenate([obs[:, 2], np.zeros(n)])
+    for values in (alpha, beta, gamma):
+        values.flags.writeable = False
+    return alpha, beta, gamma
+
+
 def cells(
     positions,
     obstacles,
@@ -98,8 +198,9 @@ def cells(
     ----------
     positions : array_like, shape (n, 2)
         Agent positions p_i (m).
-    obstacles : array_like, shape (m, 3)
+    obstacles : array_like, shape (m, 3), or ObstacleSet
         Rows ``x, y, R`` (m): circle centres and radii; ``m`` may be 0 (an empty list is fine).
+        An :class:`ObstacleSet` built once per run gives the same cells, faster.
     bounds : sequence of 4 float
         Arena ``(xmin, ymin, xmax, ymax)`` (m).
     kind : {"voronoi", "voronoi_obstacles", "bvc", "oavc"}
@@ -167,15 +268,15 @@ def compute_cells(
     CellSet
         Vertices, half-planes, row sources and the empty flags of all ``n`` agents.
     """
-    p, obs, box, r_s, s = _validate(
+    p, obstacle_set, box, r_s, s = _validate(
         positions, obstacles, bounds, kind, agent_radius, sensing_radius
     )
     n = len(p)
     if n == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
-    world = _make_world(p, obs, box, kind, r_s, s)
+    world = _make_world(p, obstacle_set, box, kind, r_s, s)
     with np.errstate(divide="ignore", invalid="ignore"):
-        if n * (n + len(obs)) > _DENSE_LIMIT:
+        if n * (n + len(obstacle_set)) > _DENSE_LIMIT:
             table = _candidate_table(world, np.arange(n), *_tree_candidates(world))
         else:
             table = _candidate_table(world, np.arange(n))
@@ -194,35 +295,43 @@ def _validate(positions, obstacles, bounds, kind, agent_radius, sensing_radius):
         p = p.reshape(0, 2)
     if p.ndim != 2 or p.shape[1] != 2:
         raise ValueError(f"positions must have shape (n, 2), got {p.shape}")
-    obs = np.asarray([] if obstacles is None else obstacles, dtype=float)
-    if obs.size == 0:
-        obs = obs.reshape(0, 3)
-    if obs.ndim != 2 or obs.shape[1] != 3:
-        raise ValueError(f"obstacles must have shape (m, 3) rows x, y, R; got {obs.shape}")
-    box = np.asarray(bounds, dtype=float)
-    if box.shape != (4,):
-        raise ValueError(f"bounds must be (xmin, ymin, xmax, ymax), got shape {box.shape}")
-    for name, values in (("positions", p), ("obstacles", obs), ("bounds", box)):
-        if not np.isfinite(values).all():
-            raise ValueError(f"{name} must be finite")
-    box = tuple(box.tolist())
-    if not (box[0] < box[2] and box[1] < box[3]):
-        raise ValueError(f"bounds need xmin < xmax and ymin < ymax, got {list(box)}")
-    if (obs[:, 2] < 0.0).any():
-        raise ValueError(f"obstacle radii must be >= 0, got {obs[obs[:, 2] < 0.0, 2].tolist()}")
+    if not np.isfinite(p).all():
+        raise ValueError("positions must be finite")
+    obstacle_set = ObstacleSet.from_array(obstacles)
+    box = _validate_bounds(bounds)
     r_s = float(agent_radius)
-    if not (np.isfinite(r_s) and r_s >= 0.0):
+    if not (math.isfinite(r_s) and r_s >= 0.0):
         raise ValueError(f"agent_radius must be finite and >= 0, got {agent_radius}")
     s = None
     if sensing_radius is not None:
         s = float(sensing_radius)
         if not (s > 0.0):  # also rejects NaN
             raise ValueError(f"sensing_radius must be > 0 or None, got {sensing_radius}")
-    return p, obs, box, r_s, s
+    return p, obstacle_set, box, r_s, s
 
 
-@dataclass(frozen=True)
-class _World:
+def _validate_bounds(bounds):
+    """``(xmin, ymin, xmax, ymax)`` as a tuple of finite floats with xmin < xmax, ymin < ymax."""
+    if isinstance(bounds, tuple | list) and len(bounds) == 4:
+        try:
+            box = tuple(float(value) for value in bounds)
+        except TypeError:  # nested sequences: let numpy report the shape
+            box = None
+    else:
+        box = None
+    if box is None:
+        array = np.asarray(bounds, dtype=float)
+        if array.shape != (4,):
+            raise ValueError(f"bounds must be (xmin, ymin, xmax, ymax), got shape {array.shape}")
+        box = tuple(array.tolist())
+    if not all(math.isfinite(value) for value in box):
+        raise ValueError("bounds must be finite")
+    if not (box[0] < box[2] and box[1] < box[3]):
+        raise ValueError(f"bounds need xmin < xmax and ymin < ymax, got {list(box)}")
+    return box
+
+
+class _World(NamedTuple):
     """Validated inputs and per-site constants shared by the candidate builders (internal).
 
     Site ``j`` (obstacle centres, then agents) bounds agent ``i`` by the offset
@@ -241,27 +350,16 @@ class _World:
     s: float | None
 
 
-def _make_world(p, obs, box, kind, r_s, s):
+def _make_world(p, obstacle_set, box, kind, r_s, s):
     """The :class:`_World` of validated inputs (per-site constants of the table above)."""
-    m, n = len(obs), len(p)
-    shift = 0.0 if kind in ("voronoi", "voronoi_obstacles") else r_s
-    if kind == "voronoi":
-        obstacle_alpha, obstacle_beta = 0.0, np.full(m, -np.inf)
-    elif kind == "oavc":
-        obstacle_alpha, obstacle_beta = 1.0, obs[:, 2] + r_s
-    else:
-        obstacle_alpha, obstacle_beta = 0.5, np.full(m, shift)
-    alpha = np.concatenate([np.full(m, obstacle_alpha), np.full(n, 0.5)])
-    beta = np.concatenate([obstacle_beta, np.full(n, shift)])
-    gamma = np.concatenate([obs[:, 2], np.zeros(n)])
+    alpha, beta, gamma = obstacle_set.site_constants(kind, r_s, len(p))
     sides = np.array([box[2] - r_s, box[3] - r_s, -box[0] - r_s, -box[1] - r_s])
     arena_h = p @ _ARENA_SIGNS + sides
-    sites = np.concatenate([obs[:, :2], p])
-    return _World(p, obs, sites, alpha, beta, gamma, arena_h, kind, r_s, s)
+    sites = np.concatenate([obstacle_set.centres, p])
+    return _World(p, obstacle_set.array, sites, alpha, beta, gamma, arena_h, kind, r_s, s)
 
 
-@dataclass(frozen=True)
-class _Table:
+class _Table(NamedTuple):
     """Candidate sites per agent (internal).
 
     ``h (b, M)`` offsets of the boundary lines (m), ``inf`` for unusable entries (the agent
@@ -300,7 +398,8 @@ def _candidate_table(world, agents, site_ids=None, outside=None):
     h -= beta
     if world.s is not None:
         np.copyto(h, np.inf, where=dist - gamma > world.s)
-    np.copyto(dist, np.inf, where=h == np.inf)
+    if world.s is not None or world.kind == "voronoi":  # else h is inf only where dist is
+        np.copyto(dist, np.inf, where=h == np.inf)
     if outside is None:
         outside = np.full(len(agents), np.inf)
     return _Table(h, dist, site_ids, outside)
@@ -314,7 +413,7 @@ def _mark_self(dist, p, agents, m, site_ids):
     if site_ids is None:
         dist[np.arange(len(agents)), m + agents] = np.inf
         agent_dist = dist[:, m:]
-        if (agent_dist <= COINCIDENCE_TOLERANCE).any():
+        if agent_dist.size and agent_dist.min() <= COINCIDENCE_TOLERANCE:
             row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
             i = agents[row]
             raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
@@ -380,8 +479,7 @@ def _check_coincident_tree(p, d_a, i_a):
         raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
 
 
-@dataclass(frozen=True)
-class _Pass:
+class _Pass(NamedTuple):
     """Certified cells of one pass, rows flattened in agent then counter-clockwise order.
 
     agents (c,) certified agents; counts (c,) rows per agent; vertices (r, 2) (m); normals
@@ -413,7 +511,7 @@ def _certified_cells(world, table, agents, scale):
         table = table.rows(agents)
     k = min(_INITIAL_CANDIDATES, table.h.shape[1])
     while agents.size:
-        frames, offsets, ids, bound = _select_sorted(world, agents, table, k)
+        frames, offsets, ids, bound = _select(world, agents, table, k)
         active, lower, rho = _intersect_in_chunks(frames, offsets, _EDGE_TOLERANCE * scale)
         certified = rho <= np.minimum(bound, table.outside)
         if certified.any():
@@ -443,38 +541,38 @@ def _intersect_in_chunks(frames, offsets, edge_tolerance):
     return tuple(np.concatenate(arrays) for arrays in zip(*parts, strict=True))
 
 
-def _select_sorted(world, agents, table, k):
-    """Arena sides and the k candidates of smallest h per agent, sorted by normal angle.
+def _select(world, agents, table, k):
+    """Arena sides and the k candidates of smallest h per agent (in no particular order).
 
     Returns frames (b, C, 4) (normal and direction, zero for unusable rows), offsets (b, C) (m,
     local to each agent; 1 for unusable rows), source ids (b, C) (-1 arena) and bound (b,), the
     (k+1)-th smallest h (``inf`` if none is left); ``C = 4 + k``.
     """
     b, width = table.h.shape
-    batch = np.arange(b)[:, None]
     if k >= width:
         h, dist, ids, bound = table.h, table.dist, table.ids, np.full(b, np.inf)
         if ids is None:
             ids = np.broadcast_to(np.arange(width), (b, width))
     else:
         part = np.argpartition(table.h, k, axis=1)
-        bound = table.h[batch[:, 0], part[:, k]]
-        columns = part[:, :k]
-        h, dist = table.h[batch, columns], table.dist[batch, columns]
-        ids = columns if table.ids is None else table.ids[batch, columns]
+        flat = part + np.arange(0, b * width, width)[:, None]  # indices into the raveled table
+        bound = np.take(table.h, flat[:, k])
+        chosen = flat[:, :k]
+        h, dist = np.take(table.h, chosen), np.take(table.dist, chosen)
+        ids = part[:, :k] if table.ids is None else np.take(table.ids, chosen)
     c = _ARENA_ROWS + h.shape[1]
     normals = (world.sites[ids] - world.p[agents][:, None, :]) / dist[..., None]
     frames = np.empty((b, c, 4))
     frames[:, :_ARENA_ROWS] = _ARENA_FRAMES
-    frames[:, _ARENA_ROWS:] = normals @ _NORMAL_AND_DIRECTION
+    np.matmul(normals, _NORMAL_AND_DIRECTION, out=frames[:, _ARENA_ROWS:])
     offsets = np.empty((b, c))
     offsets[:, :_ARENA_ROWS] = world.arena_h[agents]
-    offsets[:, _ARENA_ROWS:] = np.where(h < np.inf, h, 1.0)
+    np.copyto(offsets[:, _ARENA_ROWS:], h)
+    np.copyto(offsets[:, _ARENA_ROWS:], 1.0, where=h == np.inf)
     sources = np.empty((b, c), dtype=np.intp)
     sources[:, :_ARENA_ROWS] = ARENA_SOURCE
     sources[:, _ARENA_ROWS:] = ids
-    order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
-    return frames[batch, order], offsets[batch, order], sources[batch, order], bound
+    return frames, offsets, sources, bound
 
 
 def _intersect_halfplanes(frames, offsets, edge_tolerance):
@@ -495,7 +593,8 @@ def _intersect_halfplanes(frames, offsets, edge_tolerance):
     Returns
     -------
     active : (b, C) bool, the rows that support an edge.
-    lower : (b, C) start of each active row's edge along its direction (m), 0 if inactive.
+    lower : (b, C) start of each active row's edge along its direction (m); any value where
+        the row is inactive.
     rho : (b,) distance from x = 0 to the farthest vertex (m).
     """
     b, c = offsets.shape
@@ -506,16 +605,17 @@ def _intersect_halfplanes(frames, offsets, edge_tolerance):
     cosine, slope = pairs[..., :c], pairs[..., c:]  # [l, b, k]: n_l . n_k and n_l . dir_k
     rest = offsets.T[:, :, None] - offsets * cosine
     t = rest / slope
-    upper = np.where(slope > _PARALLEL_TOLERANCE, t, np.inf).min(axis=0)
-    lower = np.where(slope < -_PARALLEL_TOLERANCE, t, -np.inf).max(axis=0)
-    parallel_shadow = (np.abs(slope) <= _PARALLEL_TOLERANCE) & (
-        rest < _tie_thresholds(c, 1e-3 * edge_tolerance)[:, None, :]
-    )
+    bounds_above = slope > _PARALLEL_TOLERANCE
+    bounds_below = slope < -_PARALLEL_TOLERANCE
+    upper = np.min(t, axis=0, where=bounds_above, initial=np.inf)
+    lower = np.max(t, axis=0, where=bounds_below, initial=-np.inf)
+    parallel = ~(bounds_above | bounds_below)
+    thresholds = _tie_thresholds(c, 1e-3 * edge_tolerance)[:, None, :]
+    unshadowed = np.all(rest >= thresholds, axis=0, where=parallel)
     interval = upper - lower
-    active = (interval > edge_tolerance) & (interval < np.inf) & ~parallel_shadow.any(axis=0)
-    lower = np.where(active, lower, 0.0)
-    rho = np.sqrt((np.where(active, offsets, 0.0) ** 2 + lower**2).max(axis=1))
-    return active, lower, rho
+    active = (interval > edge_tolerance) & (interval < np.inf) & unshadowed
+    rho_squared = np.max(offsets * offsets + lower * lower, axis=1, where=active, initial=0.0)
+    return active, lower, np.sqrt(rho_squared)
 
 
 @functools.lru_cache(maxsize=64)
@@ -529,15 +629,21 @@ def _tie_thresholds(n_rows, tie):
 
 
 def _emit(agents, p, frames, offsets, ids, active, lower, certified):
-    """Flatten the edges of the certified agents into a :class:`_Pass`, global coordinates."""
-    rows = active & certified[:, None]
+    """Edges of the certified agents as a :class:`_Pass`, counter-clockwise, global coordinates.
+
+    The rows of each agent are put in counter-clockwise order by the angle of their normals
+    (in ``[-pi, pi]``); the edges of a convex polygon follow that order.
+    """
+    rows = active if certified.all() else active & certified[:, None]
     flat = np.flatnonzero(rows)
+    owner = flat // rows.shape[1]  # ascending: flatnonzero is row-major
+    frame = frames.reshape(-1, 4)
+    flat = flat[np.lexsort((np.arctan2(frame[flat, 1], frame[flat, 0]), owner))]
+    frame = frame[flat]
+    offset, along = offsets.reshape(-1)[flat], lower.reshape(-1)[flat]
     done = np.flatnonzero(certified)
-    counts = np.count_nonzero(rows[done], axis=1)
-    frame = frames.reshape(-1, 4)[flat]
-    offset = offsets.reshape(-1)[flat]
-    along = lower.reshape(-1)[flat]
-    origin = np.repeat(p[agents[done]], counts, axis=0)
+    counts = np.count_nonzero(rows, axis=1)[done]
+    origin = p[agents[owner]]
     normals = np.ascontiguousarray(frame[:, :2])
     vertices = offset[:, None] * normals + along[:, None] * frame[:, 2:] + origin
     b = offset + np.einsum("ri,ri->r", normals, origin)
@@ -545,22 +651,19 @@ def _emit(agents, p, frames, offsets, ids, active, lower, certified):
 
 
 def _assemble(n, passes, empty):
-    """Build the public CellSet from the certified passes."""
+    """Build the public CellSet from the certified passes (fewer than 3 edges: empty)."""
     vertices, halfplanes, sources = [None] * n, [None] * n, [None] * n
     empty = empty.copy()
     for result in passes:
         ends = np.cumsum(result.counts).tolist()
-        for agent, count, end in zip(
-            result.agents.tolist(), result.counts.tolist(), ends, strict=True
-        ):
-            if count < 3:
-                continue
-            start = end - count
-            vertices[agent] = result.vertices[start:end]
-            halfplanes[agent] = (result.normals[start:end], result.b[start:end])
-            sources[agent] = result.sources[start:end]
-    for i in range(n):
-        if vertices[i] is None:
+        starts = [0, *ends[:-1]]
+        for agent, start, end in zip(result.agents.tolist(), starts, ends, strict=True):
+            if end - start >= 3:
+                vertices[agent] = result.vertices[start:end]
+                halfplanes[agent] = (result.normals[start:end], result.b[start:end])
+                sources[agent] = result.sources[start:end]
+    for i, cell in enumerate(vertices):
+        if cell is None:
             empty[i] = True
             vertices[i] = np.zeros((0, 2))
             halfplanes[i] = (np.zeros((0, 2)), np.zeros(0))
