@@ -151,17 +151,19 @@ def _cmd_run(args) -> int:
     if out.exists() and not out.is_dir():
         raise InputError("--out", "out", f"{out} exists and is not a folder")
 
-    from oavc.loop import run
+    from oavc.loop import prepare
     from oavc.outputs import write_json, write_npz
+    from oavc.recording import NullRecorder
 
-    recorder = None
-    if not args.no_record:
-        from oavc.rerun_recorder import RerunRecorder
-
-        recorder = RerunRecorder(out / "recording.rrd")
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        result = run(scenario, recorder=recorder, progress=not args.quiet)
+        simulation = prepare(scenario)  # every input check, before any output is opened
+        recorder = NullRecorder()
+        if not args.no_record:
+            from oavc.rerun_recorder import RerunRecorder
+
+            recorder = RerunRecorder(out / "recording.rrd")
+        result = simulation.fly(recorder, progress=not args.quiet)
     except InputError:
         raise
     except Exception as exc:  # the world could not be set up: say so in summary.json too

@@ -506,11 +506,10 @@ class _FlatCells:
     def whitened(self, means: np.ndarray, chol) -> np.ndarray:
         """Vertices ``L^{-1} (q - mean)`` as complex numbers ``wx + i wy``, shape (E,)."""
         l00, l10, l11 = chol
-        if isinstance(l00, float):  # shared density: one 2 x 2 map
+        rel = self.verts - (means if len(means) == 1 else self.repeat(means))
+        if isinstance(l00, float):  # shared covariance: one 2 x 2 map
             inverse_t = np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
-            w = (self.verts - means) @ inverse_t
-            return w.view(np.complex128)[:, 0]
-        rel = self.verts - self.repeat(means)
+            return (rel @ inverse_t).view(np.complex128)[:, 0]
         l00, l10, l11 = (self.repeat(c) for c in chol)
         wx = rel[:, 0] / l00
         return wx + 1j * ((rel[:, 1] - l10 * wx) / l11)

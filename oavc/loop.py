@@ -105,16 +105,22 @@ def run(
         If the planner is unknown or an agent starts without a free cell (too close to an obstacle,
         another agent or the arena edge for the safety margin).
     """
-    sim = _Simulation(scenario, recorder or NullRecorder())
-    return sim.fly(progress=progress)
+    return prepare(scenario).fly(recorder or NullRecorder(), progress=progress)
 
 
-class _Simulation:
-    """The state of one run; ``fly`` is the tick loop."""
+def prepare(scenario: Scenario) -> Simulation:
+    """Build and check everything a run needs, without flying it (see :func:`run`).
 
-    def __init__(self, scenario: Scenario, recorder: Recorder):
+    All input checks happen here, so a caller can validate before it opens any output.
+    """
+    return Simulation(scenario)
+
+
+class Simulation:
+    """One run, set up and checked (:func:`prepare`); ``fly`` is the tick loop."""
+
+    def __init__(self, scenario: Scenario):
         self.scenario = scenario
-        self.recorder = recorder
         try:
             self.planner = registry.make(scenario.planner.name)
         except KeyError as exc:
@@ -197,7 +203,9 @@ class _Simulation:
             )
 
     # ------------------------------------------------------------------ the tick loop
-    def fly(self, *, progress: bool) -> RunResult:
+    def fly(self, recorder: Recorder, *, progress: bool = False) -> RunResult:
+        """Fly the run once, reporting to ``recorder``; see :func:`run`."""
+        self.recorder = recorder
         sc = self.scenario
         plant, n = self.plant, self.n
         target_xy = np.array(self.layout.target, dtype=float)
@@ -480,7 +488,7 @@ class _Log:
             }
         )
 
-    def trajectory(self, sim: _Simulation) -> dict[str, np.ndarray]:
+    def trajectory(self, sim: Simulation) -> dict[str, np.ndarray]:
         n = sim.n
         return {
             "t": np.asarray(self.samples_t, dtype=float),

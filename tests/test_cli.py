@@ -84,6 +84,12 @@ BAD_SCENARIOS = {
     "wrong type": ('duration = "long"\n', "duration"),
     "rate": ("[planner]\nrate = 30.0\n", "planner.rate"),
     "syntax": ("[arena\n", "line"),
+    "unknown planner": ('[planner]\nname = "nope"\n', "planner.name"),
+    "agent without a free cell": (
+        "[obstacles]\ncircles = [[2.0, 2.0, 1.0]]\n[agents]\nclearance = 0.05\n"
+        "positions = [[3.1, 2.0], [6, 6]]\n",
+        "agents.positions[0]",
+    ),
 }
 BASE = {"name": 'name = "bad"\n', "duration": "duration = 1.0\n", "seed": "seed = 1\n"}
 DEFAULT_SECTIONS = {
@@ -107,14 +113,16 @@ def test_bad_scenarios_get_one_line_exit_2_and_nothing_written(tmp_path, case):
     out = tmp_path / "out"
     out.mkdir()
     (out / "summary.json").write_text('{"previous": true}')
-    proc = oavc("run", str(path), "--out", str(out), "--no-record")
+    (out / "recording.rrd").write_bytes(b"previous recording")
+    proc = oavc("run", str(path), "--out", str(out))
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     assert str(path) in lines[0] and field in lines[0], lines[0]
     assert (out / "summary.json").read_text() == '{"previous": true}'
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert (out / "recording.rrd").read_bytes() == b"previous recording"
+    assert sorted(p.name for p in out.iterdir()) == ["recording.rrd", "summary.json"]
 
 
 @pytest.mark.parametrize(
