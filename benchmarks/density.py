@@ -12,7 +12,9 @@ Worlds are random from a seeded Generator at the paper's density (10 agents and 
   path only), at n = 200 (a 36 m arena) about half are;
 * ``far``: the tracking case, a sharp density (sigma 0.1 m) at the arena centre, so nearly every
   cell is beyond 5 sigma (the scaled path);
-* ``per-agent``: the loop's form, one mean and covariance per agent (slightly different each).
+* ``rows``: the loop's form in shared mode: one (identical) mean and covariance row per agent,
+  (n, 2) and (n, 2, 2), at the ``far`` density;
+* ``per-agent``: one mean and covariance per agent (slightly different each).
 
 The ``far`` column counts the cells beyond ``FAR_DISTANCE``; ``H us`` is ``configuration_cost``
 (which also builds the plain Voronoi cells; the ``(H: cells)`` row times that part alone).
@@ -29,27 +31,13 @@ from functools import partial
 from types import ModuleType
 
 import numpy as np
+from geometry import random_world  # benchmarks/geometry.py (benchmarks/ is on sys.path)
 
 import oavc.density
 from oavc.geometry import compute_cells
 
 AGENT_RADIUS = 0.1
 REPEATS = {10: 400, 200: 60}
-
-
-def random_world(rng: np.random.Generator, n_agents: int, n_obstacles: int):
-    """Agents (n, 2), obstacles (m, 3) and bounds of a world of the paper's density (m)."""
-    side = 8.0 * np.sqrt(n_agents / 10)
-    obstacles = np.column_stack(
-        [rng.uniform(0, side, (n_obstacles, 2)), rng.uniform(0.2, 0.6, n_obstacles)]
-    )
-    agents: list[np.ndarray] = []
-    while len(agents) < n_agents:
-        q = rng.uniform(0.3, side - 0.3, 2)
-        surface = np.hypot(*(obstacles[:, :2] - q).T) - obstacles[:, 2]
-        if np.all(surface > 0.3) and all(np.hypot(*(q - a)) > 0.6 for a in agents):
-            agents.append(q)
-    return np.array(agents), obstacles, (0.0, 0.0, side, side)
 
 
 def median_us(function: Callable[[], object], repeats: int) -> float:
@@ -89,6 +77,8 @@ def cases(rng: np.random.Generator):
         for label, sigma in (("wide", 3.0), ("far", 0.1)):
             cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
             out.append((label, n_agents, cells, agents, bounds, centre, cov))
+        rows = (np.tile(centre, (n_agents, 1)), np.tile(cov, (n_agents, 1, 1)))
+        out.append(("rows far", n_agents, cells, agents, bounds, *rows))
         means = centre + 0.05 * rng.normal(size=(n_agents, 2))
         covs = 0.01 * (np.eye(2) + 0.1 * rng.uniform(size=(n_agents, 1, 1)))
         out.append(("per-agent far", n_agents, cells, agents, bounds, means, covs))

@@ -59,6 +59,17 @@ _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(20)
 _NODES = 0.5 * (_NODES + 1.0)
 _WEIGHTS = 0.5 * _WEIGHTS
+_HALF_WEIGHTS = 0.5 * _WEIGHTS
+_N_NODES = len(_NODES)
+#: Far path: (t0^2, B, C, log_pref) -> (t^2, B + 2 C x, log_pref - x (B + C x) / 2) at the nodes.
+_NODE_MAP = np.block(
+    [
+        [np.ones(_N_NODES), np.zeros(_N_NODES), np.zeros(_N_NODES)],
+        [_NODES, np.ones(_N_NODES), -0.5 * _NODES],
+        [_NODES**2, 2.0 * _NODES, -0.5 * _NODES**2],
+        [np.zeros(_N_NODES), np.zeros(_N_NODES), np.ones(_N_NODES)],
+    ]
+)
 #: Far path: pieces starting closer than this to the foot (sigma) integrate in t, others in v.
 _LINEAR_BELOW = 3.0
 #: Far path: the Gaussian decay along an edge is cut at exp(-_DECAY_CUT) (about 4e-18).
@@ -321,19 +332,21 @@ def _piece_integrals(t0, t1, h2, log_pref):
     shapes (P,). Gauss-Legendre in ``x`` in [0, 1] with ``t^2 = t0^2 + x (B + C x)``: pieces with
     ``t0 < _LINEAR_BELOW`` are linear in ``x`` (``t = t0 + L x``, cut at
     ``t^2 <= t0^2 + 2 _DECAY_CUT``), others linear in ``v = sqrt((t^2 - t0^2) / 2) = V x``.
+    At the nodes, ``t^2``, ``dt/dx * 2 t = B + 2 C x`` and the exponent are linear in
+    ``(t0^2, B, C, log_pref)``, so one matrix product gives all three.
     """
     t0_sq = t0 * t0
+    span = np.minimum((t1 - t0) * (t1 + t0), 2.0 * _DECAY_CUT)  # t^2 - t0^2 at the end
+    length = span / (np.sqrt(t0_sq + span) + t0)  # sqrt(t0^2 + span) - t0 without cancellation
     linear = t0 < _LINEAR_BELOW
-    span = np.minimum(0.5 * (t1 - t0) * (t1 + t0), _DECAY_CUT)
-    length = np.sqrt(t0_sq + 2.0 * span) - t0
-    b = np.where(linear, 2.0 * t0 * length, 0.0)[:, None]
-    c = np.where(linear, length * length, 2.0 * span)[:, None]
-    bcx = b + c * _NODES
-    t_sq = t0_sq[:, None] + _NODES * bcx
+    b = np.where(linear, 2.0 * t0 * length, 0.0)
+    c = np.where(linear, length * length, span)
+    nodes = np.stack([t0_sq, b, c, log_pref], axis=1) @ _NODE_MAP
+    t_sq, slope, exponent = nodes[:, :_N_NODES], nodes[:, _N_NODES:-_N_NODES], nodes[:, -_N_NODES:]
     # dt/dx = (B + 2 C x) / (2 t); the decay exp(-(t^2 - t0^2) / 2) = exp(-x (B + C x) / 2)
-    f = (0.5 * _WEIGHTS) * (bcx + c * _NODES) / np.sqrt(t_sq)
-    f *= np.exp(log_pref[:, None] - 0.5 * _NODES * bcx)
-    return f.sum(axis=1), (f / (h2[:, None] + t_sq)).sum(axis=1)
+    f = slope / np.sqrt(t_sq)
+    f *= np.exp(exponent)
+    return f @ _HALF_WEIGHTS, (f / (h2[:, None] + t_sq)) @ _HALF_WEIGHTS
 
 
 def _far_moments(table: np.ndarray, dist2: np.ndarray, second: bool):
@@ -485,9 +498,8 @@ def _collapse_identical(values, n: int, shape: tuple):
 class _FlatCells:
     """Non-empty polygons of at least 3 vertices, stacked: ``verts`` (E, 2), ``counts`` (c,).
 
-    ``starts`` (c,) index each polygon's first vertex (and edge); ``following`` (E,) indexes the
-    next vertex around the polygon, so edge ``e`` runs from ``verts[e]`` to
-    ``verts[following[e]]``.
+    ``starts`` (c,) and ``lasts`` (c,) index each polygon's first and last vertex; edge ``e``
+    runs from vertex ``e`` to the next one around its polygon.
     """
 
     def __init__(self, arrays: list[np.ndarray], counts: list[int]):
@@ -495,24 +507,28 @@ class _FlatCells:
         self.counts = np.array(counts)
         ends = np.cumsum(self.counts)
         self.starts = ends - self.counts
-        following = np.arange(1, ends[-1] + 1)
-        following[ends - 1] = self.starts
-        self.following = following
+        self.lasts = ends - 1
 
     def repeat(self, per_cell: np.ndarray) -> np.ndarray:
         """Per-cell values (c, ...) repeated onto the edges (E, ...)."""
         return np.repeat(per_cell, self.counts, axis=0)
 
-    def whitened(self, means: np.ndarray, chol) -> np.ndarray:
-        """Vertices ``L^{-1} (q - mean)`` as complex numbers ``wx + i wy``, shape (E,)."""
+    def whitened_edges(self, means: np.ndarray, chol) -> np.ndarray:
+        """Edge start and end points ``L^{-1} (q - mean)`` as complex ``wx + i wy``, (2, E)."""
         l00, l10, l11 = chol
         rel = self.verts - (means if len(means) == 1 else self.repeat(means))
+        pair = np.empty((2, len(rel)), dtype=np.complex128)
+        w = pair[0]
         if isinstance(l00, float):  # shared covariance: one 2 x 2 map
             inverse_t = np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
-            return (rel @ inverse_t).view(np.complex128)[:, 0]
-        l00, l10, l11 = (self.repeat(c) for c in chol)
-        wx = rel[:, 0] / l00
-        return wx + 1j * ((rel[:, 1] - l10 * wx) / l11)
+            np.matmul(rel, inverse_t, out=w.view(np.float64).reshape(-1, 2))
+        else:
+            l00, l10, l11 = (self.repeat(c) for c in chol)
+            w.real = rel[:, 0] / l00
+            w.imag = (rel[:, 1] - l10 * w.real) / l11
+        pair[1, :-1] = w[1:]
+        pair[1, self.lasts] = w[self.starts]
+        return pair
 
 
 def _flat_cells(cells: list) -> tuple[_FlatCells | None, np.ndarray | None]:
@@ -538,22 +554,22 @@ def _flat_cells(cells: list) -> tuple[_FlatCells | None, np.ndarray | None]:
     return flat, (None if len(filled) == len(cells) else np.array(filled))
 
 
-def _flat_edges(w: np.ndarray, flat: _FlatCells):
+def _flat_edges(pair: np.ndarray, flat: _FlatCells):
     """Per edge: conj of the unit direction (E,), ``ends`` = (t_a, t_b) (2, E), ``h`` (E,).
 
-    None when an edge has zero length, a polygon is clockwise or the origin is on a boundary
-    (the general path handles those).
+    ``pair`` (2, E) holds the whitened edge ends. None when an edge has zero length, a polygon is
+    clockwise or an edge line passes through the origin (the general path handles those).
     """
-    direction = w[flat.following] - w
+    direction = pair[1] - pair[0]
     length = np.abs(direction)
     if not length.all():
         return None
     u_conj = direction.conj() / length
-    foot = w * u_conj  # t_a - i h
-    h = -foot.imag
-    ends = np.empty((2, len(w)))
-    ends[0] = foot.real
-    np.add(ends[0], length, out=ends[1])
+    foot = pair * u_conj  # (t_a - i h, t_b - i h)
+    ends = foot.real
+    h = -foot[0].imag
+    if not h.all():
+        return None
     twice_area = np.add.reduceat(length * h, flat.starts)
     if (twice_area < 0.0).any():
         return None
@@ -562,19 +578,20 @@ def _flat_edges(w: np.ndarray, flat: _FlatCells):
 
 def _near_edge_terms(ends: np.ndarray, h: np.ndarray, h2: np.ndarray):
     """Closed-form per-edge mass term and ``g = int_edge phi ds`` (both (E,)); see _near_moments."""
-    h_abs = np.abs(h)
-    owen = owens_t(h_abs, ends / np.maximum(h_abs, 1e-300))
-    mass = np.sign(h) * (owen[0] - owen[1])
-    sign = np.where(ends[1] <= 0.0, -_SQRT_HALF, _SQRT_HALF)
-    tails = erfc(sign * ends)
-    g = (tails[0] - tails[1]) * sign
+    # sign(h) T(|h|, t / |h|) = T(|h|, t / h); h != 0 here
+    owen = owens_t(np.abs(h), ends / h)
+    # g = phi(h) (Phi(t_b) - Phi(t_a)) with erfc in the upper tail (no cancellation)
+    tails = erfc(np.copysign(_SQRT_HALF, ends[1]) * ends)
+    g = (tails[0] - tails[1]) * np.copysign(0.5 * _INV_SQRT_2PI, ends[1])
     g *= np.exp(-0.5 * h2)
-    g *= 0.5 * _INV_SQRT_2PI / _SQRT_HALF
-    return mass, g
+    return owen[0] - owen[1], g
 
 
 def _far_edge_terms(ends, h, h2, dist2_edges, far_edges):
-    """Scaled far-path per-edge mass term and g (both (E,), zero off the far edges)."""
+    """Scaled far-path per-edge mass term and g (both (E,), zero off the far edges).
+
+    ``dist2_edges`` (E,) is the squared whitened distance of each edge's cell.
+    """
     count = len(h)
     t0 = ends * _SIDES[:, 0]
     t1 = -t0[::-1]
@@ -590,34 +607,37 @@ def _far_edge_terms(ends, h, h2, dist2_edges, far_edges):
 
 def _flat_moments(flat: _FlatCells, means: np.ndarray, chol):
     """Whitened (log_scale, mass_s, centroid_w as complex) of the flat cells, or None if unusual."""
-    w = flat.whitened(means, chol)
-    edges = _flat_edges(w, flat)
+    pair = flat.whitened_edges(means, chol)
+    edges = _flat_edges(pair, flat)
     if edges is None:
         return None
     u_conj, ends, h = edges
-    h_min = np.minimum.reduceat(h, flat.starts)
-    if not h_min.all():  # origin on a boundary: needs the winding angle
-        return None
-    inside = h_min > 0.0
+    inside = np.minimum.reduceat(h, flat.starts) > 0.0
     h2 = h * h
     t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
     dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
     dist2[inside] = 0.0
     far = dist2 > FAR_DISTANCE**2
-    mass_e, g = _near_edge_terms(ends, h, h2)
     log_scale = 0.0
-    if far.any():
+    if not far.any():
+        mass_e, g = _near_edge_terms(ends, h, h2)
+    else:
         far_edges = flat.repeat(far)
-        far_mass, far_g = _far_edge_terms(ends, h, h2, flat.repeat(dist2), far_edges)
-        np.copyto(mass_e, far_mass, where=far_edges)
-        np.copyto(g, far_g, where=far_edges)
+        mass_e, g = _far_edge_terms(ends, h, h2, flat.repeat(dist2), far_edges)
+        if 2 * np.count_nonzero(far) < len(far):  # mostly near: all edges, then pick
+            near_mass, near_g = _near_edge_terms(ends, h, h2)
+            mass_e = np.where(far_edges, mass_e, near_mass)
+            g = np.where(far_edges, g, near_g)
+        elif not far.all():
+            near = np.flatnonzero(~far_edges)
+            mass_e[near], g[near] = _near_edge_terms(ends[:, near], h[near], h2[near])
         log_scale = np.where(far, -0.5 * dist2, 0.0)
     mass = np.maximum(inside + np.add.reduceat(mass_e, flat.starts), 0.0)
     # first moment -sum n g, outward normal n = -i u: i * sum(u g) = i * conj(sum(conj(u) g))
     centroid = 1j * np.add.reduceat(u_conj * g, flat.starts).conj() / mass
     if not (mass > 0.0).all() or not np.isfinite(centroid).all():
         return None
-    side = (u_conj * (flat.repeat(centroid) - w)).imag  # cross(u, c - a) >= 0 inside
+    side = (u_conj * (flat.repeat(centroid) - pair[0])).imag  # cross(u, c - a) >= 0 inside
     if (np.minimum.reduceat(side, flat.starts) < 0.0).any():
         return None
     return log_scale, mass, centroid
@@ -656,9 +676,10 @@ def _fast_mass_centroids(cells: list, mean, cov):
 def _unwhitened(centroid_w: np.ndarray, means: np.ndarray, chol) -> np.ndarray:
     """World points ``mean + L c`` (c, 2) from whitened complex points (c,)."""
     l00, l10, l11 = chol
-    cx, cy = centroid_w.real, centroid_w.imag
     if isinstance(l00, float):
-        return np.stack([cx, cy], axis=1) @ np.array([[l00, l10], [0.0, l11]]) + means
+        points = np.ascontiguousarray(centroid_w).view(np.float64).reshape(-1, 2)
+        return points @ np.array([[l00, l10], [0.0, l11]]) + means
+    cx, cy = centroid_w.real, centroid_w.imag
     return means + np.stack([l00 * cx, l10 * cx + l11 * cy], axis=1)
 
 

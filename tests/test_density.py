@@ -391,6 +391,66 @@ def test_configuration_cost_falls_as_agents_close_in_on_the_mean():
 
 
 # ----------------------------------------------------------------------------------------------
+# the planner tick's fast path against the general path
+# ----------------------------------------------------------------------------------------------
+
+
+def tick_like_cells(rng, count):
+    """Counter-clockwise convex cells spread over a 12 m square, some empty."""
+    cells = [random_polygon(rng, 0.8) + rng.uniform(0.0, 12.0, 2) for _ in range(count)]
+    cells[int(rng.integers(count))] = np.zeros((0, 2))
+    return cells
+
+
+@pytest.mark.parametrize("sigma", [0.1, 0.7, 3.0])
+@pytest.mark.parametrize("form", ["shared", "identical rows", "per agent"])
+@pytest.mark.parametrize("seed", range(3))
+def test_tick_fast_path_agrees_with_the_general_path(sigma, form, seed):
+    from oavc.density import _fast_mass_centroids, _Moments
+
+    rng = np.random.default_rng(seed)
+    n = 10
+    cells = tick_like_cells(rng, n)
+    mean, cov = np.array([6.0, 6.0]), sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
+    if form == "identical rows":
+        mean, cov = np.tile(mean, (n, 1)), np.tile(cov, (n, 1, 1))
+    elif form == "per agent":
+        mean = mean + 0.05 * rng.normal(size=(n, 2))
+        cov = cov * (1.0 + 0.1 * rng.uniform(size=(n, 1, 1)))
+    fast = _fast_mass_centroids(cells, mean, cov)
+    assert fast is not None  # ordinary cells take the fast path
+    general = _Moments(cells, mean, cov)
+    nonempty = np.array([len(c) > 0 for c in cells])
+    np.testing.assert_allclose(fast[0], general.mass(), rtol=1e-10, atol=0.0)
+    assert np.all(fast[0][~nonempty] == 0.0) and np.all(np.isnan(fast[1][~nonempty]))
+    np.testing.assert_allclose(fast[1][nonempty], general.centroid()[nonempty], atol=1e-10)
+    for cell, centroid in zip(cells, fast[1], strict=True):
+        if len(cell):
+            assert inside(cell, centroid, tol=1e-12)
+
+
+def test_identical_per_agent_densities_give_the_shared_result():
+    rng = np.random.default_rng(7)
+    cells = tick_like_cells(rng, 6)
+    mean, cov = np.array([5.0, 6.0]), np.array([[0.5, 0.1], [0.1, 0.3]])
+    shared = gaussian_mass_centroids(cells, mean, cov)
+    rows = gaussian_mass_centroids(cells, np.tile(mean, (6, 1)), np.tile(cov, (6, 1, 1)))
+    np.testing.assert_array_equal(rows[0], shared[0])
+    np.testing.assert_array_equal(rows[1], shared[1])
+
+
+def test_a_bad_row_among_identical_per_agent_covariances_is_rejected():
+    cells = [np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])] * 3
+    covs = np.tile(np.eye(2), (3, 1, 1))
+    covs[2, 0, 0] = np.nan
+    with pytest.raises(ValueError):
+        gaussian_mass_centroids(cells, [0.0, 0.0], covs)
+    covs[2, 0, 0] = -1.0
+    with pytest.raises(ValueError):
+        gaussian_mass_centroids(cells, [0.0, 0.0], covs)
+
+
+# ----------------------------------------------------------------------------------------------
 # bad input
 # ----------------------------------------------------------------------------------------------
 
