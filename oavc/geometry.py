@@ -32,6 +32,9 @@ nearest candidates of every agent at once (one batched numpy pass over rows sort
 cache-sized groups of agents), then certified exactly by the rho rule: a half-plane at distance
 ``h >= rho`` (rho = distance from ``p_i`` to the farthest vertex) cannot cut the cell.
 Uncertified cells are recomputed with the candidates of ``h < rho`` (at most twice as many).
+At small n the cost is numpy's per-call overhead, so the pass is written in few, contiguous
+array operations; obstacles are static in a run, and an :class:`ObstacleSet` passed in place of
+the array skips re-validating them and re-deriving their constants every tick.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ ARENA_SOURCE = -1
 COINCIDENCE_TOLERANCE = 1e-12  # m: agents closer than this are the same point
 _EDGE_TOLERANCE = 1e-9  # relative to the arena size: shorter edges are merged
 _PARALLEL_TOLERANCE = 1e-13  # |sin| of the angle below which two lines are parallel
-_INITIAL_CANDIDATES = 12  # candidates per agent in the first pass
+_INITIAL_CANDIDATES = 16  # first-pass candidates per agent (fastest of 12..24, random worlds)
 _DENSE_LIMIT = 20_000  # n (n + m) above which candidates come from k-d trees
 _CHUNK_ELEMENTS = 25_000  # agents x rows^2 per batched intersection (cache-sized temporaries)
 _TREE_AGENTS = 10  # nearest agents per agent from the tree
@@ -56,7 +59,8 @@ _TREE_OBSTACLES = 20  # nearest obstacle centres per agent from the tree
 _ARENA_ROWS = 4  # the arena sides x+, y+, x-, y- come first in every candidate table
 _ARENA_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 _ARENA_SIGNS = np.array([[-1.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 1.0]])  # p @ this + sides
-_NORMAL_AND_DIRECTION = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 1.0, -1.0, 0.0]])  # (x,y,-y,x)
+# a row's frame is (n_x, n_y, offset, -n_y, n_x): normal, offset, direction
+_NORMAL_AND_DIRECTION = np.array([[1.0, 0.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, -1.0, 0.0]])
 _ARENA_FRAMES = _ARENA_NORMALS @ _NORMAL_AND_DIRECTION
 
 
@@ -129,9 +133,7 @@ class ObstacleSet:
         if not np.isfinite(obs).all():
             raise ValueError("obstacles must be finite")
         if (obs[:, 2] < 0.0).any():
-            raise ValueError(
-                f"obstacle radii must be >= 0, got {obs[obs[:, 2] < 0.0, 2].tolist()}"
-            )
+            raise ValueError(f"obstacle radii must be >= 0, got {obs[obs[:, 2] < 0.0, 2].tolist()}")
         centres = np.ascontiguousarray(obs[:, :2])
         obs.flags.writeable = False
         centres.flags.writeable = False
@@ -151,7 +153,7 @@ class ObstacleSet:
     def __repr__(self) -> str:
         return f"ObstacleSet(m={len(self.array)})"
 
-    def site_constants(self, kind: str, r_s: float, n: int) -> tuple[np.ndarray, ...]:
+    def _cached_site_constants(self, kind: str, r_s: float, n: int) -> tuple[np.ndarray, ...]:
         """Per-site ``alpha, beta, gamma``, each ``(m + n,)``, obstacles first (see ``_World``).
 
         Cached per ``(kind, r_s, n)`` (a few entries); the arrays are read-only.
@@ -275,15 +277,36 @@ def compute_cells(
     if n == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
     world = _make_world(p, obstacle_set, box, kind, r_s, s)
+    everyone = _index_range(n)
     with np.errstate(divide="ignore", invalid="ignore"):
         if n * (n + len(obstacle_set)) > _DENSE_LIMIT:
-            table = _candidate_table(world, np.arange(n), *_tree_candidates(world))
+            table = _candidate_table(world, everyone, *_tree_candidates(world))
         else:
-            table = _candidate_table(world, np.arange(n))
-        empty = (world.arena_h.min(axis=1) < 0.0) | _blocked(table)
+            table = _candidate_table(world, everyone)
+        if world.arena_h.min() >= 0.0 and table.h.min(initial=np.inf) > 0.0:
+            empty, free = np.zeros(n, dtype=bool), everyone  # the common case, 2 reductions
+        else:
+            empty = (world.arena_h.min(axis=1) < 0.0) | _blocked(table)
+            free = np.flatnonzero(~empty)
         scale = max(box[2] - box[0], box[3] - box[1])
-        passes = _certified_cells(world, table, np.flatnonzero(~empty), scale)
+        passes = _certified_cells(world, table, free, scale)
     return _assemble(n, passes, empty)
+
+
+@functools.lru_cache(maxsize=16)
+def _index_range(n):
+    """Read-only ``arange(n)`` (cached: the agent indices of every tick)."""
+    indices = np.arange(n)
+    indices.flags.writeable = False
+    return indices
+
+
+@functools.lru_cache(maxsize=64)
+def _row_starts(rows, width):
+    """Read-only ``(rows, 1)`` flat index of the first entry of each row of a ``width`` table."""
+    starts = np.arange(0, rows * width, width)[:, None]
+    starts.flags.writeable = False
+    return starts
 
 
 def _validate(positions, obstacles, bounds, kind, agent_radius, sensing_radius):
@@ -352,7 +375,7 @@ class _World(NamedTuple):
 
 def _make_world(p, obstacle_set, box, kind, r_s, s):
     """The :class:`_World` of validated inputs (per-site constants of the table above)."""
-    alpha, beta, gamma = obstacle_set.site_constants(kind, r_s, len(p))
+    alpha, beta, gamma = obstacle_set._cached_site_constants(kind, r_s, len(p))
     sides = np.array([box[2] - r_s, box[3] - r_s, -box[0] - r_s, -box[1] - r_s])
     arena_h = p @ _ARENA_SIGNS + sides
     sites = np.concatenate([obstacle_set.centres, p])
@@ -383,7 +406,7 @@ def _candidate_table(world, agents, site_ids=None, outside=None):
 
     Raises ValueError for two coincident agents when every site is a candidate.
     """
-    p = world.p[agents]
+    p = world.p if len(agents) == len(world.p) else world.p[agents]  # agents ascend
     m = len(world.obs)
     if site_ids is None:
         xy, alpha, beta, gamma = world.sites, world.alpha, world.beta, world.gamma
@@ -401,7 +424,7 @@ def _candidate_table(world, agents, site_ids=None, outside=None):
     if world.s is not None or world.kind == "voronoi":  # else h is inf only where dist is
         np.copyto(dist, np.inf, where=h == np.inf)
     if outside is None:
-        outside = np.full(len(agents), np.inf)
+        outside = _infinities(len(agents))
     return _Table(h, dist, site_ids, outside)
 
 
@@ -411,7 +434,10 @@ def _mark_self(dist, p, agents, m, site_ids):
     With every site as a candidate, also raise ValueError for coincident agents.
     """
     if site_ids is None:
-        dist[np.arange(len(agents)), m + agents] = np.inf
+        if len(agents) == len(p):
+            dist.reshape(-1)[_self_entries(len(p), m)] = np.inf
+        else:
+            dist[np.arange(len(agents)), m + agents] = np.inf
         agent_dist = dist[:, m:]
         if agent_dist.size and agent_dist.min() <= COINCIDENCE_TOLERANCE:
             row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
@@ -419,6 +445,22 @@ def _mark_self(dist, p, agents, m, site_ids):
             raise ValueError(f"agents {i} and {k} coincide at ({p[i, 0]:.6g}, {p[i, 1]:.6g})")
     else:
         dist[site_ids == (m + agents)[:, None]] = np.inf
+
+
+@functools.lru_cache(maxsize=16)
+def _infinities(n):
+    """Read-only ``(n,)`` array of inf."""
+    values = np.full(n, np.inf)
+    values.flags.writeable = False
+    return values
+
+
+@functools.lru_cache(maxsize=16)
+def _self_entries(n, m):
+    """Read-only flat indices of the entries (i, m + i) of an ``(n, m + n)`` all-sites table."""
+    entries = np.arange(n) * (m + n + 1) + m
+    entries.flags.writeable = False
+    return entries
 
 
 def _blocked(table):
@@ -482,13 +524,14 @@ def _check_coincident_tree(p, d_a, i_a):
 class _Pass(NamedTuple):
     """Certified cells of one pass, rows flattened in agent then counter-clockwise order.
 
-    agents (c,) certified agents; counts (c,) rows per agent; vertices (r, 2) (m); normals
-    (r, 2); b (r,) (m); sources (r,). Row ``e`` of an agent carries the edge from its vertex
-    ``e`` to vertex ``e + 1``.
+    agents, starts, ends: lists of the certified agents and the range of their rows; vertices
+    (r, 2) (m); normals (r, 2); b (r,) (m); sources (r,). Row ``e`` of an agent carries the
+    edge from its vertex ``e`` to vertex ``e + 1``.
     """
 
-    agents: np.ndarray
-    counts: np.ndarray
+    agents: list[int]
+    starts: list[int]
+    ends: list[int]
     vertices: np.ndarray
     normals: np.ndarray
     b: np.ndarray
@@ -511,12 +554,15 @@ def _certified_cells(world, table, agents, scale):
         table = table.rows(agents)
     k = min(_INITIAL_CANDIDATES, table.h.shape[1])
     while agents.size:
-        frames, offsets, ids, bound = _select(world, agents, table, k)
+        p = world.p if agents.size == len(world.p) else world.p[agents]  # agents ascend
+        frames, offsets, ids, bound = _select_sorted(world, agents, p, table, k)
         active, lower, rho = _intersect_in_chunks(frames, offsets, _EDGE_TOLERANCE * scale)
-        certified = rho <= np.minimum(bound, table.outside)
-        if certified.any():
-            passes.append(_emit(agents, world.p, frames, offsets, ids, active, lower, certified))
-        if certified.all():
+        # a table of every site has outside = inf
+        certified = rho <= (bound if table.ids is None else np.minimum(bound, table.outside))
+        everything = bool(certified.all())
+        if everything or certified.any():
+            passes.append(_emit(agents, p, frames, offsets, ids, active, lower, certified))
+        if everything:
             break
         agents, table, rho = agents[~certified], table.rows(~certified), rho[~certified]
         if np.any(rho > table.outside):  # the truncated table was not enough
@@ -541,12 +587,17 @@ def _intersect_in_chunks(frames, offsets, edge_tolerance):
     return tuple(np.concatenate(arrays) for arrays in zip(*parts, strict=True))
 
 
-def _select(world, agents, table, k):
-    """Arena sides and the k candidates of smallest h per agent (in no particular order).
+def _select_sorted(world, agents, p, table, k):
+    """Arena sides and the k candidates of smallest h per agent, sorted by normal angle.
 
-    Returns frames (b, C, 4) (normal and direction, zero for unusable rows), offsets (b, C) (m,
-    local to each agent; 1 for unusable rows), source ids (b, C) (-1 arena) and bound (b,), the
-    (k+1)-th smallest h (``inf`` if none is left); ``C = 4 + k``.
+    ``p (b, 2)`` are the positions of ``agents``. The angle order makes the output
+    counter-clockwise, and it keeps the masks of :func:`_intersect_halfplanes` regular
+    (``np.where`` on a shuffled mask is several times slower).
+
+    Returns frames (b, C, 5) (normal, offset and direction ``(n_x, n_y, offset, -n_y, n_x)``;
+    zero normal and direction and offset 1 for unusable rows), offsets (b, C) (m, a view of
+    the frames' column 2, local to each agent), source ids (b, C) (-1 arena) and bound (b,),
+    the (k+1)-th smallest h (``inf`` if none is left); ``C = 4 + k``.
     """
     b, width = table.h.shape
     if k >= width:
@@ -555,39 +606,42 @@ def _select(world, agents, table, k):
             ids = np.broadcast_to(np.arange(width), (b, width))
     else:
         part = np.argpartition(table.h, k, axis=1)
-        flat = part + np.arange(0, b * width, width)[:, None]  # indices into the raveled table
-        bound = np.take(table.h, flat[:, k])
-        chosen = flat[:, :k]
-        h, dist = np.take(table.h, chosen), np.take(table.dist, chosen)
+        chosen = part[:, : k + 1] + _row_starts(b, width)  # indices into the raveled table
+        h = np.take(table.h, chosen)
+        h, bound, chosen = h[:, :k], h[:, k], chosen[:, :k]
+        dist = np.take(table.dist, chosen)
         ids = part[:, :k] if table.ids is None else np.take(table.ids, chosen)
     c = _ARENA_ROWS + h.shape[1]
-    normals = (world.sites[ids] - world.p[agents][:, None, :]) / dist[..., None]
-    frames = np.empty((b, c, 4))
+    normals = (np.take(world.sites, ids, axis=0) - p[:, None, :]) / dist[..., None]
+    frames = np.empty((b, c, 5))
     frames[:, :_ARENA_ROWS] = _ARENA_FRAMES
     np.matmul(normals, _NORMAL_AND_DIRECTION, out=frames[:, _ARENA_ROWS:])
-    offsets = np.empty((b, c))
-    offsets[:, :_ARENA_ROWS] = world.arena_h[agents]
-    np.copyto(offsets[:, _ARENA_ROWS:], h)
-    np.copyto(offsets[:, _ARENA_ROWS:], 1.0, where=h == np.inf)
+    offsets = frames[..., 2]
+    offsets[:, :_ARENA_ROWS] = world.arena_h if b == len(world.p) else world.arena_h[agents]
+    offsets[:, _ARENA_ROWS:] = np.where(h < np.inf, h, 1.0)
     sources = np.empty((b, c), dtype=np.intp)
     sources[:, :_ARENA_ROWS] = ARENA_SOURCE
     sources[:, _ARENA_ROWS:] = ids
-    return frames, offsets, sources, bound
+    order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
+    order += _row_starts(b, c)
+    frames = np.take(frames.reshape(-1, 5), order, axis=0)
+    return frames, frames[..., 2], np.take(sources, order), bound
 
 
 def _intersect_halfplanes(frames, offsets, edge_tolerance):
     """Batched intersection of half-planes ``normal . x <= offset`` that all contain x = 0.
 
-    Each line ``k`` is walked counter-clockwise, ``x(t) = offset_k normal_k + t dir_k`` with
-    ``dir_k = (-n_y, n_x)``; every other row ``l`` bounds t by
-    ``t (n_l . dir_k) <= offset_l - offset_k (n_l . n_k)``. A parallel row with a smaller offset
-    (or an identical earlier row) shadows line ``k``. Line ``k`` is an edge when its interval is
-    longer than ``edge_tolerance``; the edge starts at the lower end of the interval.
+    Each line ``k`` is walked counter-clockwise, ``x(t) = f_k + t dir_k`` from its foot
+    ``f_k = offset_k normal_k`` with ``dir_k = (-n_y, n_x)``; every other row ``l`` bounds t by
+    ``t (n_l . dir_k) <= offset_l - n_l . f_k``. A parallel row with a smaller offset (or an
+    identical earlier row) shadows line ``k``. Line ``k`` is an edge when its interval is longer
+    than ``edge_tolerance``; the edge starts at the lower end of the interval.
 
     Parameters
     ----------
-    frames : (b, C, 4) unit normals and directions ``(n_x, n_y, -n_y, n_x)``, zero if unusable.
-    offsets : (b, C) offsets >= 0 (m).
+    frames : (b, C, 5) unit normals, offsets and directions ``(n_x, n_y, offset, -n_y, n_x)``;
+        zero normal and direction if unusable.
+    offsets : (b, C) offsets >= 0 (m), the frames' column 2.
     edge_tolerance : shortest edge kept (m).
 
     Returns
@@ -598,24 +652,40 @@ def _intersect_halfplanes(frames, offsets, edge_tolerance):
     rho : (b,) distance from x = 0 to the farthest vertex (m).
     """
     b, c = offsets.shape
-    # Layout [l (bounding row), batch, k (line walked)]: reductions over axis 0 are fast.
-    columns = frames.reshape(b, c, 2, 2).transpose(0, 3, 2, 1).reshape(b, 2, 2 * c)
-    pairs = np.empty((c, b, 2 * c))
-    np.matmul(frames[..., :2], columns, out=pairs.transpose(1, 0, 2))
-    cosine, slope = pairs[..., :c], pairs[..., c:]  # [l, b, k]: n_l . n_k and n_l . dir_k
-    rest = offsets.T[:, :, None] - offsets * cosine
-    t = rest / slope
-    bounds_above = slope > _PARALLEL_TOLERANCE
-    bounds_below = slope < -_PARALLEL_TOLERANCE
-    upper = np.min(t, axis=0, where=bounds_above, initial=np.inf)
-    lower = np.max(t, axis=0, where=bounds_below, initial=-np.inf)
-    parallel = ~(bounds_above | bounds_below)
-    thresholds = _tie_thresholds(c, 1e-3 * edge_tolerance)[:, None, :]
-    unshadowed = np.all(rest >= thresholds, axis=0, where=parallel)
-    interval = upper - lower
-    active = (interval > edge_tolerance) & (interval < np.inf) & unshadowed
-    rho_squared = np.max(offsets * offsets + lower * lower, axis=1, where=active, initial=0.0)
-    return active, lower, np.sqrt(rho_squared)
+    # Layout [l (bounding row), batch, k (line walked)], contiguous: reductions over axis 0 are
+    # fast. With overshoot = n_l . f_k - offset_l, each row bounds t by -overshoot / slope.
+    overshoot, slope = _pair_products(frames, offsets, b, c)
+    backwards = overshoot / slope  # -t at which line k crosses row l
+    upper_end = np.where(slope > _PARALLEL_TOLERANCE, backwards, -np.inf).max(axis=0)
+    lower_end = np.where(slope < -_PARALLEL_TOLERANCE, backwards, np.inf).min(axis=0)
+    parallel_shadow = (np.abs(slope) <= _PARALLEL_TOLERANCE) & (
+        overshoot > _negated_tie_thresholds(b, c, 1e-3 * edge_tolerance)
+    )
+    interval = lower_end - upper_end  # upper - lower
+    active = (interval > edge_tolerance) & (interval < np.inf) & ~parallel_shadow.any(axis=0)
+    rho_squared = np.where(active, offsets * offsets + lower_end * lower_end, 0.0).max(axis=1)
+    return active, -lower_end, np.sqrt(rho_squared)
+
+
+def _pair_products(frames, offsets, b, c):
+    """``overshoot [l, b, k] = n_l . f_k - offset_l`` (m) with the foot ``f_k = offset_k n_k``
+    and ``slope [l, b, k] = n_l . dir_k``, each a contiguous ``(c, b, c)`` array."""
+    normals = frames[..., :2]
+    feet = np.empty((b, 3, c))
+    np.multiply(normals.transpose(0, 2, 1), offsets[:, None, :], out=feet[:, :2])
+    feet[:, 2] = -1.0
+    overshoot, slope = np.empty((c, b, c)), np.empty((c, b, c))
+    np.matmul(frames[..., :3], feet, out=overshoot.transpose(1, 0, 2))
+    np.matmul(normals, frames[..., 3:].transpose(0, 2, 1), out=slope.transpose(1, 0, 2))
+    return overshoot, slope
+
+
+@functools.lru_cache(maxsize=16)
+def _negated_tie_thresholds(b, n_rows, tie):
+    """Read-only contiguous ``(C, b, C)`` negated :func:`_tie_thresholds` (shadow if above)."""
+    negated = -np.broadcast_to(_tie_thresholds(n_rows, tie)[:, None, :], (n_rows, b, n_rows))
+    negated.flags.writeable = False
+    return negated
 
 
 @functools.lru_cache(maxsize=64)
@@ -629,43 +699,59 @@ def _tie_thresholds(n_rows, tie):
 
 
 def _emit(agents, p, frames, offsets, ids, active, lower, certified):
-    """Edges of the certified agents as a :class:`_Pass`, counter-clockwise, global coordinates.
+    """Flatten the edges of the certified agents into a :class:`_Pass`, global coordinates.
 
-    The rows of each agent are put in counter-clockwise order by the angle of their normals
-    (in ``[-pi, pi]``); the edges of a convex polygon follow that order.
+    ``p (b, 2)`` are the positions of ``agents``. Vertices and right-hand sides are formed for
+    every row (cheap, contiguous) and only the active rows are gathered.
     """
-    rows = active if certified.all() else active & certified[:, None]
+    everything = bool(certified.all())
+    rows = active if everything else active & certified[:, None]
+    b, c = rows.shape
     flat = np.flatnonzero(rows)
-    owner = flat // rows.shape[1]  # ascending: flatnonzero is row-major
-    frame = frames.reshape(-1, 4)
-    flat = flat[np.lexsort((np.arctan2(frame[flat, 1], frame[flat, 0]), owner))]
-    frame = frame[flat]
-    offset, along = offsets.reshape(-1)[flat], lower.reshape(-1)[flat]
-    done = np.flatnonzero(certified)
-    counts = np.count_nonzero(rows, axis=1)[done]
-    origin = p[agents[owner]]
-    normals = np.ascontiguousarray(frame[:, :2])
-    vertices = offset[:, None] * normals + along[:, None] * frame[:, 2:] + origin
-    b = offset + np.einsum("ri,ri->r", normals, origin)
-    return _Pass(agents[done], counts, vertices, normals, b, ids.reshape(-1)[flat])
+    ends = np.searchsorted(flat, _row_starts(b + 1, c)[1:, 0]).tolist()
+    starts = [0, *ends[:-1]]
+    agents = agents.tolist()
+    if not everything:
+        keep = certified.tolist()
+        agents, starts, ends = (
+            [value for value, kept in zip(values, keep, strict=True) if kept]
+            for values in (agents, starts, ends)
+        )
+    origin_x, origin_y = p[:, 0, None], p[:, 1, None]
+    normal_x, normal_y = frames[..., 0], frames[..., 1]
+    corners = np.empty((b, c, 2))  # x = f + lower dir + p
+    np.add(offsets * normal_x + lower * frames[..., 3], origin_x, out=corners[..., 0])
+    np.add(offsets * normal_y + lower * frames[..., 4], origin_y, out=corners[..., 1])
+    rhs = offsets + (normal_x * origin_x + normal_y * origin_y)  # b = offset + n . p
+    return _Pass(
+        agents,
+        starts,
+        ends,
+        np.take(corners.reshape(-1, 2), flat, axis=0),
+        np.take(frames.reshape(-1, 5)[:, :2], flat, axis=0),
+        np.take(rhs, flat),
+        np.take(ids, flat),
+    )
 
 
 def _assemble(n, passes, empty):
     """Build the public CellSet from the certified passes (fewer than 3 edges: empty)."""
     vertices, halfplanes, sources = [None] * n, [None] * n, [None] * n
-    empty = empty.copy()
+    filled = 0
     for result in passes:
-        ends = np.cumsum(result.counts).tolist()
-        starts = [0, *ends[:-1]]
-        for agent, start, end in zip(result.agents.tolist(), starts, ends, strict=True):
+        corners, normals, rhs, origins = result.vertices, result.normals, result.b, result.sources
+        for agent, start, end in zip(result.agents, result.starts, result.ends, strict=True):
             if end - start >= 3:
-                vertices[agent] = result.vertices[start:end]
-                halfplanes[agent] = (result.normals[start:end], result.b[start:end])
-                sources[agent] = result.sources[start:end]
-    for i, cell in enumerate(vertices):
-        if cell is None:
-            empty[i] = True
-            vertices[i] = np.zeros((0, 2))
-            halfplanes[i] = (np.zeros((0, 2)), np.zeros(0))
-            sources[i] = np.zeros(0, dtype=np.intp)
+                vertices[agent] = corners[start:end]
+                halfplanes[agent] = (normals[start:end], rhs[start:end])
+                sources[agent] = origins[start:end]
+                filled += 1
+    if filled < n:
+        empty = empty.copy()
+        for i, cell in enumerate(vertices):
+            if cell is None:
+                empty[i] = True
+                vertices[i] = np.zeros((0, 2))
+                halfplanes[i] = (np.zeros((0, 2)), np.zeros(0))
+                sources[i] = np.zeros(0, dtype=np.intp)
     return CellSet(vertices, halfplanes, sources, empty)

@@ -404,3 +404,95 @@ def test_many_agents_via_kd_trees_equal_the_all_pairs_cells(
 def monkeypatch_module():
     with pytest.MonkeyPatch.context() as patch:
         yield patch
+
+
+# ---------------------------------------------------------------- obstacle sets and many candidates
+
+
+def assert_same_cells(a, b):
+    np.testing.assert_array_equal(a.empty, b.empty)
+    for field in ("vertices", "sources"):
+        for x, y in zip(getattr(a, field), getattr(b, field), strict=True):
+            np.testing.assert_array_equal(x, y)
+    for (a_x, b_x), (a_y, b_y) in zip(a.halfplanes, b.halfplanes, strict=True):
+        np.testing.assert_array_equal(a_x, a_y)
+        np.testing.assert_array_equal(b_x, b_y)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    world=worlds,
+    sensing_radius=st.sampled_from([None, 1.5]),
+)
+def test_an_obstacle_set_reused_across_kinds_and_radii_gives_the_array_cells(world, sensing_radius):
+    p, obstacles = make(world)
+    obstacle_set = geometry.ObstacleSet(obstacles)
+    for kind in KINDS:  # one set, several kinds, radii and agent counts: no stale constants
+        for radius, agents in ((world["agent_radius"], p), (0.0, p[: max(1, len(p) // 2)])):
+            args = (BOUNDS, kind, radius, sensing_radius)
+            assert_same_cells(
+                compute_cells(agents, obstacle_set, *args), compute_cells(agents, obstacles, *args)
+            )
+
+
+def test_obstacle_set_validates_and_is_read_only():
+    obstacles = [[2.0, 1.0, 0.5], [4.0, 3.0, 0.25]]
+    obstacle_set = geometry.ObstacleSet(obstacles)
+    assert len(obstacle_set) == 2
+    assert geometry.ObstacleSet.from_array(obstacle_set) is obstacle_set
+    np.testing.assert_array_equal(obstacle_set.array, obstacles)
+    with pytest.raises(ValueError):
+        obstacle_set.array[0, 2] = 9.0
+    assert len(geometry.ObstacleSet(None)) == 0 and len(geometry.ObstacleSet([])) == 0
+    for bad, message in (
+        ([[2.0, 2.0]], r"shape \(m, 3\)"),
+        ([[2.0, np.nan, 1.0]], "finite"),
+        ([[2.0, 2.0, -1.0]], "radii"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            geometry.ObstacleSet(bad)
+
+
+def test_obstacle_set_copies_its_input():
+    obstacles = np.array([[4.0, 3.0, 1.0]])
+    obstacle_set = geometry.ObstacleSet(obstacles)
+    before = cells([[1.0, 3.0]], obstacle_set, BOUNDS)
+    obstacles[0, 0] = 1.5  # the caller's array changes; the set does not
+    np.testing.assert_array_equal(cells([[1.0, 3.0]], obstacle_set, BOUNDS)[0], before[0])
+
+
+def test_planner_caches_the_obstacle_set_but_never_serves_it_stale():
+    from oavc.planners import registry
+    from oavc.planners.base import PlannerInput
+
+    obstacles = np.array([[4.0, 3.0, 1.0], [1.0, 1.0, 0.3]])
+    p = np.array([[2.0, 3.0], [6.0, 4.0]])
+    planner = registry.make("oavc")
+
+    def plan():
+        snapshot = PlannerInput(
+            p, obstacles, BOUNDS, np.tile([4.0, 3.0], (2, 1)), np.tile(np.eye(2), (2, 1, 1)), 0.1
+        )
+        return planner.plan(snapshot).cells
+
+    first, again = plan(), plan()
+    assert_same_cells(first, again)
+    assert_same_cells(first, compute_cells(p, obstacles, BOUNDS, "oavc", 0.1))
+    obstacles[0] = [3.0, 3.0, 0.5]  # moved in place: the cache must notice
+    assert_same_cells(plan(), compute_cells(p, obstacles, BOUNDS, "oavc", 0.1))
+
+
+def test_a_cell_bounded_by_more_candidates_than_the_first_pass_takes():
+    """A ring of 40 tangent obstacles around one agent: its cell needs every one of them (several
+    passes), while the other agents are certified in the first pass."""
+    angles = np.linspace(0.0, 2.0 * np.pi, 40, endpoint=False)
+    ring = np.column_stack([4.0 + 2.0 * np.cos(angles), 3.0 + 2.0 * np.sin(angles)])
+    obstacles = np.column_stack([ring, np.full(40, 0.1)])
+    p = np.array([[4.0, 3.0], [0.4, 0.4], [7.6, 5.6], [7.6, 0.4]])
+    cell_set = compute_cells(p, obstacles, BOUNDS, "oavc", 0.05)
+    assert len(cell_set.vertices[0]) == 40
+    assert sorted(cell_set.sources[0].tolist()) == list(range(40))
+    reference = halfplane_reference(p, obstacles, BOUNDS, "oavc", 0.05)
+    for vertices, expected in zip(cell_set.vertices, reference, strict=True):
+        assert is_convex_ccw(vertices)
+        assert polygon(vertices).symmetric_difference(expected).area < 1e-9

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import shapely
@@ -39,7 +41,17 @@ def _snapshot(seed: int, n: int = 10, m: int = 30) -> PlannerInput:
     )
 
 
-SNAPSHOTS = [_snapshot(seed) for seed in range(6)]
+def _far_sharp(snapshot: PlannerInput) -> PlannerInput:
+    """A sharp density (1 cm std) in an arena corner: most cells' masses underflow to 0."""
+    n = len(snapshot.positions)
+    return dataclasses.replace(
+        snapshot,
+        means=np.tile([0.05, 0.05], (n, 1)),
+        covariances=np.tile(1e-4 * np.eye(2), (n, 1, 1)),
+    )
+
+
+SNAPSHOTS = [_snapshot(seed) for seed in range(6)] + [_far_sharp(_snapshot(6))]
 
 
 def test_builtin_planners_are_registered():
@@ -52,7 +64,7 @@ def test_unknown_planner_names_the_known_ones():
 
 
 @pytest.mark.parametrize("name", registry.names())
-@pytest.mark.parametrize("snapshot", SNAPSHOTS, ids=[f"seed{i}" for i in range(len(SNAPSHOTS))])
+@pytest.mark.parametrize("snapshot", SNAPSHOTS, ids=[f"snapshot{i}" for i in range(len(SNAPSHOTS))])
 def test_planner_contract(name, snapshot):
     planner = registry.make(name)
     assert isinstance(planner, Planner)

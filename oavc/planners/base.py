@@ -7,13 +7,13 @@ the cell and a waypoint inside the cell. Planners are pure: no physics, no recor
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from oavc.density import gaussian_mass_centroids
-from oavc.geometry import CellSet, compute_cells
+from oavc.geometry import CellSet, ObstacleSet, compute_cells
 
 
 @dataclass(frozen=True)
@@ -99,11 +99,12 @@ class CentroidPlanner:
     name: str
     kind: str
     obstacle_safe: bool
+    _obstacle_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def plan(self, snapshot: PlannerInput) -> PlannerOutput:
         cells = compute_cells(
             snapshot.positions,
-            snapshot.obstacles,
+            self._obstacle_set(snapshot.obstacles),
             snapshot.bounds,
             kind=self.kind,
             agent_radius=snapshot.agent_radius,
@@ -112,22 +113,24 @@ class CentroidPlanner:
         masses, centroids = gaussian_mass_centroids(
             cells.vertices, snapshot.means, snapshot.covariances
         )
+        # The density centroid of a convex cell lies in the cell (convexity; oavc.density moves
+        # it onto the cell if rounding put it outside), so it is the waypoint. An agent without
+        # a cell is given its own position: the controller then holds or brakes.
         positions = np.asarray(snapshot.positions, dtype=float)
-        invalid = cells.empty | ~np.all(np.isfinite(centroids), axis=1)
-        centroids = np.where(invalid[:, None], positions, centroids)
-        waypoints = _keep_inside(centroids, cells, positions)
-        return PlannerOutput(cells=cells, masses=masses, centroids=centroids, waypoints=waypoints)
+        centroids = np.where(cells.empty[:, None], positions, centroids)
+        return PlannerOutput(cells=cells, masses=masses, centroids=centroids, waypoints=centroids)
 
+    def _obstacle_set(self, obstacles):
+        """The validated :class:`ObstacleSet` of ``obstacles``, reused while their values repeat.
 
-def _keep_inside(points: np.ndarray, cells: CellSet, fallback: np.ndarray) -> np.ndarray:
-    """Points that lie in their cell (up to 1e-9 m) are kept; others move to the cell's vertex mean.
-
-    The density centroid of a convex cell lies in the cell by convexity; this guards rounding only.
-    """
-    out = points.copy()
-    for i, (A, b) in enumerate(cells.halfplanes):
-        if cells.empty[i]:
-            out[i] = fallback[i]
-        elif A.shape[0] and np.any(A @ points[i] > b + 1e-9):
-            out[i] = cells.vertices[i].mean(axis=0)
-    return out
+        Obstacles are static in a run, so the set is built once; the cache key is the array's
+        shape and bytes, so an obstacle array changed in place is never served stale.
+        """
+        if not (isinstance(obstacles, np.ndarray) and obstacles.dtype == np.float64):
+            return obstacles
+        key = (obstacles.shape, obstacles.tobytes())
+        cached = self._obstacle_cache.get("last")
+        if cached is None or cached[0] != key:
+            cached = (key, ObstacleSet(obstacles))
+            self._obstacle_cache["last"] = cached
+        return cached[1]
