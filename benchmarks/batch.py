@@ -7,7 +7,8 @@ runs' own wall times over (elapsed x workers): how much of the workers' time wen
 ``s/run`` the median wall time of one run (it grows with the workers when other processes hold
 the cores: the machine is shared, so the load average is printed too).
 
-Usage: ``.venv/bin/python benchmarks/batch.py [--runs 8] [--duration 8] [--repeats 1]``
+Usage: ``.venv/bin/python benchmarks/batch.py [--runs 16] [--duration 20] [--repeats 1]``
+(runs of a few seconds each, as in a real campaign; with 1 s runs the pool start-up dominates)
 """
 
 from __future__ import annotations
@@ -43,8 +44,8 @@ def measure(backend: str, workers: int, specs, repeats: int) -> tuple[float, flo
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=8, help="runs per batch")
-    parser.add_argument("--duration", type=float, default=8.0, help="simulated s per run")
+    parser.add_argument("--runs", type=int, default=16, help="runs per batch")
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated s per run")
     parser.add_argument("--repeats", type=int, default=1, help="batches per configuration")
     args = parser.parse_args()
     scenario = scenarios_dir() / "paper_moving_target.toml"
