@@ -20,19 +20,18 @@ from oavc.density import configuration_cost
 from oavc.errors import InputError, ScenarioError
 from oavc.estimation import TargetEstimator, measure
 from oavc.geometry import compute_cells
-from oavc.metrics import StepFigures, StepMetrics
+from oavc.metrics import StepMetrics
 from oavc.planners import registry
 from oavc.planners.base import PlannerInput, PlannerOutput
 from oavc.plant import Plant
 from oavc.recording import Frame, NullRecorder, Recorder
+from oavc.runlog import RunLog
 from oavc.scenario import Layout, Scenario, scenario_rng
 from oavc.target import make_target
 from oavc.world import build_world
 
 MAX_HALFPLANES = 16  # rows of the MPC's cell constraint; cells have ~5 edges, at most 8 seen
 N_SNAPSHOTS = 4  # cells kept for Fig. 3
-CONTACT_SEPARATION = 0.1  # s apart before touching the same thing again is a new contact event
-MAX_CONTACT_EVENTS = 1000  # events listed in summary.json (all are counted)
 
 
 class Status(StrEnum):
@@ -205,139 +204,175 @@ class Simulation:
     # ------------------------------------------------------------------ the tick loop
     def fly(self, recorder: Recorder, *, progress: bool = False) -> RunResult:
         """Fly the run once, reporting to ``recorder``; see :func:`run`."""
-        self.recorder = recorder
         sc = self.scenario
-        plant, n = self.plant, self.n
-        target_xy = np.array(self.layout.target, dtype=float)
-        log = _Log(self.n_steps, self.every_record, n)
+        self.recorder = recorder
+        self.log = RunLog(self.n_steps)
+        self._reset_tick_state()
+        recorder.begin(
+            {
+                "scenario": sc.name,
+                "seed": sc.seed,
+                "planner": self.planner.name,
+                "controller": sc.controller.name,
+                "scenario_text": sc.text,
+            },
+            self.obstacles,
+            self.bounds,
+            sc.arena.altitude,
+        )
         bar = _progress_bar(self.n_steps, self.dt, enabled=progress)
-        recorder_info = {
-            "scenario": sc.name,
-            "seed": sc.seed,
-            "planner": self.planner.name,
-            "controller": sc.controller.name,
-            "scenario_text": sc.text,
-        }
-        self.recorder.begin(recorder_info, self.obstacles, self.bounds, sc.arena.altitude)
-        plan_steps = np.arange(0, self.n_steps, self.every_plan)
-        wanted = np.linspace(0, plan_steps[-1], N_SNAPSHOTS)
-        snapshot_steps = set(plan_steps[np.searchsorted(plan_steps, wanted)].tolist())
-        status, error = Status.OK, None
-        plan_out: PlannerOutput | None = None
-        A = np.zeros((n, MAX_HALFPLANES, 2))
-        b = np.ones((n, MAX_HALFPLANES))
-        state = plant.state()
-        ref_plan = None
-        outside = np.zeros(n, dtype=bool)
-        fresh: dict = {}  # what changed since the last recorded frame
-        timers = {"plan": 0.0, "mpc": 0.0, "flight": 0.0, "physics": 0.0, "metrics": 0.0}
+        status, error, step = Status.OK, None, 0
         wall0 = time.perf_counter()
-        step = 0
         try:
             for step in range(self.n_steps):
-                t = step * self.dt
-                xy = state.position[:, :2]
-                if step % self.every_sense == 0:
-                    if step:
-                        self.estimator.predict(self.every_sense * self.dt)
-                    fresh["measurements"] = measure(
-                        target_xy, n, sc.sensing.noise_std, self.rng_sensing
-                    )
-                    self.estimator.update(fresh["measurements"])
-                if step % self.every_plan == 0:
-                    c0 = time.perf_counter()
-                    target_xy = self.target.step(
-                        target_xy, xy, self.every_plan * self.dt, self.rng_target
-                    )
-                    plant.set_target(target_xy)
-                    means, covs = self.estimator.densities()
-                    plan_out = self.planner.plan(
-                        PlannerInput(
-                            positions=xy.copy(),
-                            obstacles=self.obstacles,
-                            bounds=self.bounds,
-                            means=means,
-                            covariances=covs,
-                            agent_radius=self.margins.total,
-                            sensing_radius=sc.sensing.range,
-                        )
-                    )
-                    A, b, too_many = _pad_halfplanes(plan_out.cells.halfplanes, MAX_HALFPLANES)
-                    log.halfplane_overflows += int(too_many.sum())
-                    fresh["cells"] = plan_out
-                    mean, cov = self.estimator.estimate()
-                    log.cost(t, configuration_cost(xy, self.bounds, mean, cov))
-                    timers["plan"] += time.perf_counter() - c0
-                    if step in snapshot_steps:
-                        log.snapshot(t, xy, target_xy, mean, plan_out)
-                if step % self.every_mpc == 0:
-                    c0 = time.perf_counter()
-                    active = ~plan_out.cells.empty
-                    mpc_step = self.controller.solve(
-                        t, xy, state.velocity[:, :2], A, b, plan_out.waypoints, active=active
-                    )
-                    ref_plan = mpc_step.plan
-                    fresh["paths"] = ref_plan.position
-                    log.mpc(mpc_step)
-                    timers["mpc"] += time.perf_counter() - c0
-                c0 = time.perf_counter()
-                p_ref, v_ref, a_ref = ref_plan.reference(t)
-                plant.command(self.flight(state, p_ref, v_ref, a_ref))
-                c1 = time.perf_counter()
-                plant.step()
-                state = plant.state()
-                c2 = time.perf_counter()
-                xy = state.position[:, :2]
-                figures = self.metrics(xy, target_xy, A, b)
-                now_outside = figures.excursions > self.margins.allowance
-                log.cell_exits += int(np.count_nonzero(now_outside & ~outside))
-                outside = now_outside
-                log.step(step, figures)
-                if plant.in_contact():
-                    for event in log.contacts(plant.new_contacts()):
-                        self.recorder.contact(event)
-                if step % self.every_record == 0:
-                    self._record(t + self.dt, state, target_xy, log, fresh)
-                    fresh = {}
-                c3 = time.perf_counter()
-                timers["flight"] += c1 - c0
-                timers["physics"] += c2 - c1
-                timers["metrics"] += c3 - c2
+                self._tick(step)
                 if bar is not None and step % self.every_plan == 0:
                     bar.update(self.every_plan * self.dt)
-                    bar.set_postfix(contacts=log.n_contacts, refresh=False)
+                    bar.set_postfix(contacts=self.log.n_contacts, refresh=False)
             step = self.n_steps
         except KeyboardInterrupt:
             status = Status.INTERRUPTED
         except Exception as exc:  # a failing stage ends the run; what came before is kept
-            status = Status.ERROR
-            error = f"{type(exc).__name__}: {exc}"
+            status, error = Status.ERROR, f"{type(exc).__name__}: {exc}"
         except BaseException:
-            self.recorder.end(None)
+            recorder.end(None)
             raise
         finally:
             if bar is not None:
                 bar.close()
         wall = time.perf_counter() - wall0
-        if status is Status.OK and log.n_contacts:
+        if status is Status.OK and self.log.n_contacts:
             status = Status.COLLISION
-        sim_time = step * self.dt
-        summary = self._summary(log, status, sim_time, wall, timers)
+        summary = self._summary(status, step * self.dt, wall)
         if error is not None:
             summary["error"] = error
-        self.recorder.end(summary)
-        return RunResult(summary=summary, trajectory=log.trajectory(self), snapshots=log.snapshots)
+        recorder.end(summary)
+        return RunResult(
+            summary=summary, trajectory=self._trajectory(), snapshots=self.log.snapshots
+        )
 
-    def _record(self, t: float, state, target_xy, log: _Log, fresh: dict) -> None:
+    def _reset_tick_state(self) -> None:
+        """What the stages hand each other between ticks."""
+        n = self.n
+        self.state = self.plant.state()
+        self.target_xy = np.array(self.layout.target, dtype=float)
+        self.plan_out: PlannerOutput | None = None
+        self.A = np.zeros((n, MAX_HALFPLANES, 2))  # the cells as padded half-planes
+        self.b = np.ones((n, MAX_HALFPLANES))
+        self.reference_plan = None  # what the flight controller tracks (MPC plans)
+        self.outside = np.zeros(n, dtype=bool)  # agents outside their cell (for exit onsets)
+        self.fresh: dict = {}  # what changed since the last recorded frame
+        self.timers = dict.fromkeys(("plan", "mpc", "flight", "physics", "metrics"), 0.0)
+        plan_steps = np.arange(0, self.n_steps, self.every_plan)
+        wanted = np.linspace(0, plan_steps[-1], N_SNAPSHOTS)
+        self.snapshot_steps = set(plan_steps[np.searchsorted(plan_steps, wanted)].tolist())
+
+    def _tick(self, step: int) -> None:
+        """One physics step, with every stage whose rate falls on it (DESIGN "One tick")."""
+        t = step * self.dt
+        if step % self.every_sense == 0:
+            self._sense(step)
+        if step % self.every_plan == 0:
+            self._plan(step, t)
+        if step % self.every_mpc == 0:
+            self._solve_mpc(t)
+        self._fly_step(t)
+        self._observe(step, t)
+
+    def _sense(self, step: int) -> None:
+        """Noisy target measurements, Kalman predict and update."""
+        if step:
+            self.estimator.predict(self.every_sense * self.dt)
+        z = measure(self.target_xy, self.n, self.scenario.sensing.noise_std, self.rng_sensing)
+        self.estimator.update(z)
+        self.fresh["measurements"] = z
+
+    def _plan(self, step: int, t: float) -> None:
+        """Move the target, then cells, centroids and waypoints for all agents; H."""
+        c0 = time.perf_counter()
+        xy = self.state.position[:, :2]
+        self.target_xy = self.target.step(
+            self.target_xy, xy, self.every_plan * self.dt, self.rng_target
+        )
+        self.plant.set_target(self.target_xy)
+        means, covs = self.estimator.densities()
+        self.plan_out = self.planner.plan(
+            PlannerInput(
+                positions=xy.copy(),
+                obstacles=self.obstacles,
+                bounds=self.bounds,
+                means=means,
+                covariances=covs,
+                agent_radius=self.margins.total,
+                sensing_radius=self.scenario.sensing.range,
+            )
+        )
+        self.A, self.b, too_many = _pad_halfplanes(self.plan_out.cells.halfplanes, MAX_HALFPLANES)
+        self.log.halfplane_overflows += int(too_many.sum())
+        self.fresh["cells"] = self.plan_out
         mean, cov = self.estimator.estimate()
-        log.sample(t, state.position, target_xy, mean)
+        self.log.cost(t, configuration_cost(xy, self.bounds, mean, cov))
+        self.timers["plan"] += time.perf_counter() - c0
+        if step in self.snapshot_steps:
+            self.log.snapshot(t, xy, self.target_xy, mean, self.plan_out)
+
+    def _solve_mpc(self, t: float) -> None:
+        """One MPC per agent inside its cell (or the direct law); fallbacks counted."""
+        c0 = time.perf_counter()
+        mpc_step = self.controller.solve(
+            t,
+            self.state.position[:, :2],
+            self.state.velocity[:, :2],
+            self.A,
+            self.b,
+            self.plan_out.waypoints,
+            active=~self.plan_out.cells.empty,
+        )
+        self.reference_plan = mpc_step.plan
+        self.fresh["paths"] = mpc_step.plan.position
+        self.log.mpc(mpc_step)
+        self.timers["mpc"] += time.perf_counter() - c0
+
+    def _fly_step(self, t: float) -> None:
+        """Flight controller for all drones on the plans' references, then one mj_step."""
+        c0 = time.perf_counter()
+        p_ref, v_ref, a_ref = self.reference_plan.reference(t)
+        self.plant.command(self.flight(self.state, p_ref, v_ref, a_ref))
+        c1 = time.perf_counter()
+        self.plant.step()
+        self.state = self.plant.state()
+        self.timers["flight"] += c1 - c0
+        self.timers["physics"] += time.perf_counter() - c1
+
+    def _observe(self, step: int, t: float) -> None:
+        """Clearances, cell exits, tracking error, contacts; the recording frame when due."""
+        c0 = time.perf_counter()
+        log = self.log
+        figures = self.metrics(self.state.position[:, :2], self.target_xy, self.A, self.b)
+        now_outside = figures.excursions > self.margins.allowance
+        log.cell_exits += int(np.count_nonzero(now_outside & ~self.outside))
+        self.outside = now_outside
+        log.step(step, figures)
+        if self.plant.in_contact():
+            for event in log.contacts(self.plant.new_contacts()):
+                self.recorder.contact(event)
+        if step % self.every_record == 0:
+            self._record(t + self.dt)
+            self.fresh = {}
+        self.timers["metrics"] += time.perf_counter() - c0
+
+    def _record(self, t: float) -> None:
+        """Sample the trajectory and hand the recorder a frame."""
+        state, log, fresh = self.state, self.log, self.fresh
+        mean, cov = self.estimator.estimate()
+        log.sample(t, state.position, self.target_xy, mean)
         plan_out = fresh.get("cells")
         self.recorder.frame(
             Frame(
                 time=t,
                 positions=state.position,
                 quaternions=state.quaternion,
-                target=np.array(target_xy, dtype=float),
+                target=self.target_xy.copy(),
                 estimate_mean=mean,
                 estimate_cov=cov,
                 measurements=fresh.get("measurements"),
@@ -356,9 +391,16 @@ class Simulation:
             )
         )
 
-    def _summary(self, log: _Log, status: Status, sim_time: float, wall: float, timers) -> dict:
-        sc = self.scenario
-        steps = max(log.n_logged, 1)
+    def _trajectory(self) -> dict[str, np.ndarray]:
+        return self.log.trajectory(self.n) | {
+            "obstacles": np.asarray(self.obstacles, dtype=float).reshape(-1, 3),
+            "bounds": np.asarray(self.bounds, dtype=float),
+            "agent_radius": np.asarray(self.margins.radius),
+            "safety_radius": np.asarray(self.margins.total),
+        }
+
+    def _summary(self, status: Status, sim_time: float, wall: float) -> dict:
+        sc, log = self.scenario, self.log
         return {
             "scenario": sc.name,
             "seed": sc.seed,
@@ -378,7 +420,7 @@ class Simulation:
             "mpc_fallbacks": log.fallbacks,
             "mpc_solves": log.solves,
             "halfplane_overflows": log.halfplane_overflows,
-            "mean_tracking_error": float(np.mean(log.track[:steps])) if log.n_logged else None,
+            "mean_tracking_error": log.mean_tracking_error,
             "final_cost": log.cost_values[-1] if log.cost_values else None,
             "agent_radius": self.margins.radius,
             "safety_margin": {
@@ -389,119 +431,7 @@ class Simulation:
             },
             "n_agents": self.n,
             "n_obstacles": int(len(self.obstacles)),
-            "time_per_stage": {k: v for k, v in timers.items()},
-        }
-
-
-class _Log:
-    """Accumulates per-step metrics and the sampled trajectory."""
-
-    def __init__(self, n_steps: int, every_record: int, n: int):
-        self.track = np.empty(n_steps)
-        self.n_logged = 0
-        self.min_obstacle_clearance = float("inf")
-        self.min_agent_clearance = float("inf")
-        self.max_excursion = 0.0
-        self.cell_exits = 0
-        self.fallbacks = 0
-        self.solves = 0
-        self.halfplane_overflows = 0
-        self.last_obstacle_clearance = float("inf")
-        self.last_agent_clearance = float("inf")
-        self.last_solve_time = 0.0
-        self.n_contacts = 0
-        self.contacts_by_kind: dict[str, int] = {}
-        self.contact_events: list[dict] = []
-        self._last_touch: dict[tuple, float] = {}
-        self.cost_times: list[float] = []
-        self.cost_values: list[float] = []
-        self.snapshots: list[dict] = []
-        self.samples_t: list[float] = []
-        self.samples_agents: list[np.ndarray] = []
-        self.samples_target: list[np.ndarray] = []
-        self.samples_estimate: list[np.ndarray] = []
-
-    def step(self, k: int, figures: StepFigures) -> None:
-        self.track[k] = figures.tracking_error
-        self.last_obstacle_clearance = figures.obstacle_clearance
-        self.last_agent_clearance = figures.agent_clearance
-        self.n_logged = k + 1
-        self.min_obstacle_clearance = min(self.min_obstacle_clearance, figures.obstacle_clearance)
-        self.min_agent_clearance = min(self.min_agent_clearance, figures.agent_clearance)
-        self.max_excursion = max(self.max_excursion, float(figures.excursions.max()))
-
-    def contacts(self, contacts) -> list[dict]:
-        """Count contact events and return this step's new ones.
-
-        An event is a drone starting to touch one thing (an obstacle, another drone, the floor)
-        after at least ``CONTACT_SEPARATION`` s apart from it: a drone scraping along a pillar is one
-        event, not one per geom pair per step.
-        """
-        onsets = []
-        for c in contacts:
-            key = (c.kind, c.drones, c.obstacle)
-            last = self._last_touch.get(key)
-            self._last_touch[key] = c.time
-            if last is not None and c.time - last <= CONTACT_SEPARATION:
-                continue
-            self.n_contacts += 1
-            self.contacts_by_kind[c.kind] = self.contacts_by_kind.get(c.kind, 0) + 1
-            event = {
-                "time": float(c.time),
-                "kind": c.kind,
-                "geom1": c.geom1,
-                "geom2": c.geom2,
-                "drones": list(c.drones),
-                "obstacle": c.obstacle,
-                "position": [float(v) for v in c.position],
-                "penetration": float(c.penetration),
-            }
-            if len(self.contact_events) < MAX_CONTACT_EVENTS:
-                self.contact_events.append(event)
-            onsets.append(event)
-        return onsets
-
-    def mpc(self, mpc_step) -> None:
-        self.last_solve_time = float(mpc_step.solve_time)
-        self.fallbacks += int(mpc_step.fallbacks)
-        self.solves += int(np.size(mpc_step.ok))
-
-    def cost(self, t: float, value: float) -> None:
-        self.cost_times.append(t)
-        self.cost_values.append(float(value))
-
-    def sample(self, t, positions, target, estimate) -> None:
-        self.samples_t.append(t)
-        self.samples_agents.append(np.array(positions, dtype=float))
-        self.samples_target.append(np.array(target, dtype=float))
-        self.samples_estimate.append(np.array(estimate, dtype=float))
-
-    def snapshot(self, t, positions, target, estimate, plan_out: PlannerOutput) -> None:
-        self.snapshots.append(
-            {
-                "time": t,
-                "positions": positions.copy(),
-                "target": np.array(target, dtype=float),
-                "estimate": np.array(estimate, dtype=float),
-                "cells": [v.copy() for v in plan_out.cells.vertices],
-                "centroids": plan_out.centroids.copy(),
-            }
-        )
-
-    def trajectory(self, sim: Simulation) -> dict[str, np.ndarray]:
-        n = sim.n
-        return {
-            "t": np.asarray(self.samples_t, dtype=float),
-            "agents": np.asarray(self.samples_agents, dtype=float).reshape(-1, n, 3),
-            "target": np.asarray(self.samples_target, dtype=float).reshape(-1, 2),
-            "estimate": np.asarray(self.samples_estimate, dtype=float).reshape(-1, 2),
-            "obstacles": np.asarray(sim.obstacles, dtype=float).reshape(-1, 3),
-            "bounds": np.asarray(sim.bounds, dtype=float),
-            "agent_radius": np.asarray(sim.margins.radius),
-            "safety_radius": np.asarray(sim.margins.total),
-            "cost_t": np.asarray(self.cost_times, dtype=float),
-            "cost": np.asarray(self.cost_values, dtype=float),
-            "tracking_error": self.track[: self.n_logged].copy(),
+            "time_per_stage": dict(self.timers),
         }
 
 
