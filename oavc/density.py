@@ -43,6 +43,7 @@ __all__ = [
     "FAR_DISTANCE",
     "cell_costs",
     "configuration_cost",
+    "flat_mass_centroids",
     "gaussian_mass_centroid",
     "gaussian_mass_centroids",
 ]
@@ -502,12 +503,19 @@ class _FlatCells:
     runs from vertex ``e`` to the next one around its polygon.
     """
 
-    def __init__(self, arrays: list[np.ndarray], counts: list[int]):
-        self.verts = np.concatenate(arrays) if len(arrays) > 1 else arrays[0]
-        self.counts = np.array(counts)
-        ends = np.cumsum(self.counts)
-        self.starts = ends - self.counts
+    def __init__(self, verts: np.ndarray, starts, ends):
+        self.verts = verts
+        ends = np.array(ends)
+        self.starts = np.array(starts)
+        self.counts = ends - self.starts
         self.lasts = ends - 1
+
+    @classmethod
+    def stacked(cls, arrays: list[np.ndarray], counts: list[int]) -> _FlatCells:
+        """The polygons ``arrays`` (each (k, 2)) with their vertex counts, stacked."""
+        ends = np.cumsum(counts)
+        verts = np.concatenate(arrays) if len(arrays) > 1 else arrays[0]
+        return cls(verts, ends - counts, ends)
 
     def repeat(self, per_cell: np.ndarray) -> np.ndarray:
         """Per-cell values (c, ...) repeated onto the edges (E, ...)."""
@@ -548,7 +556,7 @@ def _flat_cells(cells: list) -> tuple[_FlatCells | None, np.ndarray | None]:
         filled.append(i)
     if not arrays:
         return None, None
-    flat = _FlatCells(arrays, counts)
+    flat = _FlatCells.stacked(arrays, counts)
     if not np.isfinite(flat.verts).all():
         return None, None
     return flat, (None if len(filled) == len(cells) else np.array(filled))
@@ -656,6 +664,12 @@ def _fast_mass_centroids(cells: list, mean, cov):
     flat, filled = _flat_cells(cells)
     if flat is None:
         return None
+    return _flat_mass_centroids(flat, filled, n, means, chol)
+
+
+def _flat_mass_centroids(flat: _FlatCells, filled, n: int, means: np.ndarray, chol):
+    """Masses (n,) and centroids (n, 2) of the stacked cells of agents ``filled`` (None: all
+    ``n`` in order) under validated means and Cholesky factors, or None if unusual."""
     if filled is not None and len(means) > 1:
         means = means[filled]
     if filled is not None and isinstance(chol[0], np.ndarray):
@@ -731,6 +745,65 @@ def gaussian_mass_centroids(cells: list[np.ndarray], mean, cov) -> tuple[np.ndar
         return fast
     moments = _Moments(cells, mean, cov)
     return moments.mass(), moments.centroid()
+
+
+def flat_mass_centroids(flat, n: int, mean, cov) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`gaussian_mass_centroids` of cells already stacked in one vertex array.
+
+    Same results as ``gaussian_mass_centroids(cells.vertices, mean, cov)`` for a
+    :class:`oavc.geometry.CellSet` ``cells`` with ``cells.flat`` not None, without restacking.
+
+    Parameters
+    ----------
+    flat : oavc.geometry.FlatVertices
+        ``vertices`` (E, 2) counter-clockwise vertices (m) of the non-empty cells, cell after
+        cell; ``starts``, ``ends`` the row range of each cell (each at least 3 rows); ``owners``
+        the cell's index in ``0..n-1`` (distinct).
+    n : int
+        Number of cells in all (the empty ones are those not in ``owners``).
+    mean : array_like, shape (2,) or (n, 2)
+        Mean of the density (m), shared or one per cell.
+    cov : array_like, shape (2, 2) or (n, 2, 2)
+        Covariance (m^2), as in :func:`gaussian_mass_centroids`.
+
+    Returns
+    -------
+    masses : ndarray, shape (n,)
+        Probability mass of each cell (0.0 for an empty cell).
+    centroids : ndarray, shape (n, 2)
+        Centroids (m); NaN for an empty cell.
+
+    Raises
+    ------
+    ValueError
+        Malformed ``flat`` or invalid means or covariances.
+    """
+    verts = np.asarray(flat.vertices, dtype=float)
+    starts, ends, owners = flat.starts, flat.ends, flat.owners
+    if verts.ndim != 2 or verts.shape[1] != 2 or not (len(starts) == len(ends) == len(owners)):
+        raise ValueError("flat must hold (E, 2) vertices and equally long starts, ends, owners")
+    if not owners:
+        raise ValueError("flat must list at least one cell")
+    stacked = _FlatCells(verts, starts, ends)
+    if stacked.counts.min() < 3 or stacked.starts.min() < 0 or stacked.lasts.max() >= len(verts):
+        raise ValueError("flat cells must be row ranges of at least 3 vertices within vertices")
+    filled = None
+    if owners != list(range(n)):
+        if len(set(owners)) != len(owners) or not all(0 <= i < n for i in owners):
+            raise ValueError(f"flat owners must be distinct indices in 0..{n - 1}")
+        filled = np.array(owners)
+    fast = None
+    if np.isfinite(verts).all():
+        mean = _collapse_identical(mean, n, (2,))
+        cov = _collapse_identical(cov, n, (2, 2))
+        means, chol = _as_means(mean, n), _as_cholesky(cov, n)
+        fast = _flat_mass_centroids(stacked, filled, n, means, chol)
+    if fast is not None:
+        return fast
+    cells = [np.zeros((0, 2))] * n
+    for owner, start, end in zip(owners, starts, ends, strict=True):
+        cells[owner] = verts[start:end]
+    return gaussian_mass_centroids(cells, mean, cov)
 
 
 def gaussian_mass_centroid(vertices, mean, cov) -> tuple[float, np.ndarray]:

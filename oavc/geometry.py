@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -82,12 +82,36 @@ class CellSet:
         ``0..m-1`` obstacle ``j``, ``m + k`` agent ``k``.
     empty : numpy.ndarray
         ``(n,)`` bool, True where the agent has no free cell.
+    flat : FlatVertices or None
+        The same non-empty cells' vertices stacked in one array (what
+        :func:`oavc.density.flat_mass_centroids` takes, saving the restacking of ``vertices``);
+        None when not available. Not part of equality.
     """
 
     vertices: list[np.ndarray]
     halfplanes: list[tuple[np.ndarray, np.ndarray]]
     sources: list[np.ndarray]
     empty: np.ndarray
+    flat: FlatVertices | None = field(default=None, compare=False, repr=False)
+
+
+class FlatVertices(NamedTuple):
+    """Non-empty cells (each of at least 3 vertices) stacked in one array.
+
+    Attributes
+    ----------
+    vertices : numpy.ndarray
+        ``(E, 2)`` counter-clockwise vertices of all listed cells, cell after cell (m).
+    starts, ends : list of int
+        Per listed cell, the range ``starts[c]:ends[c]`` of its rows in ``vertices``.
+    owners : list of int
+        Per listed cell, the agent it belongs to (every non-empty agent exactly once).
+    """
+
+    vertices: np.ndarray
+    starts: list[int]
+    ends: list[int]
+    owners: list[int]
 
 
 class ObstacleSet:
@@ -607,12 +631,12 @@ def _select_sorted(world, agents, p, table, k):
     else:
         part = np.argpartition(table.h, k, axis=1)
         chosen = part[:, : k + 1] + _row_starts(b, width)  # indices into the raveled table
-        h = np.take(table.h, chosen)
+        h = table.h.take(chosen)
         h, bound, chosen = h[:, :k], h[:, k], chosen[:, :k]
-        dist = np.take(table.dist, chosen)
-        ids = part[:, :k] if table.ids is None else np.take(table.ids, chosen)
+        dist = table.dist.take(chosen)
+        ids = part[:, :k] if table.ids is None else table.ids.take(chosen)
     c = _ARENA_ROWS + h.shape[1]
-    normals = (np.take(world.sites, ids, axis=0) - p[:, None, :]) / dist[..., None]
+    normals = (world.sites.take(ids, axis=0) - p[:, None, :]) / dist[..., None]
     frames = np.empty((b, c, 5))
     frames[:, :_ARENA_ROWS] = _ARENA_FRAMES
     np.matmul(normals, _NORMAL_AND_DIRECTION, out=frames[:, _ARENA_ROWS:])
@@ -624,8 +648,8 @@ def _select_sorted(world, agents, p, table, k):
     sources[:, _ARENA_ROWS:] = ids
     order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
     order += _row_starts(b, c)
-    frames = np.take(frames.reshape(-1, 5), order, axis=0)
-    return frames, frames[..., 2], np.take(sources, order), bound
+    frames = frames.reshape(-1, 5).take(order, axis=0)
+    return frames, frames[..., 2], sources.take(order), bound
 
 
 def _intersect_halfplanes(frames, offsets, edge_tolerance):
@@ -701,8 +725,8 @@ def _tie_thresholds(n_rows, tie):
 def _emit(agents, p, frames, offsets, ids, active, lower, certified):
     """Flatten the edges of the certified agents into a :class:`_Pass`, global coordinates.
 
-    ``p (b, 2)`` are the positions of ``agents``. Vertices and right-hand sides are formed for
-    every row (cheap, contiguous) and only the active rows are gathered.
+    ``p (b, 2)`` are the positions of ``agents``. Only the active rows are gathered, then their
+    vertices and right-hand sides are formed (few, short array operations).
     """
     everything = bool(certified.all())
     rows = active if everything else active & certified[:, None]
@@ -717,21 +741,15 @@ def _emit(agents, p, frames, offsets, ids, active, lower, certified):
             [value for value, kept in zip(values, keep, strict=True) if kept]
             for values in (agents, starts, ends)
         )
-    origin_x, origin_y = p[:, 0, None], p[:, 1, None]
-    normal_x, normal_y = frames[..., 0], frames[..., 1]
-    corners = np.empty((b, c, 2))  # x = f + lower dir + p
-    np.add(offsets * normal_x + lower * frames[..., 3], origin_x, out=corners[..., 0])
-    np.add(offsets * normal_y + lower * frames[..., 4], origin_y, out=corners[..., 1])
-    rhs = offsets + (normal_x * origin_x + normal_y * origin_y)  # b = offset + n . p
-    return _Pass(
-        agents,
-        starts,
-        ends,
-        np.take(corners.reshape(-1, 2), flat, axis=0),
-        np.take(frames.reshape(-1, 5)[:, :2], flat, axis=0),
-        np.take(rhs, flat),
-        np.take(ids, flat),
-    )
+    edge_frames = frames.reshape(-1, 5).take(flat, axis=0)  # (r, 5)
+    origins = p.take(flat // c, axis=0)  # (r, 2)
+    corners = edge_frames[:, :2] * edge_frames[:, 2:3]  # x = f + lower dir + p
+    corners += lower.take(flat)[:, None] * edge_frames[:, 3:]
+    corners += origins
+    normals = edge_frames[:, :2].copy()
+    origins *= normals
+    rhs = edge_frames[:, 2] + (origins[:, 0] + origins[:, 1])  # b = offset + n . p
+    return _Pass(agents, starts, ends, corners, normals, rhs, ids.take(flat))
 
 
 def _assemble(n, passes, empty):
@@ -746,6 +764,8 @@ def _assemble(n, passes, empty):
                 halfplanes[agent] = (normals[start:end], rhs[start:end])
                 sources[agent] = origins[start:end]
                 filled += 1
+    listed = sum(len(result.agents) for result in passes)
+    flat = _flat_vertices(passes) if 0 < filled == listed else None
     if filled < n:
         empty = empty.copy()
         for i, cell in enumerate(vertices):
@@ -754,4 +774,19 @@ def _assemble(n, passes, empty):
                 vertices[i] = np.zeros((0, 2))
                 halfplanes[i] = (np.zeros((0, 2)), np.zeros(0))
                 sources[i] = np.zeros(0, dtype=np.intp)
-    return CellSet(vertices, halfplanes, sources, empty)
+    return CellSet(vertices, halfplanes, sources, empty, flat)
+
+
+def _flat_vertices(passes):
+    """:class:`FlatVertices` of the passes, whose cells all have at least 3 vertices."""
+    if len(passes) == 1:
+        result = passes[0]
+        return FlatVertices(result.vertices, result.starts, result.ends, result.agents)
+    starts, ends, owners, shift = [], [], [], 0
+    for result in passes:
+        starts += [start + shift for start in result.starts]
+        ends += [end + shift for end in result.ends]
+        owners += result.agents
+        shift += len(result.vertices)
+    stacked = np.concatenate([result.vertices for result in passes])
+    return FlatVertices(stacked, starts, ends, owners)

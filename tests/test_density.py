@@ -476,3 +476,49 @@ def test_bad_input_is_rejected(vertices, mean, cov):
 def test_empty_polygon():
     mass, centroid = gaussian_mass_centroid(np.zeros((0, 2)), [0.0, 0.0], np.eye(2))
     assert mass == 0.0 and np.all(np.isnan(centroid))
+
+
+def _clutter_cells(seed: int):
+    """A CellSet of 10 agents among 30 random obstacles in an 8 m square (m)."""
+    from oavc.geometry import compute_cells
+
+    rng = np.random.default_rng(seed)
+    obstacles = np.column_stack([rng.uniform(0, 8, (30, 2)), rng.uniform(0.2, 0.6, 30)])
+    agents: list[np.ndarray] = []
+    while len(agents) < 10:
+        q = rng.uniform(0.3, 7.7, 2)
+        clear = np.hypot(*(obstacles[:, :2] - q).T) - obstacles[:, 2] > 0.3
+        if clear.all() and all(np.hypot(*(q - a)) > 0.6 for a in agents):
+            agents.append(q)
+    return compute_cells(np.array(agents), obstacles, (0, 0, 8, 8), "oavc", 0.1)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_flat_mass_centroids_equal_the_list_form(seed):
+    from oavc.density import flat_mass_centroids
+
+    cells = _clutter_cells(seed)
+    rng = np.random.default_rng(seed)
+    means = rng.uniform(0, 8, (10, 2))
+    covariances = np.tile(np.diag([1.0, 0.5]), (10, 1, 1)) * rng.uniform(0.01, 4.0, (10, 1, 1))
+    for mean, cov in ((means, covariances), (means[0], covariances[0])):
+        flat = flat_mass_centroids(cells.flat, 10, mean, cov)
+        listed = gaussian_mass_centroids(cells.vertices, mean, cov)
+        np.testing.assert_array_equal(flat[0], listed[0])
+        np.testing.assert_array_equal(flat[1], listed[1])
+
+
+def test_flat_mass_centroids_reorder_owners_and_reject_bad_input():
+    from oavc.density import flat_mass_centroids
+    from oavc.geometry import FlatVertices
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    flat = FlatVertices(np.concatenate([square + 2.0, square]), [0, 4], [4, 8], [2, 0])
+    masses, centroids = flat_mass_centroids(flat, 3, [0.0, 0.0], np.eye(2))
+    expected = gaussian_mass_centroids([square, np.zeros((0, 2)), square + 2.0], [0, 0], np.eye(2))
+    np.testing.assert_allclose(masses, expected[0], rtol=1e-13)
+    np.testing.assert_allclose(centroids, expected[1], rtol=1e-13)
+    with pytest.raises(ValueError, match="owners"):
+        flat_mass_centroids(flat._replace(owners=[0, 0]), 3, [0.0, 0.0], np.eye(2))
+    with pytest.raises(ValueError, match="at least 3"):
+        flat_mass_centroids(flat._replace(ends=[2, 8]), 3, [0.0, 0.0], np.eye(2))

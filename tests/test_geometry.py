@@ -496,3 +496,38 @@ def test_a_cell_bounded_by_more_candidates_than_the_first_pass_takes():
     for vertices, expected in zip(cell_set.vertices, reference, strict=True):
         assert is_convex_ccw(vertices)
         assert polygon(vertices).symmetric_difference(expected).area < 1e-9
+
+
+def _random_clutter(seed: int, n_agents: int = 10, n_obstacles: int = 30):
+    """Agents clear of each other and of random obstacles in an 8 m square (m)."""
+    rng = np.random.default_rng(seed)
+    obstacles = np.column_stack(
+        [rng.uniform(0, 8, (n_obstacles, 2)), rng.uniform(0.2, 0.6, n_obstacles)]
+    )
+    agents: list[np.ndarray] = []
+    while len(agents) < n_agents:
+        q = rng.uniform(0.3, 7.7, 2)
+        clear = np.hypot(*(obstacles[:, :2] - q).T) - obstacles[:, 2] > 0.3
+        if clear.all() and all(np.hypot(*(q - a)) > 0.6 for a in agents):
+            agents.append(q)
+    return np.array(agents), obstacles
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_flat_vertices_list_exactly_the_non_empty_cells(seed):
+    agents, obstacles = _random_clutter(seed)
+    result = compute_cells(agents, obstacles, (0, 0, 8, 8), "oavc", 0.1)
+    flat = result.flat
+    assert flat is not None
+    assert sorted(flat.owners) == np.flatnonzero(~result.empty).tolist()
+    for owner, start, end in zip(flat.owners, flat.starts, flat.ends, strict=True):
+        np.testing.assert_array_equal(flat.vertices[start:end], result.vertices[owner])
+
+
+def test_flat_vertices_absent_or_partial_with_empty_cells():
+    # agent 1 sits inside an obstacle: its cell is empty and it is not listed
+    result = compute_cells([[1.0, 1.0], [3.0, 1.0]], [[3.0, 1.0, 0.5]], (0, 0, 4, 2), "oavc", 0.1)
+    assert result.empty.tolist() == [False, True]
+    assert result.flat is not None and result.flat.owners == [0]
+    nobody = compute_cells([[3.0, 1.0]], [[3.0, 1.0, 0.5]], (0, 0, 4, 2), "oavc", 0.1)
+    assert nobody.flat is None

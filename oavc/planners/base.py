@@ -12,7 +12,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from oavc.density import gaussian_mass_centroids
+from oavc.density import flat_mass_centroids, gaussian_mass_centroids
 from oavc.geometry import CellSet, ObstacleSet, compute_cells
 
 
@@ -110,9 +110,14 @@ class CentroidPlanner:
             agent_radius=snapshot.agent_radius,
             sensing_radius=snapshot.sensing_radius,
         )
-        masses, centroids = gaussian_mass_centroids(
-            cells.vertices, snapshot.means, snapshot.covariances
-        )
+        if cells.flat is not None:  # the same cells, already stacked
+            masses, centroids = flat_mass_centroids(
+                cells.flat, len(cells.vertices), snapshot.means, snapshot.covariances
+            )
+        else:
+            masses, centroids = gaussian_mass_centroids(
+                cells.vertices, snapshot.means, snapshot.covariances
+            )
         # The density centroid of a convex cell lies in the cell (convexity; oavc.density moves
         # it onto the cell if rounding put it outside), so it is the waypoint. An agent without
         # a cell is given its own position: the controller then holds or brakes.
