@@ -28,7 +28,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=60.0)
     args = parser.parse_args()
     path = scenarios_dir() / "paper_moving_target.toml"
-    header = "rate Hz  RTF    fallbacks  exits  min obst m  min agent m  excursion m  track last 20 s m"
+    header = (
+        "rate Hz  RTF    fallbacks  exits  min obst m  min agent m  excursion m  track last 20 s m"
+    )
     print(f"paper_moving_target, {args.duration:.0f} s, medians over seeds 0..{args.seeds - 1}")
     print(header)
     for rate in RATES:
