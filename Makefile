@@ -16,6 +16,7 @@ demo: $(STAMP)
 	$(BIN)/oavc run scenarios/paper_moving_target.toml --out out/demo --plots
 
 test: $(STAMP)
+	$(BIN)/ruff check oavc controllers tests benchmarks
 	$(BIN)/python -m pytest -n 2 -q
 
 lint: $(STAMP)
