@@ -59,28 +59,23 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     args = _parser().parse_args(argv)
+    commands = {
+        "run": _cmd_run,
+        "figure": _cmd_figure,
+        "planners": _cmd_planners,
+        "replay": _cmd_replay,
+        "inspect": _cmd_inspect,
+        "batch": _cmd_batch,
+        "compare": _cmd_compare,
+    }
     try:
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "figure":
-            return _cmd_figure(args)
-        if args.command == "planners":
-            return _cmd_planners()
-        if args.command == "replay":
-            return _cmd_replay(args)
-        if args.command == "inspect":
-            return _cmd_inspect(args)
-        if args.command == "batch":
-            return _cmd_batch(args)
-        if args.command == "compare":
-            return _cmd_compare(args)
+        return commands[args.command](args)
     except InputError as exc:
         print(f"oavc: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    return EXIT_BAD_INPUT
 
 
-def _cmd_planners() -> int:
+def _cmd_planners(args) -> int:
     from oavc.planners import registry
 
     status = EXIT_OK
