@@ -49,3 +49,16 @@ def test_the_voronoi_planner_hits_obstacles_and_the_counter_sees_it():
     assert s["contacts_by_kind"].get("drone-obstacle", 0) > 0
     assert s["min_obstacle_clearance"] < 0
     assert len(s["contact_events"]) == min(s["contacts"], 1000)
+
+
+def test_the_direct_controller_flies_the_paper_law_toward_the_target():
+    """controller = "direct": u = k (C - p) as a velocity setpoint, no MPC."""
+    scenario = load_scenario(scenario_path("static_target"), controller="direct", duration=8.0)
+    result = run(scenario)
+    s, traj = result.summary, result.trajectory
+    assert s["controller"] == "direct" and s["mpc_fallbacks"] == 0
+    assert s["status"] in ("ok", "collision")  # the paper's law promises nothing to a rigid body
+    target = traj["target"][-1]
+    start = np.linalg.norm(traj["agents"][0, :, :2] - target, axis=1).min()
+    end = np.linalg.norm(traj["agents"][-1, :, :2] - target, axis=1).min()
+    assert end < 0.5 * start, (start, end)
