@@ -249,8 +249,9 @@ def _names(text: str | None) -> list[str] | None:
 
 def _cmd_batch(args, planners: list[str] | None = None) -> int:
     from oavc.batch import plan_batch, run_batch
+    from oavc.paths import resolve_scenario
 
-    scenarios = getattr(args, "scenarios", None) or [args.scenario]
+    scenarios = [resolve_scenario(s) for s in getattr(args, "scenarios", None) or [args.scenario]]
     if planners is None:
         planners = _names(getattr(args, "planners", None))
     out = args.out
@@ -291,9 +292,11 @@ def _cmd_batch(args, planners: list[str] | None = None) -> int:
 
 
 def _cmd_compare(args) -> int:
+    from oavc.paths import resolve_scenario
     from oavc.planners import registry
     from oavc.scenario import load_scenario
 
+    args.scenario = resolve_scenario(args.scenario)
     if args.out is None:
         args.out = Path("out") / "compare" / load_scenario(args.scenario).name
     return _cmd_batch(args, planners=registry.names())
