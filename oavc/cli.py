@@ -115,6 +115,15 @@ def _cmd_figure(args) -> int:
     from oavc.figures import cell_comparison_figure
 
     report = cell_comparison_figure(args.out, seed=args.seed)
+    print(f"{'agent':>5} {'area OAVC/Voronoi':>18} {'OAVC meets':>11} {'Voronoi meets':>14}")
+    rows = zip(
+        report["area_ratio"],
+        report["oavc_meets_obstacle"],
+        report["voronoi_meets_obstacle"],
+        strict=True,
+    )
+    for i, (ratio, oavc_hit, voronoi_hit) in enumerate(rows):
+        print(f"{i:>5} {ratio:>18.3f} {oavc_hit!s:>11} {voronoi_hit!s:>14}")
     print(
         f"cells meeting an obstacle: OAVC {report['oavc_cells_intersecting_obstacles']}, "
         f"Voronoi {report['voronoi_cells_intersecting_obstacles']}"

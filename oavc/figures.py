@@ -111,9 +111,6 @@ def cell_comparison_figure(
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
-    print(f"{'agent':>5} {'area OAVC/Voronoi':>18} {'OAVC meets':>11} {'Voronoi meets':>14}")
-    for i in range(n_agents):
-        print(f"{i:>5} {ratio[i]:>18.3f} {oavc_hits[i]!s:>11} {voronoi_hits[i]!s:>14}")
     return {
         "path": str(Path(path)),
         "area_ratio": ratio.tolist(),
