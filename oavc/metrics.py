@@ -2,8 +2,15 @@
 
 Clearance is surface distance (DESIGN): ``|p_i - z_j| - R_j - r`` for obstacles and
 ``|p_i - p_k| - 2 r`` for agents, r the drone's physical collision radius. Positions are handled
-as complex numbers ``x + iy`` so that every distance table is one ``np.abs`` call: this runs at
-the physics rate, where per-call overhead matters more than arithmetic.
+as complex numbers ``x + iy`` so that every distance table is one ``np.abs`` call.
+
+The minimum clearances are exact but do not scan every (drone, obstacle) and (drone, drone) pair
+every step: at a refresh the full tables are computed at anchor positions, and only the pairs that
+could still hold the minimum are kept. A distance changes by at most the displacement of its
+ends, so while no drone has moved more than ``slack`` from its anchor, a pair whose anchor
+distance exceeds the anchor minimum by more than 2 slack (obstacles) or 4 slack (two drones)
+cannot be the minimum. A drone moving farther triggers a refresh. This makes the per-step cost
+independent of the number of obstacles for large scenes.
 """
 
 from __future__ import annotations
@@ -11,6 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+DEFAULT_SLACK = 0.25  # m a drone may move from its anchor before the candidate pairs are renewed
 
 
 @dataclass(frozen=True)
@@ -46,14 +55,22 @@ class StepMetrics:
         Drone collision radius r, m.
     n_agents : int
         Number of drones.
+    slack : float
+        How far (m) a drone may move before the candidate pairs are renewed (see module doc).
     """
 
-    def __init__(self, obstacles: np.ndarray, radius: float, n_agents: int):
+    def __init__(
+        self, obstacles: np.ndarray, radius: float, n_agents: int, slack: float = DEFAULT_SLACK
+    ):
         obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        if not slack > 0:
+            raise ValueError(f"slack must be > 0, got {slack!r}")
         self._centres = obstacles[:, 0] + 1j * obstacles[:, 1]
         self._reach = obstacles[:, 2] + radius  # obstacle radius plus drone radius
         self._pairs = np.triu_indices(n_agents, 1)
         self._radius = float(radius)
+        self._slack = float(slack)
+        self._anchor: np.ndarray | None = None
 
     def __call__(
         self, positions: np.ndarray, target: np.ndarray, A: np.ndarray, b: np.ndarray
@@ -65,18 +82,43 @@ class StepMetrics:
         """
         x, y = positions[:, 0], positions[:, 1]
         z = x + 1j * y
+        if self._anchor is None or np.abs(z - self._anchor).max() > self._slack:
+            self._refresh(z)
         obstacle = (
-            float((np.abs(z[:, None] - self._centres) - self._reach).min())
-            if self._centres.size
+            float(
+                (
+                    np.abs(z[self._obstacle_agent] - self._obstacle_centre) - self._obstacle_reach
+                ).min()
+            )
+            if self._obstacle_agent.size
             else float("inf")
         )
-        first, second = self._pairs
         agent = (
-            float(np.abs(z[first] - z[second]).min()) - 2.0 * self._radius
-            if first.size
+            float(np.abs(z[self._first] - z[self._second]).min()) - 2.0 * self._radius
+            if self._first.size
             else float("inf")
         )
         tracking = float(np.abs(z - complex(target[0], target[1])).min())
         violation = A[:, :, 0] * x[:, None] + A[:, :, 1] * y[:, None] - b
         excursions = np.maximum(violation.max(axis=1), 0.0)
         return StepFigures(obstacle, agent, tracking, excursions)
+
+    def _refresh(self, z: np.ndarray) -> None:
+        """Anchor at ``z`` and keep the pairs that can hold a minimum until the next refresh."""
+        self._anchor = z.copy()
+        slack = self._slack
+        if self._centres.size:
+            gap = np.abs(z[:, None] - self._centres) - self._reach
+            agent, obstacle = np.nonzero(gap <= gap.min() + 2.0 * slack)
+            self._obstacle_agent = agent
+            self._obstacle_centre = self._centres[obstacle]
+            self._obstacle_reach = self._reach[obstacle]
+        else:
+            self._obstacle_agent = np.zeros(0, dtype=np.intp)
+        first, second = self._pairs
+        if first.size:
+            distance = np.abs(z[first] - z[second])
+            keep = distance <= distance.min() + 4.0 * slack
+            self._first, self._second = first[keep], second[keep]
+        else:
+            self._first = self._second = first

@@ -39,3 +39,33 @@ def test_no_obstacles_and_one_agent_give_infinite_clearance():
     assert figures.obstacle_clearance == np.inf and figures.agent_clearance == np.inf
     assert figures.tracking_error == pytest.approx(1.0)
     assert figures.excursions[0] == 0.0
+
+
+def _brute_force(xy, obstacles, r):
+    obstacle = min(
+        (np.hypot(*(p - o[:2])) - o[2] - r for p in xy for o in obstacles), default=np.inf
+    )
+    n = len(xy)
+    agent = min(
+        (np.hypot(*(xy[i] - xy[j])) - 2 * r for i in range(n) for j in range(i + 1, n)),
+        default=np.inf,
+    )
+    return obstacle, agent
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_candidate_pairs_keep_the_minimum_exact_along_random_walks(seed):
+    """Small steps reuse the candidate pairs, big jumps force a refresh: both stay exact."""
+    rng = np.random.default_rng(seed)
+    n, m, r = 9, 25, 0.07
+    obstacles = np.column_stack([rng.uniform(0, 8, (m, 2)), rng.uniform(0.2, 0.9, m)])
+    xy = rng.uniform(0, 8, (n, 2))
+    metrics = StepMetrics(obstacles, r, n, slack=0.2)
+    A, b = np.zeros((n, 1, 2)), np.ones((n, 1))
+    for step in range(400):
+        scale = 0.5 if step % 97 == 0 else 0.01  # occasional jumps beyond the slack
+        xy = xy + rng.normal(scale=scale, size=xy.shape)
+        figures = metrics(xy, np.zeros(2), A, b)
+        obstacle, agent = _brute_force(xy, obstacles, r)
+        assert figures.obstacle_clearance == pytest.approx(obstacle, abs=1e-12)
+        assert figures.agent_clearance == pytest.approx(agent, abs=1e-12)
