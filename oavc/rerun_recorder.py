@@ -411,7 +411,7 @@ class RerunRecorder:
                         [obstacles[:, :2], np.full(len(obstacles), OBSTACLE_HEIGHT / 2)]
                     ),
                     colors=_OBSTACLE_COLOR,
-                    fill_mode="solid",
+                    fill_mode="majorwireframe",  # see-through: drones and cells stay visible
                 ),
                 static=True,
             )
