@@ -50,6 +50,10 @@ def _parser() -> argparse.ArgumentParser:
 
     replay = sub.add_parser("replay", help="open a recording in the Rerun viewer")
     replay.add_argument("recording", type=Path, help="recording.rrd")
+    replay.add_argument(
+        "--web", action="store_true", help="serve the web viewer on 127.0.0.1 (no display needed)"
+    )
+    replay.add_argument("--port", type=int, default=9090, help="web viewer port (data: port + 1)")
     inspect = sub.add_parser("inspect", help="print what a recording holds (headless)")
     inspect.add_argument("recording", type=Path, help="recording.rrd")
     _add_batch_parsers(sub)
@@ -95,7 +99,7 @@ def _cmd_replay(args) -> int:
     from oavc.inspect_rrd import replay
 
     _require_file(args.recording)
-    return replay(args.recording)
+    return replay(args.recording, web=args.web, port=args.port)
 
 
 def _cmd_inspect(args) -> int:

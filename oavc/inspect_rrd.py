@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -233,13 +234,21 @@ def rerun_binary() -> Path | None:
     return Path(found) if found else None
 
 
-def replay(path: str | Path) -> int:
-    """Open a recording in the Rerun viewer.
+def replay(path: str | Path, *, web: bool = False, port: int = 9090) -> int:
+    """Open a recording in the Rerun viewer, native or (``web=True``) in a browser.
+
+    The web viewer serves the recording on 127.0.0.1 (``port`` for the page, ``port + 1`` for the
+    data) until interrupted: open the printed address in a browser on this machine, or forward
+    the two ports from a headless server (``ssh -L``).
 
     Parameters
     ----------
     path : str or Path
         The ``.rrd`` file.
+    web : bool
+        Serve the web viewer instead of opening a native window (no display needed).
+    port : int
+        Port of the web viewer page.
 
     Returns
     -------
@@ -254,15 +263,38 @@ def replay(path: str | Path) -> int:
     path = Path(path)
     if not path.is_file():
         raise InputError(str(path), "<file>", "no such recording file")
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        print(
-            f"no display available (DISPLAY and WAYLAND_DISPLAY are unset), so the viewer cannot "
-            f"open. Summarize the recording with:  oavc inspect {path}",
-            file=sys.stderr,
-        )
-        return 2
     binary = rerun_binary()
     if binary is None:
         print("the rerun viewer was not found next to Python or on PATH", file=sys.stderr)
+        return 2
+    if web:
+        data_port = port + 1
+        print(
+            f"serving {path} at http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A"
+            f"{data_port}%2Fproxy (Ctrl-C to stop)",
+            flush=True,
+        )
+        command = [
+            str(binary), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port),
+            "--port", str(data_port), str(path),
+        ]  # fmt: skip
+        viewer = subprocess.Popen(command, start_new_session=True)  # its own process group
+        try:
+            return viewer.wait()
+        except KeyboardInterrupt:  # stop the viewer and whatever it started
+            os.killpg(viewer.pid, signal.SIGTERM)
+            try:
+                viewer.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(viewer.pid, signal.SIGKILL)
+                viewer.wait()
+            return 0
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        print(
+            f"no display available (DISPLAY and WAYLAND_DISPLAY are unset), so the viewer cannot "
+            f"open. Serve it to a browser with:  oavc replay --web {path}   or summarize it with:"
+            f"  oavc inspect {path}",
+            file=sys.stderr,
+        )
         return 2
     return subprocess.run([str(binary), str(path)], check=False).returncode

@@ -93,3 +93,39 @@ def test_a_run_interrupted_mid_way_leaves_a_recording_that_reads_back(tmp_path, 
     assert report["complete"] and report["summary"]["status"] == "interrupted"
     first, last = report["time_range"]
     assert last > 1.0
+
+
+def test_replay_web_serves_the_viewer_on_loopback(tmp_path):
+    """`oavc replay --web` needs no display: the page answers on 127.0.0.1 until interrupted."""
+    import socket
+    import urllib.request
+
+    out = tmp_path / "r"
+    proc = _run(
+        str(scenario_path("static_target")), "--duration", "0.5", "--out", str(out), "--quiet",
+        capture_output=True, text=True, home=str(tmp_path), timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    with socket.socket() as probe:  # a free pair of ports
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    env = dict(os.environ, HOME=str(tmp_path))
+    env.pop("DISPLAY", None)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "oavc", "replay", "--web", "--port", str(port),
+         str(out / "recording.rrd")],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline, status = time.monotonic() + 60, None
+        while time.monotonic() < deadline and status is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2) as page:
+                    status = page.status
+            except OSError:
+                time.sleep(0.3)
+        assert status == 200
+    finally:
+        server.send_signal(signal.SIGINT)
+        stdout, _ = server.communicate(timeout=60)
+    assert f"http://127.0.0.1:{port}/" in stdout
