@@ -127,5 +127,10 @@ def test_replay_web_serves_the_viewer_on_loopback(tmp_path):
         assert status == 200
     finally:
         server.send_signal(signal.SIGINT)
-        stdout, _ = server.communicate(timeout=60)
+        try:
+            stdout, _ = server.communicate(timeout=60)
+        finally:  # never leave a viewer behind, even if the test failed
+            subprocess.run(["pkill", "-f", "--", f"--web-viewer-port {port}"], check=False)
     assert f"http://127.0.0.1:{port}/" in stdout
+    still_running = subprocess.run(["pgrep", "-f", "--", f"--web-viewer-port {port}"], check=False)
+    assert still_running.returncode == 1, "Ctrl-C did not stop the viewer"
