@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,9 @@ SUMMARY_KEYS = {
 
 
 def oavc(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    env = dict(os.environ, HOME=str(cwd or Path.cwd()))
+    # a throw-away home: matplotlib and rerun write caches there, never into the checkout
+    home = Path(tempfile.mkdtemp(prefix="oavc-home-"))
+    env = dict(os.environ, HOME=str(home))
     return subprocess.run(
         [sys.executable, "-m", "oavc", *args],
         capture_output=True,
