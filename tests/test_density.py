@@ -127,9 +127,14 @@ def test_mass_centroid_and_cost_match_adaptive_quadrature(seed):
     assert abs(cost / cost_ref - 1.0) <= 1e-9
 
 
-@pytest.mark.parametrize("distance", [5.5, 6.5, 8.0])
-def test_far_path_matches_quadrature_just_beyond_switch(distance):
-    rng = np.random.default_rng(int(distance * 10))
+@pytest.mark.parametrize(
+    "distance, tolerance",
+    [(5.5, 1e-5), (6.5, 1e-5), (8.0, 1e-5), (12.0, 1e-7), (25.0, 1e-7)],
+)
+def test_far_path_matches_quadrature_beyond_the_switch(distance, tolerance):
+    """Beyond 5 sigma the scaled path is not only finite: mass, centroid and cost match quadrature
+    (relative tolerance; the centroid to tolerance / 10 x the cell diameter)."""
+    rng = np.random.default_rng(int(distance * 10) if distance < 10 else int(distance))
     poly = random_polygon(rng, 2.0)
     cov = random_cov(rng, 0.5)
     mean = mean_at_distance(poly, cov, rng.normal(size=2), distance)
@@ -137,25 +142,9 @@ def test_far_path_matches_quadrature_just_beyond_switch(distance):
     mass_ref, centroid_ref, cost_ref = reference_moments(poly, mean, cov, position)
     mass, centroid = gaussian_mass_centroid(poly, mean, cov)
     cost = cell_costs([poly], position[None], mean, cov)[0]
-    assert abs(mass / mass_ref - 1.0) <= 1e-5
-    assert np.linalg.norm(centroid - centroid_ref) <= 1e-6 * diameter(poly)
-    assert abs(cost / cost_ref - 1.0) <= 1e-5
-
-
-@pytest.mark.parametrize("distance", [12.0, 25.0])
-def test_far_path_stays_accurate_well_beyond_the_switch(distance):
-    """The scaled path is not only finite there: mass, centroid and cost match quadrature."""
-    rng = np.random.default_rng(int(distance))
-    poly = random_polygon(rng, 2.0)
-    cov = random_cov(rng, 0.5)
-    mean = mean_at_distance(poly, cov, rng.normal(size=2), distance)
-    position = poly[1]
-    mass_ref, centroid_ref, cost_ref = reference_moments(poly, mean, cov, position)
-    mass, centroid = gaussian_mass_centroid(poly, mean, cov)
-    cost = cell_costs([poly], position[None], mean, cov)[0]
-    assert abs(mass / mass_ref - 1.0) <= 1e-7
-    assert np.linalg.norm(centroid - centroid_ref) <= 1e-8 * diameter(poly)
-    assert abs(cost / cost_ref - 1.0) <= 1e-7
+    assert abs(mass / mass_ref - 1.0) <= tolerance
+    assert np.linalg.norm(centroid - centroid_ref) <= 0.1 * tolerance * diameter(poly)
+    assert abs(cost / cost_ref - 1.0) <= tolerance
 
 
 def test_continuous_across_the_far_switch():
