@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import run_oavc as oavc
 from conftest import scenario_path
 from plugin_pkg.plugin_site import plugin_env
 
@@ -29,17 +30,6 @@ STATIC = scenario_path("static_target")
 DURATION = "1"
 PLANNERS = "oavc,bvc"
 REFERENCE_SEEDS = 4  # the reference batch: static_target x {oavc, bvc} x seeds 0..3, 1 s each
-
-
-def oavc(*args: str, env: dict | None = None, cwd: Path | None = None):
-    return subprocess.run(
-        [sys.executable, "-m", "oavc", *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=cwd,
-        timeout=600,
-    )
 
 
 def batch_args(out: Path, seeds: int, *extra: str) -> list[str]:

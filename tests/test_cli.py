@@ -3,14 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_oavc as oavc
 from conftest import scenario_path
 
 TRAJECTORY_KEYS = {"t", "agents", "target", "estimate", "obstacles", "bounds", "agent_radius"}
@@ -19,20 +15,6 @@ SUMMARY_KEYS = {
     "contacts", "min_obstacle_clearance", "min_agent_clearance", "cell_exits", "mpc_fallbacks",
     "mean_tracking_error", "final_cost", "status",
 }  # fmt: skip
-
-
-def oavc(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    # a throw-away home: matplotlib and rerun write caches there, never into the checkout
-    home = Path(tempfile.mkdtemp(prefix="oavc-home-"))
-    env = dict(os.environ, HOME=str(home))
-    return subprocess.run(
-        [sys.executable, "-m", "oavc", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=600,
-    )
 
 
 def test_run_writes_the_contracted_outputs(tmp_path):

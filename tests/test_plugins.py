@@ -7,22 +7,15 @@ an installed distribution for subprocesses only (see its docstring for why not `
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
+from conftest import run_oavc as oavc
 from conftest import scenario_path
 from plugin_pkg.plugin_site import plugin_env
 
 from oavc.batch import RESULTS_NAME, read_results
 
 STATIC = scenario_path("static_target")
-
-
-def oavc(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "oavc", *args], capture_output=True, text=True, env=env, timeout=600
-    )
 
 
 def test_installed_plugins_are_listed_and_absent_otherwise(tmp_path):
