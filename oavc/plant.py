@@ -44,6 +44,36 @@ ACTUATION_MODES = ("xfrc", "actuators")
 ThrustHook = Callable[[float, np.ndarray], np.ndarray]  # (t, produced (n, 4)) -> acting, N
 ForceHook = Callable[[float, np.ndarray, np.ndarray], np.ndarray]  # (t, p, v) -> F (n, 3), N
 CONTACT_KINDS = ("drone-obstacle", "drone-drone", "drone-floor")
+_BAD_STATE_WARNINGS = slice(
+    int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQACC) + 1
+)
+
+
+class PhysicsDiverged(RuntimeError):
+    """MuJoCo met a non-finite or huge state and reset it (the simulation is unstable).
+
+    Typically a ``physics.timestep`` too coarse for the scene. The run ends with status
+    ``error`` and this message (:meth:`Plant.step`).
+
+    Parameters
+    ----------
+    time : float
+        Simulation time of the step that diverged, s.
+    counts : np.ndarray
+        MuJoCo's warning counts of bad positions, velocities and accelerations.
+    """
+
+    def __init__(self, time: float, counts):
+        what = [
+            name
+            for name, c in zip(("position", "velocity", "acceleration"), counts, strict=True)
+            if c
+        ]
+        super().__init__(
+            f"physics diverged at t = {time:.4f} s (MuJoCo found a non-finite or huge "
+            f"{'/'.join(what)} and reset the state); a smaller physics.timestep may help"
+        )
+        self.time = time
 
 
 @dataclass(frozen=True)
@@ -132,6 +162,8 @@ class Plant:
         self.actuation = actuation
         self.model = world.model if actuation == "actuators" else world.model_xfrc
         self.data = mujoco.MjData(self.model)
+        # a view into MjData (mj_resetData zeroes it in place): BADQPOS, BADQVEL, BADQACC counts
+        self._bad_state = self.data.warning.number[_BAD_STATE_WARNINGS]
         self.params = vehicle_params(world)
         if motor_time_constant is not None:
             tau = float(motor_time_constant)
@@ -314,23 +346,32 @@ class Plant:
         ----------
         nstep : int
             Number of physics steps (>= 1).
+
+        Raises
+        ------
+        PhysicsDiverged
+            If MuJoCo met a NaN, infinite or huge (> 1e10) position, velocity or acceleration. It
+            then resets the state to the model's default and goes on (a run would fly on from
+            there as if nothing happened, its drones piled up at the origin); the plant stops.
         """
         if isinstance(nstep, bool) or not isinstance(nstep, int | np.integer) or nstep < 1:
             raise ValueError(f"nstep must be an integer >= 1, got {nstep!r}")
         model, data = self.model, self.data
-        perturbed = self.perturbed
+        perturbed, start = self.perturbed, data.time
         if self.actuation == "actuators" and not perturbed:
             mujoco.mj_step(model, data, int(nstep))
-            return
-        if self.actuation == "xfrc" and not perturbed and self._joint_fast_path:
+        elif self.actuation == "xfrc" and not perturbed and self._joint_fast_path:
             self._step_rotors(int(nstep))
-            return
-        for _ in range(int(nstep)):
-            mujoco.mj_step1(model, data)
-            self._apply_forces()
-            mujoco.mj_step2(model, data)
-            if self.actuation == "xfrc":
-                self._thrust += (self._command - self._thrust) * self._lag_factor
+        else:
+            for _ in range(int(nstep)):
+                mujoco.mj_step1(model, data)
+                self._apply_forces()
+                mujoco.mj_step2(model, data)
+                if self.actuation == "xfrc":
+                    self._thrust += (self._command - self._thrust) * self._lag_factor
+        bad = self._bad_state  # MuJoCo's counts of bad qpos, qvel, qacc (it reset the state)
+        if bad[0] or bad[1] or bad[2]:
+            raise PhysicsDiverged(start + self.timestep, self._bad_state)
 
     def _step_rotors(self, nstep: int) -> None:
         """The fast path (no perturbations, consecutive drones): the same physics as ``step``.

@@ -63,3 +63,24 @@ def test_the_direct_controller_flies_the_paper_law_toward_the_target():
     start = np.linalg.norm(traj["agents"][0, :, :2] - target, axis=1).min()
     end = np.linalg.norm(traj["agents"][-1, :, :2] - target, axis=1).min()
     assert end < 0.5 * start, (start, end)
+
+
+def test_physics_divergence_ends_the_run_as_an_error_not_a_collision(tmp_path, monkeypatch):
+    """MuJoCo resets a diverged state silently (the drones reappear at the origin, piled up):
+    the run must stop there with status error and say when, never go on and count contacts."""
+    from oavc.loop import prepare
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to MUJOCO_LOG.TXT here
+    from oavc.recording import NullRecorder
+
+    simulation = prepare(load_scenario(scenario_path("paper_moving_target"), duration=1.0))
+    # a real force on the drones' bodies, absurd from t = 0.5 s: MuJoCo's acceleration blows up
+    simulation.plant.perturb(force=lambda t, p, v: np.full((len(p), 3), 1e14 if t >= 0.5 else 0.0))
+    result = simulation.fly(NullRecorder())
+    s = result.summary.to_json()
+    assert s["status"] == "error", s
+    assert "physics diverged at t = 0.50" in s["error"]
+    assert s["contacts"] == 0  # nothing counted from the reset state
+    assert abs(s["duration"] - 0.5) < 0.01
+    traj = result.trajectory
+    assert np.all(np.isfinite(traj["agents"])) and traj["t"][-1] <= 0.5 + 1e-9
