@@ -132,10 +132,10 @@ def _clear_of_obstacles(points: np.ndarray, obstacles: np.ndarray, clearance: fl
     return keep
 
 
-def _sample_starts(scenario: Scenario, obstacles: np.ndarray) -> np.ndarray:
-    """Rejection-sample ``agents.count`` starts obeying the clearance rules (greedy, seeded)."""
+def _sample_starts(scenario: Scenario, obstacles: np.ndarray, c: float) -> np.ndarray:
+    """Rejection-sample ``agents.count`` starts obeying the clearance rules at ``c`` (greedy,
+    seeded)."""
     agents = scenario.agents
-    c = agents.clearance
     box = start_box(agents.start_region, scenario.arena.bounds, c)
     if box is None:
         raise ScenarioError(
@@ -162,23 +162,34 @@ def _sample_starts(scenario: Scenario, obstacles: np.ndarray) -> np.ndarray:
             if placed == agents.count:
                 break
     if placed < agents.count:
+        remedy = (
+            "a smaller clearance"
+            if c <= agents.clearance
+            else f"fewer obstacles (the clearance is the run's safety margin, above "
+            f"agents.clearance = {agents.clearance:g} m)"
+        )
         raise ScenarioError(
             scenario.source,
             "agents.count",
             f"could place only {placed} of {agents.count} agents {c:g} m clear of obstacles and "
             f"the arena edge and {2 * c:g} m apart in {list(agents.start_region)} after {drawn} "
-            "random candidates: use fewer agents, a larger start_region or a smaller clearance",
+            f"random candidates: use fewer agents, a larger start_region or {remedy}",
         )
     return accepted
 
 
-def realize(scenario: Scenario) -> Layout:
+def realize(scenario: Scenario, clearance: float | None = None) -> Layout:
     """Draw the random parts of a scenario deterministically from its seed.
 
     Parameters
     ----------
     scenario : oavc.scenario.Scenario
         A validated scenario.
+    clearance : float, optional
+        Least start clearance of random starts, m: they are drawn at
+        ``max(agents.clearance, clearance)`` (the run passes its safety margin r_s, so that
+        whether a run starts never depends on the seed). Explicit positions are checked at
+        ``agents.clearance`` only. Absent: ``agents.clearance``.
 
     Returns
     -------
@@ -204,7 +215,12 @@ def realize(scenario: Scenario) -> Layout:
             index, message = problem
             raise ScenarioError(scenario.source, f"agents.positions[{index}]", message)
     else:
-        agents = _sample_starts(scenario, obstacles)
+        c = (
+            agents_config.clearance
+            if clearance is None
+            else max(agents_config.clearance, clearance)
+        )
+        agents = _sample_starts(scenario, obstacles, c)
     if scenario.target.position is not None:
         target = np.asarray(scenario.target.position, dtype=float)
     else:

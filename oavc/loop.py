@@ -21,7 +21,7 @@ from oavc.estimation import TargetEstimator, measure
 from oavc.faults.base import Context as HookContext
 from oavc.faults.hooks import Hooks
 from oavc.geometry import compute_cells
-from oavc.layout import Layout
+from oavc.layout import START_TOLERANCE, Layout
 from oavc.link import Link, LinkModel
 from oavc.margin import derived_terms
 from oavc.metrics import StepMetrics
@@ -105,23 +105,9 @@ class Simulation:
         self.planner = planner_registry.make(
             scenario.planner.name, scenario.planner.options, source=scenario.source
         )
-        self.layout: Layout = scenario.layout()
         arena = scenario.arena
         self.bounds = tuple(float(v) for v in arena.bounds)
-        self.obstacles = self.layout.obstacles
-        self.world = build_world(
-            self.bounds,
-            arena.altitude,
-            self.obstacles,
-            self.layout.agents,
-            self.layout.target,
-            timestep=scenario.physics.timestep,
-        )
-        self.plant = Plant(self.world)
-        self.hooks = Hooks.from_scenario(
-            scenario, HookContext(n_drones=self.plant.n_drones, timestep=self.plant.timestep)
-        )
-        self.hooks.attach(self.plant)
+        self._build_plant(scenario.layout())
         params = self.plant.params
         self.n = self.plant.n_drones
         ctrl = scenario.controller
@@ -151,6 +137,11 @@ class Simulation:
         )
         self.link_model = LinkModel.from_config(scenario.communication)
         self.margins = self._knowledge_margins(self.margins)
+        # random starts keep at least r_s (so whether a run starts never depends on the seed);
+        # the margin needs the vehicle, so a raised clearance means building the plant again
+        layout = scenario.layout(clearance=self.margins.total + START_TOLERANCE)
+        if layout is not self.layout:
+            self._build_plant(layout)
         self._check_starts()
         self.estimator = TargetEstimator.from_scenario(scenario)
         self.target = make_target(scenario.target, self.bounds)
@@ -167,6 +158,25 @@ class Simulation:
         self.every_mpc = _ratio(ctrl.rate, dt)
         self.every_record = _ratio(scenario.physics.record_rate, dt)
         self.n_steps = int(round(scenario.duration / dt))
+
+    def _build_plant(self, layout: Layout) -> None:
+        """The MuJoCo world of ``layout``, its plant and the fault hooks attached to it."""
+        sc = self.scenario
+        self.layout = layout
+        self.obstacles = layout.obstacles
+        self.world = build_world(
+            self.bounds,
+            sc.arena.altitude,
+            self.obstacles,
+            layout.agents,
+            layout.target,
+            timestep=sc.physics.timestep,
+        )
+        self.plant = Plant(self.world)
+        self.hooks = Hooks.from_scenario(
+            sc, HookContext(n_drones=self.plant.n_drones, timestep=self.plant.timestep)
+        )
+        self.hooks.attach(self.plant)
 
     def _check_starts(self) -> None:
         """Every agent must start with a non-empty cell at the safety margin r_s."""

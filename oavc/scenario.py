@@ -43,6 +43,8 @@ from oavc.validation import check_bounds, check_name, check_radius
 __all__ = [
     "MAX_AGENTS",
     "MAX_COORDINATE",
+    "MAX_DURATION",
+    "MAX_STEPS",
     "MAX_RANDOM_OBSTACLES",
     "SCHEMA_DIALECT",
     "AgentsConfig",
@@ -63,6 +65,11 @@ __all__ = [
 MAX_COORDINATE = 1e6  # m: bound on every coordinate, radius and vector component
 MAX_AGENTS = 10_000
 MAX_RANDOM_OBSTACLES = 100_000
+MAX_DURATION = 86_400.0  # s: one day of simulated time
+#: physics steps of one run (duration / timestep): a run keeps ~8 bytes per step in memory plus its
+#: recorded samples; one day at the default 2 ms step is 4.32e7 steps
+MAX_STEPS = 50_000_000
+MIN_TIMESTEP, MAX_TIMESTEP = 1e-5, 0.01  # s: the physics step's range
 SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 
 # ----------------------------------------------------------------------------- value types
@@ -137,7 +144,7 @@ Points = Annotated[tuple[Point, ...], _list_of("[x, y]"), Field(title="[[x, y], 
 Circles = Annotated[tuple[Circle, ...], _list_of("[x, y, r]"), Field(title="[[x, y, r], ...]")]
 Name = Annotated[str, BeforeValidator(_non_empty), Field(min_length=1)]
 Seed = Annotated[int, Field(ge=0)]
-Duration = Annotated[float, Field(gt=0.0)]
+Duration = Annotated[float, Field(gt=0.0, le=MAX_DURATION)]
 Rate = Annotated[float, Field(gt=0.0)]
 
 # ----------------------------------------------------------------------------- sections
@@ -185,7 +192,9 @@ class AgentsConfig(StrictModel):
     (d centre distance, R radius), c from the arena edge and 2 c from other agents. Random starts
     are rejection-sampled to obey it (stream "agents"; after 200,000 candidates the error is on
     ``agents.count``); explicit positions are checked against it, after the random obstacles are
-    drawn.
+    drawn. A run draws random starts at ``max(c, r_s)``, its safety margin (README "The safety
+    margin"; 0.19 m with the defaults), so that whether it starts never depends on the seed;
+    explicit positions must give every agent a free cell at r_s (else the run is refused).
     """
 
     model_config = ConfigDict(
@@ -329,7 +338,12 @@ class ControllerConfig(StrictModel):
 class PhysicsConfig(StrictModel):
     """The MuJoCo step, the tracking part of the cell margin and the recording rate."""
 
-    timestep: float = Field(0.002, gt=0.0, description="physics step, s")
+    timestep: float = Field(
+        0.002,
+        ge=MIN_TIMESTEP,
+        le=MAX_TIMESTEP,
+        description="physics step, s (longer steps let the rigid-body integration diverge)",
+    )
     tracking_margin: float | None = Field(
         None, ge=0.0, description="tracking part of the cell margin, m; absent: the model default"
     )
@@ -450,12 +464,30 @@ def _check_rates(scenario: Scenario) -> None:
     if scenario.communication.rate is not None:
         rates[("communication", "rate")] = scenario.communication.rate
     for key, rate in rates.items():
-        steps = 1.0 / (rate * timestep)
+        steps = 1.0 / (rate * timestep)  # inf for a denormal product (rate 1e-310 Hz)
+        if not steps <= MAX_STEPS:
+            raise FieldError(
+                key, f"{rate:g} Hz is slower than one tick in {MAX_STEPS:g} physics steps"
+            )
         if steps < 1.0 - 1e-9 or abs(steps - round(steps)) > 1e-9:
             raise FieldError(
                 key,
                 f"{rate:g} Hz is not an integer divisor of the {1.0 / timestep:g} Hz physics rate",
             )
+
+
+def _duration_problem(duration: float, timestep: float) -> str | None:
+    """Why ``duration`` cannot be flown at ``timestep`` (shorter than a step, too many), or None."""
+    if duration < timestep:
+        return (
+            f"{duration:g} s is shorter than one physics step (physics.timestep = {timestep:g} s)"
+        )
+    if duration / timestep > MAX_STEPS:
+        return (
+            f"{duration:g} s at physics.timestep = {timestep:g} s is {duration / timestep:.3g} "
+            f"physics steps (at most {MAX_STEPS:g})"
+        )
+    return None
 
 
 def _inside(point: tuple[float, ...], bounds: tuple[float, ...]) -> bool:
@@ -509,12 +541,18 @@ class Scenario(StrictModel):
     _text: str = PrivateAttr("")
     _source: str = PrivateAttr("<string>")
     _layout: Layout | None = PrivateAttr(None)
+    _raised: dict[float, Layout] = PrivateAttr(
+        default_factory=dict
+    )  # layouts at a raised clearance
 
     @model_validator(mode="after")
     def _across_sections(self) -> Scenario:
         bounds = self.arena.bounds
         _check_target(self.target, bounds)
         _check_rates(self)
+        problem = _duration_problem(self.duration, self.physics.timestep)
+        if problem is not None:
+            raise FieldError("duration", problem)
         agents = self.agents
         if agents.positions is not None:
             circles = np.asarray(self.obstacles.circles, dtype=float).reshape(-1, 3)
@@ -552,17 +590,30 @@ class Scenario(StrictModel):
         """Number of pursuers."""
         return self.agents.count
 
-    def layout(self) -> Layout:
+    def layout(self, clearance: float | None = None) -> Layout:
         """Realize (once, then cached) the obstacles, agent starts and target start.
+
+        Parameters
+        ----------
+        clearance : float, optional
+            Least clearance of random starts, m (a run passes its safety margin r_s): when it
+            exceeds ``agents.clearance`` the random starts are drawn at it instead (same streams,
+            so the obstacles and the target are the same). Explicit positions ignore it.
 
         Returns
         -------
         Layout
-            Deterministic in ``seed``; see :func:`oavc.layout.realize`.
+            Deterministic in ``seed`` (and ``clearance``); see :func:`oavc.layout.realize`.
         """
         if self._layout is None:
             self._layout = realize(self)
-        return self._layout
+        if clearance is None or self.agents.positions is not None:
+            return self._layout
+        if clearance <= self.agents.clearance:
+            return self._layout
+        if clearance not in self._raised:  # a new dict: copies of the scenario never share it
+            self._raised = {**self._raised, clearance: realize(self, clearance)}
+        return self._raised[clearance]
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
@@ -683,6 +734,10 @@ def _build(text: str, source: str, overrides: dict[str, Any]) -> Scenario:
                 update[kind] = section.model_copy(update={"name": name, "options": {}})
     if update:
         scenario = scenario.model_copy(update=update)
+    if "duration" in update:
+        problem = _duration_problem(scenario.duration, scenario.physics.timestep)
+        if problem is not None:
+            raise ScenarioError("--duration", "duration", problem)
     scenario._text, scenario._source = text, source
     scenario.layout()  # realize now: an impossible layout is an error of the file, not of a run
     return scenario

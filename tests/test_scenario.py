@@ -261,7 +261,7 @@ SECTION_CASES = [
     ("[planner]\ngain = 1.0", "planner.gain", "unknown key"),
     ("[planner]\noptions = 1", "planner.options", "table"),
     ("[sensing]\nrate = 1e400", "sensing.rate", "finite"),
-    ("[physics]\ntimestep = 0.0", "physics.timestep", "> 0"),
+    ("[physics]\ntimestep = 0.0", "physics.timestep", ">= 1e-05"),
 ]
 BAD_CASES += [
     (BASE, "[target]", f"{toml}\n[target]", key, part) for toml, key, part in SECTION_CASES
@@ -397,3 +397,85 @@ def test_a_variant_keeps_what_the_scenario_was_loaded_with():
     assert vary(direct, {}).controller.name == "direct" and not vary(direct, {}).controller.options
     with pytest.raises(ScenarioError, match="planner.rate"):
         vary(base, {"planner.rate": 7.0})
+
+
+TIMING_CASES = [
+    # (old, new, key, message part): degenerate timing is bad input, never a crash
+    ("duration = 10.0", "duration = 0.001", "duration", "shorter than one physics step"),
+    ("duration = 10.0", "duration = 1e300", "duration", "<= 86400"),
+    ("[target]", "[sensing]\nrate = 1e-310\n[target]", "sensing.rate", "slower than one tick"),
+    ("[target]", "[planner]\nrate = 1e-300\n[target]", "planner.rate", "slower than one tick"),
+    ("[target]", "[physics]\ntimestep = 1e-9\n[target]", "physics.timestep", ">= 1e-05"),
+    ("[target]", "[physics]\ntimestep = 0.05\n[target]", "physics.timestep", "<= 0.01"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "key", "part"), TIMING_CASES)
+def test_degenerate_timing_is_bad_input(old, new, key, part):
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(replace_line(BASE, old, new), "bad.toml")
+    assert (info.value.source, info.value.field) == ("bad.toml", key)
+    assert part in info.value.message
+
+
+def test_duration_override_shorter_than_a_step_names_the_option(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text(BASE)
+    assert load_scenario(path, duration=0.002).duration == 0.002  # one step is a run
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, duration=0.001)
+    assert (info.value.source, info.value.field) == ("--duration", "duration")
+    assert "shorter than one physics step" in info.value.message
+    with pytest.raises(ScenarioError, match="86400"):
+        load_scenario(path, duration=1e300)
+    path.write_text(replace_line(BASE, "[target]", "[physics]\ntimestep = 1e-5\n[target]"))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, duration=3600.0)  # 3.6e8 steps of 10 us
+    assert (info.value.source, info.value.field) == ("--duration", "duration")
+    assert "3.6e+08 physics steps (at most 5e+07)" in info.value.message
+
+
+CROWDED = """
+name = "crowded"
+duration = 1.0
+seed = {seed}
+[arena]
+bounds = [0.0, 0.0, 6.0, 6.0]
+[obstacles]
+random = {{ count = 12, radius = [0.2, 0.5] }}
+[agents]
+count = 12
+clearance = 0.05
+[target]
+behavior = "static"
+"""
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_starts_keep_the_safety_margin_whatever_the_clearance(seed):
+    """A start clearance below r_s: the run draws its starts at r_s, so every seed starts.
+
+    At clearance 0.05 m every one of these seeds put some agent within r_s (0.19 m by default)
+    of an obstacle or a neighbour, so whether the run started depended on the seed.
+    """
+    from oavc.loop import prepare
+
+    scenario = parse_scenario(CROWDED.format(seed=seed))
+    simulation = prepare(scenario)  # raises ScenarioError if an agent has no free cell
+    r_s = simulation.margins.total
+    assert r_s > scenario.agents.clearance
+    layout = simulation.layout
+    assert np.all(surface_clearances(layout) >= r_s)
+    pair = np.linalg.norm(layout.agents[:, None] - layout.agents[None], axis=2)
+    assert (pair + np.eye(len(pair)) * 1e9).min() >= 2 * r_s
+    # the obstacles and the target are the file's; only the starts moved
+    np.testing.assert_array_equal(layout.obstacles, scenario.layout().obstacles)
+    np.testing.assert_array_equal(layout.target, scenario.layout().target)
+    assert scenario.layout(clearance=r_s) is scenario.layout(clearance=r_s)  # cached
+
+
+def test_a_clearance_above_the_margin_leaves_the_file_layout():
+    scenario = parse_scenario(BASE)
+    assert scenario.layout(clearance=0.1) is scenario.layout()
+    explicit = parse_scenario(EXPLICIT)
+    assert explicit.layout(clearance=0.4) is explicit.layout()  # explicit starts: _check_starts
