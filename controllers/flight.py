@@ -30,6 +30,12 @@ tracking control of a quadrotor UAV on SE(3)", CDC 2010, restricted to what the 
   read: the true motor time constant may differ (the published Crazyflie range, 0.015-0.07 s).
 
 No mujoco import: the vehicle comes in as :class:`~controllers.vehicle.VehicleParams`.
+
+Speed: a call (:meth:`FlightController.__call__`) is one compiled kernel (:func:`_control`, numba,
+cached on disk) over all drones; the numpy stages (:meth:`~FlightController.position_loop`,
+:meth:`~FlightController.attitude_loop`, :func:`saturate_thrusts`) are the same formulas, kept as
+the reference the tests compare the kernel with (agreement to rounding) and for callers that run
+the two stages at different rates.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from dataclasses import dataclass, fields
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from oavc.controllers.vehicle import VehicleParams
 
@@ -355,6 +362,24 @@ class FlightController:
             g[17 + axis, axis + 1] = gyro[axis]
         self._wrench_map = g
         self._thrust_map = g @ self.mixer.T
+        gains, params = self.gains, self.params
+        self._kernel_gains = np.array(
+            [
+                gains.kp_xy,
+                gains.kp_z,
+                gains.kv_xy,
+                gains.kv_z,
+                self.altitude,
+                float(params.gravity),
+                float(params.mass),
+                math.tan(gains.tilt_max),
+                0.1 * float(params.gravity),
+                self._thrust_max,
+                self._thrust_lead,
+                self._motor_lag,
+            ]
+        )
+        self._kernel_features = np.zeros((self.n_drones, _N_FEATURES))
 
     def _check_inputs(self, state: DroneStateLike, *references: np.ndarray) -> None:
         n = self.n_drones
@@ -520,7 +545,180 @@ class FlightController:
         np.ndarray
             Rotor thrust commands, N, shape (n, 4), each in ``[0, thrust_max]``.
         """
-        return self.attitude_loop(state, self.position_loop(state, p_ref, v_ref, a_ref))
+        self._check_inputs(state, p_ref, v_ref, a_ref)
+        thrusts = np.empty((self.n_drones, 4))
+        status = _control(
+            _f64(state.position),
+            _f64(state.velocity),
+            _f64(state.rotation),
+            _f64(state.angular_velocity),
+            _f64(p_ref),
+            _f64(v_ref),
+            _f64(a_ref),
+            self._kernel_gains,
+            self._thrust_map,
+            self._wrench_map,
+            self.mixer,
+            self._collective_direction,
+            self.motor_thrust,
+            self._kernel_features,
+            thrusts,
+        )
+        if status:
+            raise ValueError("non-finite rotor thrusts: check the state and the references")
+        return thrusts
+
+
+def _f64(array) -> np.ndarray:
+    """``array`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(array, dtype=np.float64)
+
+
+@njit(cache=True)
+def _control(
+    position,
+    velocity,
+    rotation,
+    omega,
+    p_ref,
+    v_ref,
+    a_ref,
+    k,
+    thrust_map,
+    wrench_map,
+    mixer,
+    direction,
+    motor,
+    features,
+    out,
+):  # pragma: no cover - compiled; tested against the numpy stages
+    """Both stages, the mixer and the lead for all drones (:meth:`FlightController.__call__`).
+
+    ``k`` holds kp_xy, kp_z, kv_xy, kv_z, altitude, g, mass, tan(tilt_max), the least vertical
+    acceleration, thrust_max, the thrust lead and the motor model's lag factor. Writes the
+    commands into ``out`` (n, 4) and advances ``motor``; returns 1 for non-finite thrusts (then
+    nothing is advanced), else 0. As in :meth:`FlightController.attitude_loop`, the saturating
+    mixer is used for every drone when any rotor demand leaves ``[0, thrust_max]``.
+    """
+    kp_xy, kp_z, kv_xy, kv_z, altitude, gravity, mass = k[0], k[1], k[2], k[3], k[4], k[5], k[6]
+    tan_tilt, min_az, thrust_max, lead, motor_lag = k[7], k[8], k[9], k[10], k[11]
+    n = position.shape[0]
+    target = np.empty((3, 4))
+    lowest, highest, finite = np.inf, -np.inf, True
+    for d in range(n):
+        # position stage: F / m = a_ref + g e3 + kp e_p + kv e_v, vertical floor, tilt limit
+        ax = (
+            a_ref[d, 0]
+            + kp_xy * (p_ref[d, 0] - position[d, 0])
+            + kv_xy * (v_ref[d, 0] - velocity[d, 0])
+        )
+        ay = (
+            a_ref[d, 1]
+            + kp_xy * (p_ref[d, 1] - position[d, 1])
+            + kv_xy * (v_ref[d, 1] - velocity[d, 1])
+        )
+        az = gravity + kp_z * (altitude - position[d, 2]) + kv_z * (0.0 - velocity[d, 2])
+        finite = finite and math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)
+        az = max(az, min_az)
+        limit = az * tan_tilt
+        horizontal = math.hypot(ax, ay)
+        shrink = limit / max(horizontal, limit)
+        ax *= shrink
+        ay *= shrink
+        # desired frame (yaw 0): columns b1, b2, b3 and F = m a
+        side = math.hypot(ay, az)
+        inv_norm = 1.0 / math.hypot(ax, side)
+        minus_inv_side = -1.0 / side
+        b3x, b3y, b3z = ax * inv_norm, ay * inv_norm, az * inv_norm
+        along = ax * minus_inv_side
+        target[0, 0], target[1, 0], target[2, 0] = side * inv_norm, b3y * along, b3z * along
+        target[0, 1], target[1, 1], target[2, 1] = 0.0, -(az * minus_inv_side), ay * minus_inv_side
+        target[0, 2], target[1, 2], target[2, 2] = b3x, b3y, b3z
+        target[0, 3], target[1, 3], target[2, 3] = ax * mass, ay * mass, az * mass
+        # attitude-stage features: R^T [R_d | F], Omega, (p, q), (q r, r p, p q)
+        f = features[d]
+        for i in range(3):
+            for j in range(4):
+                f[4 * i + j] = (
+                    rotation[d, 0, i] * target[0, j]
+                    + rotation[d, 1, i] * target[1, j]
+                    + rotation[d, 2, i] * target[2, j]
+                )
+        p, q, r = omega[d, 0], omega[d, 1], omega[d, 2]
+        f[12], f[13], f[14], f[15], f[16] = p, q, r, p, q
+        f[17], f[18], f[19] = q * r, r * p, p * q
+        for j in range(4):
+            total = 0.0
+            for i in range(20):
+                total += f[i] * thrust_map[i, j]
+            out[d, j] = total
+            finite = finite and math.isfinite(total)
+            lowest = min(lowest, total)
+            highest = max(highest, total)
+    if not finite:
+        return 1
+    if lowest < 0.0 or highest > thrust_max:
+        _saturate_all(features, wrench_map, mixer, direction, thrust_max, out)
+    for d in range(n):
+        for j in range(4):
+            command = out[d, j]
+            if lead > 1.0:  # motor-lag compensation, then back into [0, thrust_max]
+                command = (command - motor[d, j]) * lead + motor[d, j]
+                command = min(max(command, 0.0), thrust_max)
+                out[d, j] = command
+            motor[d, j] += (command - motor[d, j]) * motor_lag
+    return 0
+
+
+@njit(cache=True)
+def _saturate_all(
+    features, wrench_map, mixer, direction, thrust_max, out
+):  # pragma: no cover - compiled; tested against saturate_thrusts
+    """:func:`saturate_thrusts` of every drone's wrench ``features @ wrench_map``, into ``out``."""
+    n = features.shape[0]
+    wrench = np.empty(4)
+    upper = np.empty(4)
+    g_rp = np.empty(4)
+    g_yaw = np.empty(4)
+    moments = np.empty(4)
+    spread_rp = np.empty((4, 4))
+    for j in range(4):
+        upper[j] = thrust_max / direction[j]
+    for d in range(n):
+        for c in range(4):
+            total = 0.0
+            for i in range(20):
+                total += features[d, i] * wrench_map[i, c]
+            wrench[c] = total
+        for j in range(4):
+            g_rp[j] = (wrench[1] * mixer[j, 1] + wrench[2] * mixer[j, 2]) / direction[j]
+            g_yaw[j] = (wrench[3] * mixer[j, 3]) / direction[j]
+        rp_room = np.inf
+        for j in range(4):
+            for i in range(4):
+                spread_rp[j, i] = g_rp[j] - g_rp[i]
+                if spread_rp[j, i] > 0:
+                    rp_room = min(rp_room, upper[j] / spread_rp[j, i])
+        rp_scale = min(rp_room, 1.0)
+        yaw_room = np.inf
+        for j in range(4):
+            g_rp[j] *= rp_scale
+            for i in range(4):
+                spread_rp[j, i] *= rp_scale
+        for j in range(4):
+            for i in range(4):
+                spread_yaw = g_yaw[j] - g_yaw[i]
+                if spread_yaw > 0:
+                    yaw_room = min(yaw_room, max(upper[j] - spread_rp[j, i], 0.0) / spread_yaw)
+        yaw_scale = min(yaw_room, 1.0)
+        lowest, highest = -np.inf, np.inf
+        for j in range(4):
+            moments[j] = g_rp[j] + g_yaw[j] * yaw_scale
+            lowest = max(lowest, -moments[j])
+            highest = min(highest, upper[j] - moments[j])
+        collective = min(max(wrench[0], lowest), max(lowest, highest))
+        for j in range(4):
+            out[d, j] = min(max(direction[j] * (moments[j] + collective), 0.0), thrust_max)
 
 
 def random_reference(

@@ -11,13 +11,20 @@ ends, so while no drone has moved more than ``slack`` from its anchor, a pair wh
 distance exceeds the anchor minimum by more than 2 slack (obstacles) or 4 slack (two drones)
 cannot be the minimum. A drone moving farther triggers a refresh. This makes the per-step cost
 independent of the number of obstacles for large scenes.
+
+The per-step figures are one compiled call (:func:`_figures`, numba, cached on disk) over the
+candidate pairs; :meth:`StepMetrics.figures_numpy` is the numpy formulation of the same figures,
+kept as the reference the tests compare it with (equal to rounding: numpy's complex ``abs`` and
+``math.hypot`` may differ in the last bit).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from oavc.validation import check_obstacles
 
@@ -79,6 +86,7 @@ class StepMetrics:
         self._radius = float(radius)
         self._slack = float(slack)
         self._anchor: np.ndarray | None = None
+        self._anchor_xy = np.zeros((n_agents, 2))
 
     def __call__(
         self, positions: np.ndarray, target: np.ndarray, A: np.ndarray, b: np.ndarray
@@ -89,6 +97,26 @@ class StepMetrics:
         cells as handed to the controller (:func:`oavc.validation.pad_halfplanes`). Padded rows
         are ``0 . p <= 1``; an empty cell is all padding; an overflowing one is ``0 . p <= -1``.
         """
+        xy = np.ascontiguousarray(positions[:, :2], dtype=np.float64)
+        n = len(xy)
+        excursions, empty = np.empty(n), np.empty(n, dtype=np.bool_)
+        out = np.empty(3)
+        A = np.ascontiguousarray(A, dtype=np.float64)
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        tx, ty = float(target[0]), float(target[1])
+        for _ in range(2):  # a second pass after renewing the candidate pairs
+            if self._anchor is not None and _figures(
+                xy, tx, ty, A, b, self._anchor_xy, self._slack, self._kernel_pairs, out,
+                excursions, empty,
+            ):  # fmt: skip
+                return StepFigures(float(out[0]), float(out[1]), float(out[2]), excursions, empty)
+            self._refresh(xy[:, 0] + 1j * xy[:, 1])
+        raise RuntimeError("the candidate pairs were renewed at these positions")  # unreachable
+
+    def figures_numpy(
+        self, positions: np.ndarray, target: np.ndarray, A: np.ndarray, b: np.ndarray
+    ) -> StepFigures:
+        """The numpy formulation of :meth:`__call__` (the reference its tests compare with)."""
         x, y = positions[:, 0], positions[:, 1]
         z = x + 1j * y
         if self._anchor is None or np.abs(z - self._anchor).max() > self._slack:
@@ -134,3 +162,61 @@ class StepMetrics:
             self._first, self._second = first[keep], second[keep]
         else:
             self._first = self._second = first
+        self._anchor_xy = np.column_stack([z.real, z.imag])
+        agent = self._obstacle_agent
+        centres = self._obstacle_centre if agent.size else np.zeros(0, dtype=complex)
+        reach = self._obstacle_reach if agent.size else np.zeros(0)
+        self._kernel_pairs = (
+            np.ascontiguousarray(agent, dtype=np.intp),
+            np.ascontiguousarray(centres.real),
+            np.ascontiguousarray(centres.imag),
+            np.ascontiguousarray(reach, dtype=np.float64),
+            np.ascontiguousarray(self._first, dtype=np.intp),
+            np.ascontiguousarray(self._second, dtype=np.intp),
+            2.0 * self._radius,
+        )
+
+
+@njit(cache=True)
+def _figures(
+    xy, tx, ty, A, b, anchor, slack, pairs, out, excursions, empty
+):  # pragma: no cover - compiled; tested against StepMetrics.figures_numpy
+    """The figures of :meth:`StepMetrics.__call__` into ``out`` (obstacle, agent, tracking
+    clearance), ``excursions`` and ``empty``; False (nothing written) when a drone is farther
+    than ``slack`` from its anchor, so that the candidate pairs must be renewed first."""
+    agent_of, cx, cy, reach, first, second, diameter = pairs
+    n = xy.shape[0]
+    for i in range(n):
+        if math.hypot(xy[i, 0] - anchor[i, 0], xy[i, 1] - anchor[i, 1]) > slack:
+            return False
+    obstacle = np.inf
+    for k in range(agent_of.size):
+        i = agent_of[k]
+        obstacle = min(obstacle, math.hypot(xy[i, 0] - cx[k], xy[i, 1] - cy[k]) - reach[k])
+    agent = np.inf
+    if first.size:
+        closest = np.inf
+        for k in range(first.size):
+            i, j = first[k], second[k]
+            closest = min(closest, math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]))
+        agent = closest - diameter
+    tracking = np.inf
+    for i in range(n):
+        tracking = min(tracking, math.hypot(xy[i, 0] - tx, xy[i, 1] - ty))
+    rows = A.shape[1]
+    for i in range(n):
+        worst, all_padding, overflow = -np.inf, True, False
+        x, y = xy[i, 0], xy[i, 1]
+        for k in range(rows):
+            a0, a1 = A[i, k, 0], A[i, k, 1]
+            if a0 == 0.0 and a1 == 0.0:
+                value = 0.0
+                overflow = overflow or b[i, k] < 0.0
+            else:
+                value = a0 * x + a1 * y - b[i, k]
+                all_padding = False
+            worst = max(worst, value)
+        excursions[i] = max(worst, 0.0)
+        empty[i] = all_padding or overflow
+    out[0], out[1], out[2] = obstacle, agent, tracking
+    return True

@@ -30,7 +30,12 @@ with position fixes at their own rate:
 the filter's largest steady-state position std (just before a fix). The horizontal error of an
 isotropic 2-D Gaussian exceeds k sigma with probability exp(-k^2 / 2): k = 3.72 gives 1e-3.
 
-Pure numpy: no mujoco import (the true IMU readings come from :meth:`oavc.plant.Plant.imu`).
+Pure numerical code: no mujoco import (the true IMU readings come from
+:meth:`oavc.plant.Plant.imu`). One physics step of the estimator is one compiled call
+(:func:`_imu_step`, numba, cached on disk), fed with the step's normal draws taken in one numpy
+call (the same values, in the same order, as one call per noise term); the numpy formulation of
+the same step (:meth:`OnboardEstimator.step_imu_numpy`) is kept as the reference the tests compare
+it with (agreement to rounding, ~1e-15 relative).
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 GRAVITY = 9.81  # m/s^2
 BOUND_SIGMAS = 3.72  # horizontal error > k sigma with probability exp(-k^2/2) = 1e-3
@@ -303,6 +309,7 @@ class OnboardEstimator:
         self.attitude_error = fix.attitude_std * rng.standard_normal((n, 3))
         self._phi_fix = math.exp(-self.dt / fix.correlation_time) if fix.correlation_time else 0.0
         self._phi_att = math.exp(-self.dt / fix.attitude_time)
+        self._no_fix_noise = np.zeros((2, n, 3))
         self.state = self._estimate(truth, truth.angular_velocity)
         return self.state
 
@@ -325,7 +332,65 @@ class OnboardEstimator:
         return self.step_imu(truth, gyro, accel)
 
     def step_imu(self, truth: Any, gyro: np.ndarray, accel: np.ndarray) -> OwnState:
-        """:meth:`step` with the true IMU readings given (body frame, rad/s, m/s^2, (n, 3))."""
+        """:meth:`step` with the true IMU readings given (body frame, rad/s, m/s^2, (n, 3)).
+
+        One compiled call (:func:`_imu_step`); the normal draws of the step come in one
+        ``standard_normal`` call each for the IMU part (4 terms) and the fix (2 terms), which
+        gives the values of one call per term, in the same order.
+        """
+        rng, imu, fix, dt, n = self.rng, self.imu, self.fix, self.dt, self.n
+        flt = self.filter
+        noise = rng.standard_normal((4, n, 3))
+        self.step_count += 1
+        due = self.step_count % flt.every == 0
+        if due:
+            fix_noise = rng.standard_normal((2, n, 3))
+            phi = self._phi_fix**flt.every
+            fix_terms = (phi, math.sqrt(1.0 - phi**2) * fix.correlated_std, fix.white_std)
+        else:
+            fix_noise, fix_terms = self._no_fix_noise, (0.0, 0.0, 0.0)
+        if not isinstance(flt.P, np.ndarray) or not flt.P.flags.c_contiguous:
+            flt.P = np.ascontiguousarray(flt.P, dtype=float)
+        position, velocity = np.empty((n, 3)), np.empty((n, 3))
+        rotation, quaternion = np.empty((n, 3, 3)), np.empty((n, 4))
+        w_meas = np.empty((n, 3))
+        _imu_step(
+            np.ascontiguousarray(truth.rotation, dtype=float),
+            np.ascontiguousarray(truth.position, dtype=float),
+            np.ascontiguousarray(gyro, dtype=float),
+            np.ascontiguousarray(accel, dtype=float),
+            noise,
+            fix_noise,
+            due,
+            self.accel_bias,
+            self.gyro_bias,
+            self.attitude_error,
+            self.fix_error,
+            self.x,
+            flt.P,
+            flt.F,
+            flt.B,
+            flt.Q,
+            flt.R,
+            imu.accel_bias_walk * math.sqrt(dt),
+            imu.accel_density * (1.0 / math.sqrt(dt)),
+            imu.gyro_density * (1.0 / math.sqrt(dt)),
+            self._phi_att,
+            math.sqrt(1.0 - self._phi_att**2) * fix.attitude_std,
+            fix_terms[0],
+            fix_terms[1],
+            fix_terms[2],
+            position,
+            velocity,
+            rotation,
+            quaternion,
+            w_meas,
+        )
+        self.state = OwnState(position, velocity, rotation, quaternion, w_meas)
+        return self.state
+
+    def step_imu_numpy(self, truth: Any, gyro: np.ndarray, accel: np.ndarray) -> OwnState:
+        """The numpy formulation of :meth:`step_imu` (the reference its tests compare with)."""
         rng, imu, fix, dt, n = self.rng, self.imu, self.fix, self.dt, self.n
         scale = 1.0 / math.sqrt(dt)
         self.accel_bias += imu.accel_bias_walk * math.sqrt(dt) * rng.standard_normal((n, 3))
@@ -397,3 +462,128 @@ def _rotation_to_quaternion(r: np.ndarray) -> np.ndarray:
         axis=1,
     )
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+@njit(cache=True)
+def _imu_step(
+    true_rotation,
+    true_position,
+    gyro,
+    accel,
+    noise,
+    fix_noise,
+    due,
+    accel_bias,
+    gyro_bias,
+    attitude_error,
+    fix_error,
+    x,
+    P,
+    F,
+    B,
+    Q,
+    R,
+    walk_scale,
+    accel_scale,
+    gyro_scale,
+    phi_att,
+    kick,
+    phi_fix,
+    fix_kick,
+    white_std,
+    position,
+    velocity,
+    rotation,
+    quaternion,
+    w_meas,
+):  # pragma: no cover - compiled; tested against step_imu_numpy
+    """One estimator step in place (the formulas of :meth:`OnboardEstimator.step_imu_numpy`).
+
+    Updates the biases, the attitude error, the filter state ``x`` (n, 3, 4) and covariance ``P``
+    (4, 4), the fix error when ``due``; writes the estimate into the last five arrays.
+    """
+    n = x.shape[0]
+    small = np.empty((3, 3))
+    world = np.empty(3)
+    f_meas = np.empty(3)
+    row = np.empty(4)
+    for a in range(n):
+        for k in range(3):
+            accel_bias[a, k] += walk_scale * noise[0, a, k]
+            f_meas[k] = accel[a, k] + accel_bias[a, k] + accel_scale * noise[1, a, k]
+            w_meas[a, k] = gyro[a, k] + gyro_bias[a, k] + gyro_scale * noise[2, a, k]
+            attitude_error[a, k] = phi_att * attitude_error[a, k] + kick * noise[3, a, k]
+        # Rodrigues: exp([e]x) = I + s K + c K K
+        e0, e1, e2 = attitude_error[a, 0], attitude_error[a, 1], attitude_error[a, 2]
+        theta = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if theta > 0:
+            s = math.sin(theta) / theta
+            c = (1.0 - math.cos(theta)) / theta**2
+        else:
+            s, c = 1.0, 0.5
+        k01, k02, k12 = -e2, e1, -e0
+        kmat = ((0.0, k01, k02), (-k01, 0.0, k12), (-k02, -k12, 0.0))
+        for i in range(3):
+            for j in range(3):
+                kk = kmat[i][0] * kmat[0][j] + kmat[i][1] * kmat[1][j] + kmat[i][2] * kmat[2][j]
+                small[i, j] = (1.0 if i == j else 0.0) + s * kmat[i][j] + c * kk
+        for i in range(3):
+            for j in range(3):
+                rotation[a, i, j] = (
+                    true_rotation[a, i, 0] * small[0, j]
+                    + true_rotation[a, i, 1] * small[1, j]
+                    + true_rotation[a, i, 2] * small[2, j]
+                )
+            world[i] = (
+                rotation[a, i, 0] * f_meas[0]
+                + rotation[a, i, 1] * f_meas[1]
+                + rotation[a, i, 2] * f_meas[2]
+            )
+        world[2] -= GRAVITY
+        for k in range(3):  # predict: x <- F x + B u
+            for i in range(4):
+                row[i] = (
+                    x[a, k, 0] * F[i, 0]
+                    + x[a, k, 1] * F[i, 1]
+                    + x[a, k, 2] * F[i, 2]
+                    + x[a, k, 3] * F[i, 3]
+                    + world[k] * B[i]
+                )
+            for i in range(4):
+                x[a, k, i] = row[i]
+    FP = F @ P
+    P[:, :] = FP @ F.T + Q
+    if due:  # a fix: z = p + e + w with H = (1, 0, 0, 1)
+        ph = np.empty(4)
+        for i in range(4):
+            ph[i] = P[i, 0] + P[i, 3]
+        gain = ph / (ph[0] + ph[3] + R)
+        for a in range(n):
+            for k in range(3):
+                fix_error[a, k] = phi_fix * fix_error[a, k] + fix_kick * fix_noise[0, a, k]
+                z = true_position[a, k] + fix_error[a, k] + white_std * fix_noise[1, a, k]
+                innovation = z - (x[a, k, 0] + x[a, k, 3])
+                for i in range(4):
+                    x[a, k, i] += innovation * gain[i]
+        for i in range(4):
+            for j in range(4):
+                P[i, j] -= gain[i] * ph[j]
+        for i in range(4):
+            for j in range(i + 1, 4):
+                mean = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = mean
+                P[j, i] = mean
+    for a in range(n):
+        for k in range(3):
+            position[a, k] = x[a, k, 0]
+            velocity[a, k] = x[a, k, 1]
+        r = rotation[a]
+        w = 0.5 * math.sqrt(max(1.0 + r[0, 0] + r[1, 1] + r[2, 2], 1e-12))
+        q1 = (r[2, 1] - r[1, 2]) / (4 * w)
+        q2 = (r[0, 2] - r[2, 0]) / (4 * w)
+        q3 = (r[1, 0] - r[0, 1]) / (4 * w)
+        norm = math.sqrt(w * w + q1 * q1 + q2 * q2 + q3 * q3)
+        quaternion[a, 0] = w / norm
+        quaternion[a, 1] = q1 / norm
+        quaternion[a, 2] = q2 / norm
+        quaternion[a, 3] = q3 / norm

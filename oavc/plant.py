@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from oavc.controllers.vehicle import VehicleParams
 from oavc.world import World
@@ -251,10 +252,19 @@ class Plant:
         """Current state of all drones (fresh arrays)."""
         qpos = self.data.qpos[self._qpos_rows] if self._qpos_rows is not None else None
         qvel = self.data.qvel[self._qvel_rows] if self._qvel_rows is not None else None
-        if qpos is not None:  # drones' free joints are consecutive: (n, 7) and (n, 6) views
-            qpos, qvel = qpos.reshape(-1, 7), qvel.reshape(-1, 6)
-            position, quaternion = qpos[:, :3].copy(), qpos[:, 3:7].copy()
-            velocity, angular_velocity = qvel[:, :3].copy(), qvel[:, 3:6].copy()
+        if qpos is not None:  # drones' free joints are consecutive: one compiled copy
+            n = self.n_drones
+            position, velocity, angular_velocity = np.empty((3, n, 3))
+            quaternion, rotation = np.empty((n, 4)), np.empty((n, 3, 3))
+            _read_state(qpos, qvel, position, velocity, quaternion, angular_velocity, rotation)
+            return DroneState(
+                position=position,
+                velocity=velocity,
+                rotation=rotation,
+                quaternion=quaternion,
+                angular_velocity=angular_velocity,
+                thrust=self._produced_thrust().copy(),
+            )
         else:
             position, quaternion = self.data.qpos[self._pos_idx], self.data.qpos[self._quat_idx]
             velocity = self.data.qvel[self._vel_idx]
@@ -303,9 +313,10 @@ class Plant:
 
         Notes
         -----
-        With neither attached, ``step`` takes its fast paths (one ``mj_step`` call for all steps in
-        actuator mode, joint forces in xfrc mode); with either, one ``mj_step1``/``mj_step2`` pair
-        per physics step.
+        In xfrc mode the hooks' forces enter as joint forces like the rotors' (the fast path of
+        ``step``, when the drones' joints are consecutive and at their centres of mass). In
+        actuator mode, with neither attached, ``step`` is one ``mj_step`` call for all steps; with
+        either, one ``mj_step1``/``mj_step2`` pair per physics step.
         """
         for name, hook in (("thrust", thrust), ("force", force)):
             if hook is not None and not callable(hook):
@@ -360,7 +371,7 @@ class Plant:
         perturbed, start = self.perturbed, data.time
         if self.actuation == "actuators" and not perturbed:
             mujoco.mj_step(model, data, int(nstep))
-        elif self.actuation == "xfrc" and not perturbed and self._joint_fast_path:
+        elif self.actuation == "xfrc" and self._joint_fast_path:
             self._step_rotors(int(nstep))
         else:
             for _ in range(int(nstep)):
@@ -374,13 +385,17 @@ class Plant:
             raise PhysicsDiverged(start + self.timestep, self._bad_state)
 
     def _step_rotors(self, nstep: int) -> None:
-        """The fast path (no perturbations, consecutive drones): the same physics as ``step``.
+        """The fast path (xfrc mode, consecutive drones): the same physics as ``step``.
 
         The rotor wrench is written as generalized forces of each drone's free joint instead of
         ``xfrc_applied``: the joint sits at the centre of mass (checked at set-up), where the
         translational dofs take the world-frame force ``T R e_z`` and the rotational dofs the
         body-frame moment directly. This skips MuJoCo's per-body Jacobian for ``xfrc_applied``,
-        whose cost grows with bodies x dofs (measured 25% of the step at 200 drones).
+        whose cost grows with bodies x dofs (measured 25% of the step at 200 drones). The
+        perturbations enter the same way: the rotor wrench is built from the thrust hook's acting
+        thrusts, and the force hook's world-frame force at the centre of mass is added to the
+        translational dofs (what ``xfrc_applied`` gives there, without the Jacobian; equal to the
+        ``xfrc_applied`` path to rounding).
         """
         model, data, n = self.model, self.data, self.n_drones
         body_z = data.xmat[self._bodies].reshape(n, 3, 3)[:, :, 2]  # view into MjData, live
@@ -388,10 +403,15 @@ class Plant:
         thrust, command, lag = self._thrust, self._command, self._lag_factor
         moment_map = self._moment_map
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        thrust_hook, force_hook = self._thrust_hook, self._force_hook
         for _ in range(nstep):
             step1(model, data)
-            np.multiply(body_z, thrust.sum(axis=1, keepdims=True), out=applied[:, :3])
-            np.matmul(thrust, moment_map, out=applied[:, 3:])
+            acting = thrust if thrust_hook is None else thrust_hook(float(data.time), thrust)
+            np.multiply(body_z, acting.sum(axis=1, keepdims=True), out=applied[:, :3])
+            np.matmul(acting, moment_map, out=applied[:, 3:])
+            if force_hook is not None:
+                position, velocity = data.qpos[self._pos_idx], data.qvel[self._vel_idx]
+                applied[:, :3] += force_hook(float(data.time), position, velocity)
             step2(model, data)
             thrust += (command - thrust) * lag
 
@@ -529,6 +549,27 @@ def _quaternion_products_to_rotation() -> np.ndarray:
 
 
 _QUATERNION_PRODUCTS_TO_ROTATION = _quaternion_products_to_rotation()
+
+
+@njit(cache=True)
+def _read_state(
+    qpos, qvel, position, velocity, quaternion, angular_velocity, rotation
+):  # pragma: no cover - compiled; tested against quaternion_to_rotation
+    """Copy the consecutive free joints' ``qpos`` (7 n) and ``qvel`` (6 n) into the state
+    arrays, with the rotation matrices of :func:`quaternion_to_rotation` (equal to rounding)."""
+    for d in range(position.shape[0]):
+        for k in range(3):
+            position[d, k] = qpos[7 * d + k]
+            velocity[d, k] = qvel[6 * d + k]
+            angular_velocity[d, k] = qvel[6 * d + 3 + k]
+        w, x, y, z = qpos[7 * d + 3], qpos[7 * d + 4], qpos[7 * d + 5], qpos[7 * d + 6]
+        quaternion[d, 0], quaternion[d, 1], quaternion[d, 2], quaternion[d, 3] = w, x, y, z
+        ww, xx, yy, zz = w * w, x * x, y * y, z * z
+        xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+        r = rotation[d]
+        r[0, 0], r[0, 1], r[0, 2] = ww + xx - yy - zz, 2 * xy - 2 * wz, 2 * xz + 2 * wy
+        r[1, 0], r[1, 1], r[1, 2] = 2 * xy + 2 * wz, ww - xx + yy - zz, 2 * yz - 2 * wx
+        r[2, 0], r[2, 1], r[2, 2] = 2 * xz - 2 * wy, 2 * yz + 2 * wx, ww - xx - yy + zz
 
 
 def _rotor_wrench_map(params: VehicleParams) -> np.ndarray:

@@ -1,0 +1,143 @@
+"""The compiled per-step kernels (numba) give the numbers of their numpy reference formulations.
+
+Each kernel replaces numpy code that ran every physics step (flight controller, on-board
+estimator, plant state, step metrics). The numpy formulation is kept beside it; here both are fed
+the same fixed inputs and must agree to rounding (the kernels sum in their own order, so the last
+bits may differ; the tolerance is a few ulps of the values' size).
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from oavc.controllers.flight import FlightController
+from oavc.metrics import StepMetrics
+from oavc.onboard import OnboardEstimator
+from oavc.plant import Plant, quaternion_to_rotation
+from oavc.scenario import LocalizationConfig
+from oavc.world import build_world
+
+ROUNDING = 1e-13
+
+
+@pytest.fixture(scope="module")
+def plant():
+    starts = np.array([[1.0, 1.0], [3.0, 1.0], [1.0, 3.0], [3.0, 3.0]])
+    world = build_world((0, 0, 5, 5), 1.0, np.array([[2.0, 2.0, 0.3]]), starts, (4.5, 4.5))
+    return Plant(world)
+
+
+def random_states(rng, n, count, tilt=0.3, spin=2.0, spread=1.0):
+    """Drones near the flight altitude, tilted and turning at random."""
+    for _ in range(count):
+        axis = rng.normal(size=(n, 3)) * tilt
+        q = np.column_stack([np.ones(n), 0.5 * axis])
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        yield SimpleNamespace(
+            position=rng.normal(size=(n, 3)) * 0.2 * spread + [0.0, 0.0, 1.0],
+            velocity=rng.normal(size=(n, 3)) * 0.5 * spread,
+            rotation=quaternion_to_rotation(q),
+            quaternion=q,
+            angular_velocity=rng.normal(size=(n, 3)) * spin,
+        )
+
+
+@pytest.mark.parametrize(("spread", "saturating"), [(0.02, False), (1.0, True)])
+def test_flight_kernel_matches_the_numpy_stages(plant, spread, saturating):
+    """Commands and the own motor model, with and without the saturating mixer."""
+    n, rng = 6, np.random.default_rng(1)
+    compiled = FlightController(plant.params, n, 1.0)
+    reference = FlightController(plant.params, n, 1.0)
+    saturated = 0
+    for state in random_states(rng, n, 200, 0.3 * spread, 3.0 * spread, spread):
+        p_ref = state.position[:, :2] + rng.normal(size=(n, 2)) * 0.05 * spread
+        v_ref = rng.normal(size=(n, 2)) * 0.3 * spread
+        a_ref = rng.normal(size=(n, 2)) * 0.5 * spread
+        expected = reference.attitude_loop(
+            state, reference.position_loop(state, p_ref, v_ref, a_ref)
+        )
+        mixed = reference.wrench(state, reference._targets) @ reference.mixer.T
+        saturated += bool(mixed.min() < 0.0 or mixed.max() > plant.params.thrust_max)
+        got = compiled(state, p_ref, v_ref, a_ref)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=ROUNDING)
+        np.testing.assert_allclose(
+            compiled.motor_thrust, reference.motor_thrust, rtol=0, atol=ROUNDING
+        )
+    assert (saturated > 0) == saturating  # both branches of the kernel are exercised
+
+
+def test_flight_kernel_rejects_non_finite_states(plant):
+    controller = FlightController(plant.params, 2, 1.0)
+    state = next(random_states(np.random.default_rng(2), 2, 1))
+    state.velocity[1, 0] = np.nan
+    before = controller.motor_thrust.copy()
+    with pytest.raises(ValueError, match="non-finite"):
+        controller(state, np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((2, 2)))
+    np.testing.assert_array_equal(controller.motor_thrust, before)  # nothing advanced
+
+
+@pytest.mark.parametrize("model", ["lighthouse", "uwb"])
+def test_onboard_kernel_matches_the_numpy_step(model):
+    """Same draws, same estimate, covariance and random stream position, fixes included."""
+    n, rng = 5, np.random.default_rng(3)
+    config = LocalizationConfig(model=model)
+    compiled = OnboardEstimator(config, n, 0.002, np.random.default_rng(9))
+    reference = OnboardEstimator(config, n, 0.002, np.random.default_rng(9))
+    states = list(random_states(rng, n, 120))
+    compiled.reset(states[0])
+    reference.reset(states[0])
+    for truth in states[1:]:
+        gyro = rng.normal(size=(n, 3))
+        accel = rng.normal(size=(n, 3)) + [0.0, 0.0, 9.81]
+        got = compiled.step_imu(truth, gyro, accel)
+        expected = reference.step_imu_numpy(truth, gyro, accel)
+        for name in ("position", "velocity", "rotation", "quaternion", "angular_velocity"):
+            np.testing.assert_allclose(
+                getattr(got, name), getattr(expected, name), rtol=0, atol=ROUNDING, err_msg=name
+            )
+        np.testing.assert_allclose(compiled.covariance, reference.covariance, rtol=0, atol=1e-18)
+    assert compiled.step_count == reference.step_count > compiled.filter.every  # fixes happened
+    assert compiled.rng.bit_generator.state == reference.rng.bit_generator.state
+
+
+def test_plant_state_rotation_matches_quaternion_to_rotation(plant):
+    plant.reset()
+    plant.command(np.array([[0.08, 0.06, 0.07, 0.05]] * plant.n_drones))
+    plant.step(200)  # tumbling a little
+    state = plant.state()
+    np.testing.assert_allclose(
+        state.rotation, quaternion_to_rotation(state.quaternion), rtol=0, atol=1e-15
+    )
+    qpos = plant.data.qpos[plant._qpos_rows].reshape(-1, 7)
+    np.testing.assert_array_equal(state.position, qpos[:, :3])
+    np.testing.assert_array_equal(state.quaternion, qpos[:, 3:])
+    plant.reset()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_metrics_kernel_matches_the_numpy_figures(seed):
+    """Along a random walk (refreshes included), padded, empty and overflowing cells."""
+    rng = np.random.default_rng(seed)
+    n, m, k = 8, 15, 6
+    obstacles = np.column_stack([rng.uniform(0, 10, (m, 2)), rng.uniform(0.2, 1.0, m)])
+    compiled, reference = StepMetrics(obstacles, 0.05, n), StepMetrics(obstacles, 0.05, n)
+    xy = rng.uniform(0, 10, (n, 2))
+    normals = rng.normal(size=(n, k, 2))
+    A = normals / np.linalg.norm(normals, axis=2, keepdims=True)
+    b = rng.normal(size=(n, k))
+    A[:, -1], b[:, -1] = 0.0, 1.0  # padding
+    A[0], b[0] = 0.0, 1.0  # an empty cell
+    A[1, -1], b[1, -1] = 0.0, -1.0  # an overflowing one
+    for _ in range(300):
+        xy = xy + rng.normal(size=(n, 2)) * 0.03
+        target = rng.uniform(0, 10, 2)
+        got = compiled(xy, target, A, b)
+        expected = reference.figures_numpy(xy, target, A, b)
+        for name in ("obstacle_clearance", "agent_clearance", "tracking_error"):
+            assert getattr(got, name) == pytest.approx(getattr(expected, name), rel=0, abs=ROUNDING)
+        np.testing.assert_allclose(got.excursions, expected.excursions, rtol=0, atol=ROUNDING)
+        np.testing.assert_array_equal(got.empty, expected.empty)
+    assert got.empty[0] and got.empty[1] and not got.empty[2:].any()
