@@ -5,9 +5,12 @@ matplotlib is imported inside the functions with the Agg backend, so importing t
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
+
+from oavc.outputs import RUN_FIGURES, write_bytes
 
 
 def _pyplot():
@@ -92,22 +95,25 @@ def cells_figure(snapshots: list, trajectory: dict, path: Path, title: str = "")
 
 
 def write_run_figures(result, out_dir: Path) -> list[Path]:
-    """Write Fig. 3, 4 and 5 of a run into ``out_dir``; returns the paths."""
+    """Write Fig. 3, 4 and 5 of a run into ``out_dir`` (:data:`oavc.outputs.RUN_FIGURES`)."""
     out_dir = Path(out_dir)
     s = result.summary
     label = f"{s.scenario} (seed {s.seed}, {s.planner} + {s.controller})"
+    trajectories, cost, cells = (out_dir / name for name in RUN_FIGURES)
     return [
-        trajectories_figure(result.trajectory, out_dir / "fig4_trajectories.png", label),
-        cost_figure(result.trajectory, out_dir / "fig5_cost.png", label),
-        cells_figure(result.snapshots, result.trajectory, out_dir / "fig3_cells.png"),
+        trajectories_figure(result.trajectory, trajectories, label),
+        cost_figure(result.trajectory, cost, label),
+        cells_figure(result.snapshots, result.trajectory, cells),
     ]
 
 
 def _save(fig, path: Path) -> Path:
+    """Write ``fig`` as PNG atomically (:func:`oavc.outputs.write_bytes`) and close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
+    write_bytes(path, buffer.getvalue())
     import matplotlib.pyplot as plt
 
     plt.close(fig)
