@@ -18,6 +18,7 @@ from enum import StrEnum
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numba import njit
 
 
 class SolveStatus(StrEnum):
@@ -141,15 +142,36 @@ class Plan:
         """
         if not t >= self.t0 - 1e-9:
             raise ValueError(f"reference time {t} is before the plan time {self.t0}")
-        elapsed = np.maximum(t - self.start_time, 0.0)
-        step = np.minimum((elapsed / self.dt + 1e-9).astype(np.intp), self.accel.shape[1])
-        tau = (elapsed - step * self.dt)[:, None]
-        rows = self._rows
-        accel = self._accel_table[rows, step]
-        v_k = self._velocity_table[rows, step]
-        position = self.position[rows, step] + (v_k + 0.5 * accel * tau) * tau
-        velocity = v_k + accel * tau
-        return position, velocity, accel
+        out = np.empty((3, self.accel.shape[0], 2))  # one compiled call (every physics step)
+        _reference(
+            float(t),
+            np.asarray(self.start_time, dtype=np.float64),
+            float(self.dt),
+            self.position,
+            self._velocity_table,
+            self._accel_table,
+            out,
+        )
+        return out[0], out[1], out[2]
+
+
+@njit(cache=True)
+def _reference(
+    t, start_time, dt, position, velocity_table, accel_table, out
+):  # pragma: no cover - compiled; tested against the numpy formula (tests/test_kernels.py)
+    """:meth:`Plan.reference` into ``out`` (position, velocity, accel; each (n, 2)):
+    ``p_k + (v_k + a_k tau / 2) tau`` and ``v_k + a_k tau`` at step ``k`` of each plan."""
+    horizon = accel_table.shape[1] - 1
+    for i in range(start_time.shape[0]):
+        elapsed = max(t - start_time[i], 0.0)
+        step = min(int(elapsed / dt + 1e-9), horizon)
+        tau = elapsed - step * dt
+        for c in range(2):
+            a = accel_table[i, step, c]
+            v = velocity_table[i, step, c]
+            out[0, i, c] = position[i, step, c] + (v + 0.5 * a * tau) * tau
+            out[1, i, c] = v + a * tau
+            out[2, i, c] = a
 
 
 @dataclass

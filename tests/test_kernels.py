@@ -141,3 +141,29 @@ def test_metrics_kernel_matches_the_numpy_figures(seed):
         np.testing.assert_allclose(got.excursions, expected.excursions, rtol=0, atol=ROUNDING)
         np.testing.assert_array_equal(got.empty, expected.empty)
     assert got.empty[0] and got.empty[1] and not got.empty[2:].any()
+
+
+def test_plan_reference_kernel_gives_the_numpy_formula():
+    """Exact double-integrator samples along staggered plans, past the horizon too."""
+    from oavc.controllers.base import Plan
+
+    rng = np.random.default_rng(4)
+    n, horizon, dt = 5, 20, 0.1
+    accel = rng.normal(size=(n, horizon, 2))
+    velocity = np.concatenate([np.zeros((n, 1, 2)), np.cumsum(accel * dt, axis=1)], axis=1)
+    position = rng.normal(size=(n, horizon + 1, 2))
+    start = 1.0 + rng.uniform(0.0, 0.05, n)
+    plan = Plan(t0=1.0, accel=accel, position=position, velocity=velocity, dt=dt, start_time=start)
+    for t in np.linspace(1.0, 4.0, 301):
+        elapsed = np.maximum(t - start, 0.0)
+        step = np.minimum((elapsed / dt + 1e-9).astype(np.intp), horizon)
+        tau = (elapsed - step * dt)[:, None]
+        rows = np.arange(n)
+        a = np.concatenate([accel, np.zeros((n, 1, 2))], axis=1)[rows, step]
+        v_table = velocity.copy()
+        v_table[:, -1] = 0.0
+        v = v_table[rows, step]
+        got = plan.reference(t)
+        np.testing.assert_array_equal(got[0], position[rows, step] + (v + 0.5 * a * tau) * tau)
+        np.testing.assert_array_equal(got[1], v + a * tau)
+        np.testing.assert_array_equal(got[2], a)
