@@ -13,6 +13,18 @@ State x = [x, y, vx, vy] (m, m/s); measurements z = [x, y] + v, v ~ N(0, R) (pap
 Two modes: ``"shared"`` (one filter fusing every agent's measurement; every agent sees the same
 density) and ``"per-agent"`` (each agent its own filter fed only its own measurement). The
 densities handed to the planners are always per agent: means (n, 2), covariances (n, 2, 2).
+
+Outlier gate. Before an update every measurement's innovation ``y = z - H x`` is tested against
+its predicted covariance ``S = H P H' + R`` (of that one measurement, in both modes): with
+``d^2 = y' S^-1 y`` (the squared Mahalanobis distance, chi-square with 2 degrees of freedom for a
+measurement that fits the model), a measurement with ``d^2 > -2 ln(gate)`` is rejected as an
+outlier and treated like a lost one (the filter only predicts for it). ``gate`` is the chance of
+rejecting a measurement that does fit: ``GATE_PROBABILITY`` = 1e-6 (threshold 27.6, 5.3 sigma), so
+a well-modelled run practically never loses a measurement to it, while a fix metres off with
+centimetres of noise is rejected (d^2 in the hundreds). The gate widens by itself when the filter
+is uncertain: after a dropout or a manoeuvre that it lost, ``P`` grows with every prediction
+until the measurements fit again, so the gate cannot lock the filter out for good. The rejected
+count is :attr:`TargetEstimator.rejected`.
 """
 
 from __future__ import annotations
@@ -27,6 +39,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ESTIMATION_MODES",
+    "GATE_PROBABILITY",
     "TargetEstimator",
     "measure",
     "ncv_process_noise",
@@ -34,6 +47,7 @@ __all__ = [
 ]
 
 ESTIMATION_MODES = ("shared", "per-agent")
+GATE_PROBABILITY = 1e-6  # chance that the outlier gate rejects a measurement that fits the model
 MEASUREMENT_MATRIX = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # H = [I 0]
 INITIAL_VELOCITY_STD = 1.0  # m/s, P_0 velocity block
 
@@ -156,6 +170,15 @@ class TargetEstimator:
     mode : {"shared", "per-agent"}
         ``"shared"``: one filterpy ``KalmanFilter`` fusing all valid measurements;
         ``"per-agent"``: n independent filters (the same equations, batched in numpy).
+    gate : float or None
+        Chance that the outlier gate rejects a measurement that fits the model, in (0, 1)
+        (module docstring; threshold ``-2 ln(gate)`` on the squared Mahalanobis distance of the
+        innovation); None: no gate, every valid measurement is used.
+
+    Attributes
+    ----------
+    rejected : int
+        Measurements the gate has rejected so far.
     """
 
     def __init__(
@@ -166,6 +189,7 @@ class TargetEstimator:
         process_noise: float,
         initial_std: float,
         mode: str = "shared",
+        gate: float | None = GATE_PROBABILITY,
     ):
         if isinstance(n_agents, bool) or int(n_agents) != n_agents or n_agents < 1:
             raise ValueError(f"n_agents must be an integer >= 1, got {n_agents!r}")
@@ -175,6 +199,10 @@ class TargetEstimator:
         if mode not in ESTIMATION_MODES:
             raise ValueError(f"mode must be one of {ESTIMATION_MODES}, got {mode!r}")
         self.n_agents, self.mode = int(n_agents), mode
+        if gate is not None and not 0.0 < gate < 1.0:
+            raise ValueError(f"gate must be in (0, 1) or None, got {gate!r}")
+        self.gate_threshold = np.inf if gate is None else -2.0 * float(np.log(gate))
+        self.rejected = 0
         self.noise_std = _positive("noise_std", noise_std)
         self.process_noise = _positive("process_noise", process_noise)
         self.initial_std = _positive("initial_std", initial_std)
@@ -238,10 +266,12 @@ class TargetEstimator:
         Notes
         -----
         Shared mode fuses the k valid measurements exactly: with a common H and R, k updates
-        equal one update with their mean z_bar and covariance R / k.
+        equal one update with their mean z_bar and covariance R / k. Measurements outside the
+        outlier gate are dropped first (module docstring; counted in :attr:`rejected`).
         """
         mask = self._valid_rows(measurements, valid)
         z = np.asarray(measurements, dtype=float)
+        mask = self._gated(z, mask)
         count = int(mask.sum())
         if count == 0:
             return
@@ -251,6 +281,35 @@ class TargetEstimator:
             x, P = self._x[mask], self._P[mask]
             _batch_update(x, P, z[mask], self._R)
             self._x[mask], self._P[mask] = x, P
+
+    def mahalanobis2(self, measurements: np.ndarray) -> np.ndarray:
+        """Squared Mahalanobis distance of each agent's measurement from its prediction.
+
+        Parameters
+        ----------
+        measurements : numpy.ndarray
+            z_i, m, shape (n, 2).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``d_i^2 = y_i' S_i^-1 y_i`` with ``y_i = z_i - H x_i``, ``S_i = H P_i H' + R`` (the
+            shared filter's x and P for every agent in shared mode), shape (n,).
+        """
+        x, P = self._states()
+        y = np.asarray(measurements, dtype=float) - x[:, :2]
+        S = P[:, :2, :2] + self._R
+        return np.einsum("ki,ki->k", y, np.linalg.solve(S, y[..., None])[..., 0])
+
+    def _gated(self, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``mask`` without the measurements outside the gate (counted in ``rejected``)."""
+        if not np.isfinite(self.gate_threshold) or not mask.any():
+            return mask
+        d2 = np.full(self.n_agents, 0.0)
+        d2[mask] = self.mahalanobis2(np.where(mask[:, None], z, 0.0))[mask]
+        outside = mask & (d2 > self.gate_threshold)
+        self.rejected += int(outside.sum())
+        return mask & ~outside
 
     def _states(self) -> tuple[np.ndarray, np.ndarray]:
         if self.mode == "shared":

@@ -20,10 +20,11 @@ from oavc.errors import ScenarioError
 from oavc.estimation import TargetEstimator, measure
 from oavc.faults.base import Context as HookContext
 from oavc.faults.hooks import Hooks
+from oavc.faults.wind import DRAG_COEFFICIENTS
 from oavc.geometry import compute_cells
 from oavc.layout import START_TOLERANCE, Layout
 from oavc.link import Link, LinkModel
-from oavc.margin import derived_terms
+from oavc.margin import derived_terms, wind_term
 from oavc.metrics import StepMetrics
 from oavc.onboard import OnboardEstimator
 from oavc.overlap import overlapping_pairs
@@ -201,11 +202,21 @@ class Simulation:
 
     def _knowledge_margins(self, nominal: Margins) -> Margins:
         """The cell margin of ``[safety] margin`` (README "Safety argument under imperfect
-        knowledge"): the nominal one, or it plus the localization and communication terms."""
+        knowledge"): the nominal one, or it plus the localization, communication and wind terms
+        (the wind's from its stated speed bound, ``[disturbances.wind]``)."""
         sc = self.scenario
         if sc.safety.margin == "nominal":
             return nominal
         simultaneous = self.link_model.ideal and sc.planner.phase == "synchronous"
+        air = sc.disturbances.wind
+        wind = 0.0
+        if air is not None and air.speed_bound() > 0:
+            wind = wind_term(
+                speed_bound=air.speed_bound(),
+                drag_coefficient=float(DRAG_COEFFICIENTS[0]),
+                mass=float(self.plant.params.mass),
+                position_gain=self.flight.gains.kp_xy,
+            )
         terms = derived_terms(
             position_bound=self.onboard.position_bound,
             tracking=nominal.tracking,
@@ -214,8 +225,14 @@ class Simulation:
             age_bound=self.link_model.age_bound,
             plan_period=1.0 / sc.planner.rate,
             simultaneous=simultaneous,
+            wind=wind,
         )
-        return replace(nominal, localization=terms.localization, communication=terms.communication)
+        return replace(
+            nominal,
+            localization=terms.localization,
+            communication=terms.communication,
+            wind=terms.wind,
+        )
 
     def _reset_link(self) -> None:
         """The link's copies in flight and views (None for the ideal link), no agent held."""
@@ -261,6 +278,7 @@ class Simulation:
         status, error, step = RunStatus.OK, None, 0
         wall0 = time.perf_counter()
         try:
+            self._check_estimate(0.0)
             for step in range(self.n_steps):
                 self._tick(step)
                 if bar is not None and step % self.every_plan == 0:
@@ -472,8 +490,27 @@ class Simulation:
         self.state = self.hooks.own_state(
             t + self.dt, self.onboard.step(t + self.dt, self.truth, self.plant)
         )
+        self._check_estimate(t + self.dt)
         self.timers["flight"] += c1 - c0
         self.timers["physics"] += time.perf_counter() - c1
+
+    def _check_estimate(self, t: float) -> None:
+        """Stop at a non-finite own-state estimate where it enters, before anything flies on it.
+
+        Raises
+        ------
+        FloatingPointError
+            Naming the first drone whose position or velocity estimate is not finite and the
+            time (the run then ends with status ``error`` and this message).
+        """
+        position, velocity = self.state.position, self.state.velocity
+        if np.isfinite(position.sum() + velocity.sum()):
+            return
+        bad = ~(np.isfinite(position).all(axis=1) & np.isfinite(velocity).all(axis=1))
+        raise FloatingPointError(
+            f"drone {int(np.argmax(bad))}'s own-state estimate is not finite at t = {t:.3f} s "
+            "(position or velocity NaN or infinite); the run was stopped before flying on it"
+        )
 
     def _observe(self, step: int, t: float) -> None:
         """Clearances, cell exits, tracking error, contacts; the recording frame when due."""

@@ -85,6 +85,9 @@ class Margins:
     communication : float
         Extra shift of the agent bisectors for delayed, lost or staggered neighbour information
         (:mod:`oavc.margin`; 0 with the ideal synchronous link or the nominal margin), m.
+    wind : float
+        Extra tracking error under the stated wind bound (:func:`oavc.margin.wind_term`; 0
+        without wind or with the nominal margin), m. Shifts every boundary, like tracking.
     """
 
     radius: float
@@ -92,11 +95,12 @@ class Margins:
     discretisation: float
     localization: float = 0.0
     communication: float = 0.0
+    wind: float = 0.0
 
     @property
     def obstacle_total(self) -> float:
-        """Shift of the arena sides and the obstacle boundaries, m (r_s + localization)."""
-        return self.radius + self.tracking + self.discretisation + self.localization
+        """Shift of the arena sides and the obstacle boundaries, m (r_s + localization + wind)."""
+        return self.radius + self.tracking + self.discretisation + self.localization + self.wind
 
     @property
     def total(self) -> float:
@@ -109,11 +113,11 @@ class Margins:
     @property
     def allowance(self) -> float:
         """How far a true body centre may leave its cell before it counts as a cell exit, m."""
-        return self.tracking + self.discretisation + self.localization
+        return self.tracking + self.discretisation + self.localization + self.wind
 
     def to_json(self) -> dict[str, float]:
         """``summary.json`` ``safety_margin``: total, radius, tracking, discretisation,
-        localization, communication and obstacle_total (m)."""
+        localization, communication, wind and obstacle_total (m)."""
         return {
             "total": self.total,
             "radius": self.radius,
@@ -121,6 +125,7 @@ class Margins:
             "discretisation": self.discretisation,
             "localization": self.localization,
             "communication": self.communication,
+            "wind": self.wind,
             "obstacle_total": self.obstacle_total,
         }
 

@@ -12,26 +12,33 @@ import numpy as np
 import pytest
 
 import oavc.faults
+from oavc.controllers.base import ControlStep, SolveStatus
 from oavc.controllers.mpc import CellMPC
 from oavc.controllers.mpc_model import MPCConfig
 from oavc.controllers.mpc_verify import continue_plan
 from oavc.errors import ScenarioError
-from oavc.estimation import TargetEstimator
+from oavc.estimation import GATE_PROBABILITY, TargetEstimator
 from oavc.faults import hooks as hooks_module
 from oavc.faults import registry
 from oavc.faults.base import Context, EffectSpec, Stage
 from oavc.faults.hooks import Hooks
+from oavc.faults.loss_burst import LossBurstOptions
 from oavc.faults.measurement_dropout import MeasurementDropoutOptions
+from oavc.faults.measurement_outliers import MeasurementOutliersOptions
 from oavc.faults.rotor_drag import (
     HORIZONTAL_COEFFICIENT,
     VERTICAL_COEFFICIENT,
     RotorDragOptions,
     hover_rotor_speed,
 )
+from oavc.faults.rotor_loss import RotorLossOptions
 from oavc.faults.solver_failure import SolverFailureOptions
+from oavc.faults.target_dropout import TargetDropoutOptions
 from oavc.faults.thrust_noise import ThrustNoiseOptions
 from oavc.faults.wind import DRAG_COEFFICIENTS, WindOptions
+from oavc.link import Messages
 from oavc.loop import prepare
+from oavc.margin import wind_term
 from oavc.options import StrictModel, validate
 from oavc.plant import Plant
 from oavc.recording import NullRecorder
@@ -45,6 +52,11 @@ BUILT_IN = {
     "thrust_noise": ("disturbances", Stage.COMMAND),
     "solver_failure": ("faults", Stage.SOLVE),
     "measurement_dropout": ("faults", Stage.MEASUREMENT),
+    "target_dropout": ("faults", Stage.MEASUREMENT),
+    "measurement_outliers": ("faults", Stage.MEASUREMENT),
+    "rotor_loss": ("faults", Stage.COMMAND),
+    "loss_burst": ("faults", Stage.MESSAGE),
+    "estimate_nan": ("faults", Stage.OWN_STATE),
 }
 SMALL = """
 name = "small"
@@ -507,6 +519,16 @@ std = 0.0
 probability = 0.0
 [faults.measurement_dropout]
 probability = 0.0
+[faults.target_dropout]
+intervals = []
+[faults.measurement_outliers]
+probability = 0.0
+[faults.rotor_loss]
+agent = 1
+at = 0.5
+fraction = 0.0
+[faults.loss_burst]
+intervals = []
 """
     plain, zeros = _scenario(duration=1.0), _scenario(zero, duration=1.0)
     simulation = prepare(zeros)
@@ -614,3 +636,300 @@ def test_measurement_dropout_skips_exactly_the_lost_agents():
     after = estimator.states()[0]
     np.testing.assert_array_equal(after[~valid], before[~valid])  # lost: untouched
     assert np.all(after[valid, :2] > 1.0)  # heard: pulled toward the measurement at (3, 3)
+
+
+# ----------------------------------------------------------------------------- faults in flight
+class _Frames(NullRecorder):
+    """Keeps each recorded frame's time and target-estimate covariance."""
+
+    def __init__(self):
+        self.times, self.covariances = [], []
+
+    def frame(self, frame):
+        self.times.append(frame.time)
+        self.covariances.append(np.asarray(frame.estimate_cov))
+
+
+def _over_radio(tables: str = "", duration: float = 2.0):
+    """The small scenario with the radio link (latency, jitter, loss) instead of the ideal one."""
+    text = SMALL.format(duration=duration).replace(
+        '[communication]\nmodel = "ideal"', '[communication]\nmodel = "radio"'
+    )
+    assert 'model = "radio"' in text
+    return parse_scenario(text + tables, "small.toml")
+
+
+def test_target_dropout_loses_exactly_the_listed_agents_inside_the_intervals():
+    options = TargetDropoutOptions(intervals=((1.0, 2.0), (3.0, 3.5)), agents=(0, 2))
+    hooks = _hooks({"target_dropout": options}, n=3)
+    z = np.ones((3, 2))
+    for t, lost in ((0.9, []), (1.0, [0, 2]), (1.95, [0, 2]), (2.0, []), (3.2, [0, 2])):
+        got, valid = hooks.measurement(t, z)
+        assert got is z
+        np.testing.assert_array_equal(~valid, np.isin(np.arange(3), lost))
+    everyone = _hooks({"target_dropout": TargetDropoutOptions(intervals=((0.0, 1.0),))}, n=3)
+    assert not everyone.measurement(0.5, z)[1].any()
+
+
+def test_fault_options_naming_a_missing_agent_are_bad_input_naming_the_key():
+    for table, key in (
+        ("[faults.target_dropout]\nintervals = [[0.5, 1.0]]\nagents = [7]\n", "agents"),
+        ("[faults.rotor_loss]\nagent = 4\nfraction = 0.5\n", "agent"),
+        ("[faults.estimate_nan]\nagent = 9\n", "agent"),
+    ):
+        name = table.split("]")[0].split(".")[1]
+        with pytest.raises(ScenarioError, match=rf"faults\.{name}\.{key}: agent \d does not"):
+            prepare(_scenario(table))
+    with pytest.raises(ScenarioError, match="intervals"):
+        _scenario("[faults.target_dropout]\nintervals = [[2.0, 1.0]]\n")
+
+
+def test_target_dropout_in_flight_the_covariance_grows_through_the_gap_and_nothing_touches():
+    scenario = _scenario("[faults.target_dropout]\nintervals = [[0.6, 1.6]]\n", duration=2.4)
+    recorder = _Frames()
+    _, summary, _ = _fly(scenario, recorder)
+    assert summary["status"] == "ok" and summary["contacts"] == 0
+    t = np.asarray(recorder.times)
+    trace = np.array([np.trace(c) for c in recorder.covariances])
+    gap = (t > 0.75) & (t < 1.6)
+    grows = np.diff(trace[gap])  # frames at 25 Hz, predictions at the 10 Hz sensing ticks
+    assert np.all(grows >= 0) and np.count_nonzero(grows) >= 7  # it grows all through the gap
+    before = trace[(t > 0.4) & (t < 0.6)].max()
+    assert trace[gap].max() > 5 * before  # ten skipped updates of a 0.1 m sensor
+    assert trace[t > 2.0].max() < 0.5 * trace[gap].max()  # measured again: it shrinks
+    plain = _Frames()
+    _fly(_scenario(duration=2.4), plain)
+    np.testing.assert_array_equal(plain.covariances[0], recorder.covariances[0])
+
+
+def test_outliers_are_displaced_by_the_magnitude_with_the_probability():
+    n = 2000
+    options = MeasurementOutliersOptions(probability=0.2, magnitude=3.0)
+    hooks = _hooks({"measurement_outliers": options}, n=n)
+    z, valid = hooks.measurement(0.0, np.zeros((n, 2)))
+    assert valid.all()  # an outlier arrives: the estimator must reject it
+    moved = np.linalg.norm(z, axis=1)
+    assert np.mean(moved > 0) == pytest.approx(0.2, abs=0.03)
+    np.testing.assert_allclose(moved[moved > 0], 3.0)
+
+
+def _filter_error(gate, outliers: float, ticks: int = 200, seed: int = 1) -> tuple[float, int]:
+    """Worst estimate error of a per-agent filter on a target at rest with outliers, m."""
+    rng = np.random.default_rng(seed)
+    n, target = 5, np.array([2.0, 1.0])
+    estimator = TargetEstimator(n, target, 0.1, 0.05, 0.3, mode="per-agent", gate=gate)
+    hooks = _hooks(
+        {"measurement_outliers": MeasurementOutliersOptions(probability=outliers, magnitude=4.0)},
+        n=n,
+        seed=seed,
+    )
+    worst = 0.0
+    for k in range(ticks):
+        estimator.predict(0.1)
+        z, valid = hooks.measurement(0.1 * k, target + rng.normal(0.0, 0.1, (n, 2)))
+        estimator.update(z, valid)
+        if k >= 20:  # after it has converged
+            means, _ = estimator.densities()
+            worst = max(worst, float(np.linalg.norm(means - target, axis=1).max()))
+    return worst, estimator.rejected
+
+
+def test_the_innovation_gate_keeps_the_estimate_close_with_outliers():
+    clean, rejected_clean = _filter_error(GATE_PROBABILITY, 0.0)
+    gated, rejected = _filter_error(GATE_PROBABILITY, 0.2)
+    ungated, _ = _filter_error(None, 0.2)
+    assert rejected_clean == 0  # a measurement that fits is (practically) never rejected
+    assert rejected > 100  # ~ 0.2 x 5 agents x 200 ticks
+    assert gated < 0.2 and gated < 1.5 * clean + 0.02
+    assert ungated > 3 * gated  # without the gate a 4 m outlier drags the estimate away
+
+
+def test_the_gate_tests_each_measurement_against_its_own_innovation_covariance():
+    estimator = TargetEstimator(2, np.zeros(2), 0.1, 0.5, 1.0, mode="shared")
+    d2 = estimator.mahalanobis2(np.array([[1.0, 0.0], [0.0, 2.0]]))
+    np.testing.assert_allclose(d2, [1.0 / 1.01, 4.0 / 1.01])  # S = P0 + R = 1.01 I
+    far = TargetEstimator(2, np.zeros(2), 0.1, 0.5, 0.1, mode="shared")
+    far.update(np.array([[0.01, 0.0], [5.0, 0.0]]))  # d^2 = 5^2 / 0.02 = 1250: rejected
+    assert far.rejected == 1 and abs(far.densities()[0][0, 0]) < 0.01
+
+
+def test_outliers_in_flight_are_rejected_and_the_estimate_stays_on_the_target():
+    table = "[faults.measurement_outliers]\nprobability = 0.3\nmagnitude = 3.0\n"
+    simulation, summary, result = _fly(_scenario(table, duration=3.0))
+    assert summary["status"] == "ok" and summary["contacts"] == 0
+    assert simulation.estimator.rejected > 10
+    estimate = result.trajectory["estimate"]
+    target = np.asarray(simulation.layout.target)
+    late = result.trajectory["t"] > 1.5
+    assert np.linalg.norm(estimate[late] - target, axis=1).max() < 0.15
+
+
+def test_periodic_gusts_are_bounded_by_the_speed_bound_and_the_bound_can_be_stated():
+    options = WindOptions(velocity=(1.0, 1.0), gust_amplitude=0.5, gust_period=2.0)
+    hooks = _hooks({"wind": options}, n=4)
+    forces = np.array(
+        [hooks.physics(t, np.zeros((4, 3)), np.zeros((4, 3))) for t in np.arange(0, 2, 0.01)]
+    )
+    speed = np.linalg.norm(forces[..., :2], axis=-1) / DRAG_COEFFICIENTS[0]
+    assert options.speed_bound() == pytest.approx(np.sqrt(2) + 0.5)
+    assert speed.max() <= options.speed_bound() + 1e-9
+    assert speed.max() > options.speed_bound() - 0.01  # the bound is reached
+    assert speed.min() < np.sqrt(2) - 0.49  # and so is the trough
+    assert np.ptp(speed[0]) > 0.1  # each drone its own phase
+    assert WindOptions(gust_std=0.5, bound=1.2).speed_bound() == 1.2
+    assert WindOptions(gust_std=0.5).speed_bound() == pytest.approx(2.0)  # 4 sigma
+
+
+@pytest.mark.parametrize("speed", [2.0, 5.0])
+def test_the_extra_tracking_error_in_wind_stays_within_the_margins_wind_term(speed):
+    from oavc.controllers.flight import FlightController
+
+    plant = _hover_plant(2)
+    context = Context(n_drones=2, timestep=plant.timestep)
+    wind = WindOptions(velocity=(speed, 0.0))
+    Hooks.build({"wind": wind, "rotor_drag": RotorDragOptions()}, context, 0).attach(plant)
+    controller = FlightController(plant.params, 2, 1.0, timestep=plant.timestep)
+    home, zeros = plant.state().position[:, :2].copy(), np.zeros((2, 2))
+    worst = 0.0
+    for _ in range(1500):  # 3 s: the steady error is reached
+        state = plant.state()
+        worst = max(worst, float(np.linalg.norm(state.position[:, :2] - home, axis=1).max()))
+        plant.command(controller(state, home, zeros, zeros))
+        plant.step()
+    term = wind_term(
+        speed_bound=speed,
+        drag_coefficient=float(DRAG_COEFFICIENTS[0]),
+        mass=float(plant.params.mass),
+        position_gain=controller.gains.kp_xy,
+    )
+    assert worst <= term  # the term covers the error of a steady force of the bound
+    assert worst > 0.8 * term  # and is not a blanket allowance (1 / WIND_GAIN_FACTOR ~ 0.91)
+
+
+def test_the_derived_margin_grows_by_the_wind_term_and_the_windy_flight_stays_clear():
+    table = (
+        '[safety]\nmargin = "derived"\n'
+        "[disturbances.wind]\nvelocity = [1.5, 0.0]\ngust_amplitude = 1.0\ngust_period = 2.0\n"
+    )
+    calm = prepare(_scenario('[safety]\nmargin = "derived"\n'))
+    simulation, summary, _ = _fly(_scenario(table, duration=2.0))
+    expected = wind_term(
+        speed_bound=2.5,
+        drag_coefficient=float(DRAG_COEFFICIENTS[0]),
+        mass=float(simulation.plant.params.mass),
+        position_gain=simulation.flight.gains.kp_xy,
+    )
+    margin = summary["safety_margin"]
+    assert margin["wind"] == pytest.approx(expected) and calm.margins.wind == 0.0
+    assert margin["total"] == pytest.approx(calm.margins.total + expected)
+    assert summary["status"] == "ok" and summary["contacts"] == 0 and summary["cell_exits"] == 0
+    nominal = prepare(_scenario(table.replace('"derived"', '"nominal"')))
+    assert nominal.margins.wind == 0.0  # the nominal margin is set by hand: no wind term
+
+
+def test_rotor_loss_scales_one_rotor_from_its_time_on():
+    options = RotorLossOptions(agent=1, rotor=2, at=0.5, fraction=0.4)
+    hooks = _hooks({"rotor_loss": options}, n=3)
+    thrust = np.full((3, 4), 0.1)
+    assert hooks.command(0.49, thrust) is thrust
+    after = hooks.command(0.5, thrust)
+    expected = thrust.copy()
+    expected[1, 2] = 0.06
+    np.testing.assert_allclose(after, expected)
+    np.testing.assert_array_equal(thrust, 0.1)  # never in place
+    assert not _hooks({"rotor_loss": RotorLossOptions(agent=1, at=0.5)}, n=3)  # fraction 0
+
+
+def test_a_drone_losing_a_third_of_a_rotor_keeps_flying_and_nothing_touches():
+    table = "[faults.rotor_loss]\nagent = 1\nrotor = 0\nat = 1.0\nfraction = 0.3\n"
+    _, summary, result = _fly(_scenario(table, duration=3.0))
+    _, _, plain = _fly(_scenario(duration=3.0))
+    assert summary["status"] == "ok" and summary["contacts"] == 0
+    t, agents = result.trajectory["t"], result.trajectory["agents"]
+    before = t < 1.0
+    np.testing.assert_array_equal(agents[before], plain.trajectory["agents"][before])
+    assert np.abs(agents[~before, 1] - plain.trajectory["agents"][~before, 1]).max() > 1e-4
+    assert np.abs(agents[~before, 1, 2] - 1.0).max() < 0.1  # it holds its altitude
+
+
+def test_solver_failure_every_k_rejects_every_agent_at_every_kth_call():
+    hooks = _hooks({"solver_failure": SolverFailureOptions(every=3)}, n=2)
+    seen = []
+
+    def solve(active):
+        seen.append(active.copy())
+        return ControlStep(None, active.copy(), 0, 0.0, [SolveStatus.OK] * 2)
+
+    steps = []
+    for k in range(6):
+        steps.append(hooks.solve(0.05 * k, solve, np.array([True, k % 2 == 0])))
+    assert [bool(a.any()) for a in seen] == [True, True, False, True, True, False]
+    assert [s.fallbacks for s in steps] == [0, 0, 2, 0, 0, 1]  # only the active ones
+    assert [str(x) for x in steps[2].status] == ["failed", "failed"]
+
+
+def test_an_mpc_failure_every_k_ticks_is_counted_and_nothing_touches():
+    every = 4
+    scenario = _scenario(f"[faults.solver_failure]\nevery = {every}\n", duration=3.0)
+    _, summary, result = _fly(scenario)
+    assert summary["status"] == "ok" and summary["contacts"] == 0 and summary["cell_exits"] == 0
+    calls = summary["mpc_solves"] // scenario.n_agents
+    assert summary["mpc_fallbacks"] == (calls // every) * scenario.n_agents
+    start, end = result.trajectory["agents"][0], result.trajectory["agents"][-1]
+    assert np.linalg.norm(end[:, :2] - start[:, :2], axis=1).max() > 0.5  # and still they move
+
+
+def _messages(sent, sender):
+    k = len(sent)
+    return Messages(
+        np.asarray(sender), np.zeros(k, np.intp), np.zeros((k, 2)), np.zeros((k, 2)),
+        np.asarray(sent, float),
+    )  # fmt: skip
+
+
+def test_loss_burst_drops_the_silenced_senders_copies_sent_inside_a_burst():
+    hooks = _hooks({"loss_burst": LossBurstOptions(intervals=((1.0, 1.5),), agents=(2,))}, n=3)
+    batch = _messages([0.98, 1.0, 1.2, 1.2, 1.5], [2, 2, 2, 1, 2])
+    kept = hooks.message(1.6, batch)
+    np.testing.assert_array_equal(kept.sent, [0.98, 1.2, 1.5])
+    np.testing.assert_array_equal(kept.sender, [2, 1, 2])
+    assert not _hooks({"loss_burst": LossBurstOptions()}, n=3)
+
+
+def test_a_loss_burst_beyond_max_lost_makes_the_agents_hold_their_plans_and_nothing_touches():
+    plain = _over_radio(duration=2.0)
+    burst = _over_radio("[faults.loss_burst]\nintervals = [[0.5, 1.0]]\n", duration=2.0)
+    simulation, summary, _ = _fly(burst)
+    _, quiet, _ = _fly(plain)
+    age = simulation.link_model.age_bound  # latency + jitter + (max_lost + 1) / rate
+    assert 0.5 > age  # the burst outlasts what the margin was derived for
+    assert summary["status"] == "ok" and summary["contacts"] == 0
+    # every agent's information ages past the bound in the burst: each holds at every planner
+    # tick from about 0.5 + age to 1.0 + latency (rate 20 Hz), instead of planning on it
+    ticks = int((0.5 - age) * burst.planner.rate)
+    assert summary["stale_holds"] >= quiet["stale_holds"] + burst.n_agents * (ticks - 1)
+    assert summary["min_agent_clearance"] > 2 * simulation.margins.radius
+
+
+def test_a_nan_in_one_estimate_ends_the_run_in_error_naming_the_drone_with_files_intact(tmp_path):
+    from conftest import run_oavc
+
+    path = tmp_path / "nan.toml"
+    path.write_text(SMALL.format(duration=2.0) + "[faults.estimate_nan]\nagent = 2\nat = 1.0\n")
+    out = tmp_path / "out"
+    done = run_oavc("run", str(path), "--out", str(out), "--quiet", "--no-record")
+    assert done.returncode == 3, done.stderr
+    assert "drone 2's own-state estimate is not finite at t = 1.000 s" in done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "error"
+    assert "drone 2" in summary["error"] and "t = 1.000 s" in summary["error"]
+    assert summary["duration"] == pytest.approx(1.0, abs=0.005)  # stopped where it entered
+    with np.load(out / "trajectory.npz") as data:
+        t, agents = data["t"], data["agents"]
+    assert t[-1] <= 1.0 + 1e-9 and len(t) > 10
+    assert np.all(np.isfinite(agents))  # nothing flew on the NaN
+    at_zero = _scenario("[faults.estimate_nan]\nagent = 0\nat = 0.0\n")
+    _, early, _ = _fly(at_zero)
+    assert (
+        early["status"] == "error" and "drone 0" in early["error"] and "t = 0.000" in early["error"]
+    )

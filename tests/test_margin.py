@@ -210,3 +210,20 @@ def test_the_same_random_views_break_the_nominal_margin():
             failures[name] += (pair < -1e-9) or (obstacle < -1e-9)
     assert failures["derived"] == 0
     assert failures["nominal"] >= 10
+
+
+def test_wind_term_is_the_closed_loop_dc_gain_of_the_bounded_drag_force():
+    from oavc.margin import WIND_GAIN_FACTOR, wind_term
+
+    term = wind_term(speed_bound=3.0, drag_coefficient=6.8e-3, mass=0.027, position_gain=16.0)
+    assert term == pytest.approx(WIND_GAIN_FACTOR * 6.8e-3 * 3.0 / (0.027 * 16.0))
+    assert wind_term(speed_bound=0.0, drag_coefficient=6.8e-3, mass=0.027, position_gain=16) == 0
+    with pytest.raises(ValueError, match="speed_bound"):
+        wind_term(speed_bound=-1.0, drag_coefficient=6.8e-3, mass=0.027, position_gain=16.0)
+    with pytest.raises(ValueError, match="mass"):
+        wind_term(speed_bound=1.0, drag_coefficient=6.8e-3, mass=0.0, position_gain=16.0)
+    terms = derived_terms(
+        position_bound=0.02, tracking=0.05, discretisation=0.0025, max_speed=1.0,
+        age_bound=0.1, plan_period=0.05, simultaneous=False, wind=term,
+    )  # fmt: skip
+    assert terms.wind == term

@@ -69,9 +69,9 @@ def test_the_parts_serialize_as_plain_json(tmp_path):
     margin = data["safety_margin"]
     assert list(margin) == [
         "total", "radius", "tracking", "discretisation", "localization", "communication",
-        "obstacle_total",
+        "wind", "obstacle_total",
     ]  # fmt: skip
-    assert margin["localization"] == margin["communication"] == 0.0
+    assert margin["localization"] == margin["communication"] == margin["wind"] == 0.0
     assert margin["obstacle_total"] == margin["total"]
     assert margin["total"] == pytest.approx(0.1125)
     write_json(tmp_path / "summary.json", data)

@@ -31,7 +31,7 @@ never modify their array arguments in place, they return new arrays):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Literal
@@ -125,3 +125,41 @@ class EffectSpec:
     summary: str
     stream: int
     default_on: bool = False
+
+
+def agent_mask(agents: Sequence[int] | None, n: int, option: str = "agents") -> np.ndarray:
+    """Bool mask, shape (n,), of ``agents`` (every agent when None).
+
+    Raises
+    ------
+    ValueError
+        If an index is not an agent of the run; the message starts with ``option`` (the
+        effect's option holding the indices, so the scenario error names it).
+    """
+    if agents is None:
+        return np.ones(n, dtype=bool)
+    bad = [i for i in agents if not 0 <= i < n]
+    if bad:
+        raise ValueError(f"{option}: agent {bad[0]} does not exist (the run has {n} agents)")
+    mask = np.zeros(n, dtype=bool)
+    mask[list(agents)] = True
+    return mask
+
+
+def in_intervals(intervals: np.ndarray, times: np.ndarray | float) -> np.ndarray:
+    """Whether each time falls inside one of the ``[start, end)`` intervals (1 ns tolerance).
+
+    Parameters
+    ----------
+    intervals : numpy.ndarray
+        Shape (k, 2), s.
+    times : numpy.ndarray or float
+        Times, s, any shape.
+
+    Returns
+    -------
+    numpy.ndarray
+        Bool, the shape of ``times``.
+    """
+    t = np.asarray(times, dtype=float)[..., None] + 1e-9
+    return np.any((intervals[:, 0] <= t) & (t < intervals[:, 1]), axis=-1)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from oavc.errors import ScenarioError
 from oavc.faults.base import Context, EffectSpec, Stage
 from oavc.faults.registry import effects
 from oavc.seeding import scenario_rng
@@ -63,6 +64,10 @@ class Hooks:
             For a name no effect has.
         TypeError
             For options that are not the effect's options model.
+        ValueError
+            If an effect's ``build`` finds its options do not fit the run (the message starts
+            with the effect's table, ``faults.NAME``, and its option when the message of ``build``
+            starts with ``"OPTION: "``).
         """
         known = effects()
         unknown = sorted(set(configured) - set(known))
@@ -79,15 +84,32 @@ class Hooks:
                     f"got {type(options).__name__}"
                 )
             rng = scenario_rng(seed, spec.section, index=spec.stream)
-            hook = spec.build(options, replace(context, rng=rng))
+            try:
+                hook = spec.build(options, replace(context, rng=rng))
+            except ValueError as exc:
+                key, message = f"{spec.section}.{name}", str(exc)
+                field, colon, rest = message.partition(": ")
+                if colon and field in spec.options.model_fields:  # "agents: agent 7 ..."
+                    key, message = f"{key}.{field}", rest
+                raise _OptionsError(key, message) from exc
             if hook is not None:
                 by_stage.setdefault(spec.stage, []).append((name, hook))
         return cls(by_stage)
 
     @classmethod
     def from_scenario(cls, scenario: Any, context: Context) -> Hooks:
-        """The hooks a scenario's ``[disturbances]`` and ``[faults]`` tables enable."""
-        return cls.build(configured_effects(scenario), context, scenario.seed)
+        """The hooks a scenario's ``[disturbances]`` and ``[faults]`` tables enable.
+
+        Raises
+        ------
+        ScenarioError
+            If an effect's options do not fit the run (an agent index the run does not have,
+            say): ``build`` raised ``ValueError``; the message names the effect's table.
+        """
+        try:
+            return cls.build(configured_effects(scenario), context, scenario.seed)
+        except _OptionsError as exc:
+            raise ScenarioError(scenario.source, exc.key, exc.message) from None
 
     # ------------------------------------------------------------------ what is on
     @property
@@ -159,6 +181,14 @@ class Hooks:
         for hook in self._physics:
             total = total + hook(t, position, velocity)
         return total
+
+
+class _OptionsError(ValueError):
+    """An effect's options that do not fit the run (raised by its ``build``), with its table."""
+
+    def __init__(self, key: str, message: str):
+        self.key, self.message = key, message
+        super().__init__(f"{key}: {message}")
 
 
 def configured_effects(scenario: Any) -> dict[str, Any]:

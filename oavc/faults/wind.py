@@ -11,6 +11,16 @@ the part ``-k v`` of the drone's own motion is :mod:`oavc.faults.rotor_drag`
 ``k (w + g - v)``; wind alone pushes without damping). The coefficients are rotor_drag's
 defaults, :func:`oavc.faults.rotor_drag.coefficients`. With no wind and no gusts the effect is
 off.
+
+A periodic gust can be added too: ``gust_amplitude * sin(2 pi t / gust_period + phi_i)`` along
+the steady wind's direction (x with no steady wind), each drone with its own phase phi_i drawn
+once from the wind's stream (the gust front reaches the drones at different times). It is bounded,
+unlike the Ornstein-Uhlenbeck gusts.
+
+The derived margin (``[safety] margin = "derived"``) covers the wind through its horizontal speed
+bound :meth:`WindOptions.speed_bound` (``bound`` when stated; else ``|velocity| + gust_amplitude
++ GUST_SIGMAS gust_std``, the random part at 4 sigma, not a hard bound) turned into the extra
+tracking error by :func:`oavc.margin.wind_term`.
 """
 
 from __future__ import annotations
@@ -24,6 +34,8 @@ from oavc.options import StrictModel
 
 #: Linear drag coefficients (k_xy, k_xy, k_z), N s/m, on the air's velocity (module docstring).
 DRAG_COEFFICIENTS = coefficients()
+#: How many stationary stds of the random gusts the default speed bound allows.
+GUST_SIGMAS = 4.0
 
 
 class WindOptions(StrictModel):
@@ -32,6 +44,23 @@ class WindOptions(StrictModel):
     velocity: tuple[float, float] = Field((0.0, 0.0), description="steady wind (x, y), m/s")
     gust_std: float = Field(0.0, ge=0.0, description="stationary std of each gust component, m/s")
     gust_time_constant: float = Field(1.0, gt=0.0, description="correlation time of the gusts, s")
+    gust_amplitude: float = Field(
+        0.0, ge=0.0, description="amplitude of the periodic gust along the wind, m/s"
+    )
+    gust_period: float = Field(4.0, gt=0.0, description="period of the periodic gust, s")
+    bound: float | None = Field(
+        None,
+        ge=0.0,
+        description="horizontal wind speed the derived margin covers, m/s; absent: "
+        "|velocity| + gust_amplitude + 4 gust_std",
+    )
+
+    def speed_bound(self) -> float:
+        """The horizontal wind speed the derived margin covers, m/s (module docstring)."""
+        if self.bound is not None:
+            return float(self.bound)
+        steady = float(np.hypot(*self.velocity))
+        return steady + self.gust_amplitude + GUST_SIGMAS * self.gust_std
 
 
 class Wind:
@@ -40,9 +69,10 @@ class Wind:
     Parameters
     ----------
     options : WindOptions
-        Steady velocity (m/s), gust std (m/s) and gust time constant (s).
+        Steady velocity (m/s), random gusts (std m/s, time constant s), periodic gust
+        (amplitude m/s, period s).
     context : Context
-        Number of drones, physics step (s) and the random stream of the gusts.
+        Number of drones, physics step (s) and the random stream of the gusts and phases.
     """
 
     def __init__(self, options: WindOptions, context: Context):
@@ -50,7 +80,17 @@ class Wind:
         self.gust_std = float(options.gust_std)
         self.decay = float(np.exp(-context.timestep / options.gust_time_constant))
         self.kick = self.gust_std * np.sqrt(1.0 - self.decay**2)
-        self.rng = context.generator() if self.gust_std > 0 else None
+        random_gusts = self.gust_std > 0 or options.gust_amplitude > 0
+        rng = context.generator() if random_gusts else None
+        self.amplitude = float(options.gust_amplitude)
+        self.omega = 2.0 * np.pi / float(options.gust_period)
+        self.phases = None
+        if self.amplitude > 0:
+            steady = float(np.hypot(*options.velocity))
+            along = self.velocity / steady if steady > 0 else np.array([1.0, 0.0, 0.0])
+            self.direction = along
+            self.phases = rng.uniform(0.0, 2.0 * np.pi, context.n_drones)
+        self.rng = rng if self.gust_std > 0 else None
         self.gusts = np.zeros((context.n_drones, 3))  # m/s, world frame
 
     def __call__(self, t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
@@ -61,12 +101,16 @@ class Wind:
         if self.rng is not None:
             kick = self.rng.standard_normal(self.gusts.shape) * self.kick
             self.gusts = self.gusts * self.decay + kick
-        return DRAG_COEFFICIENTS * (self.velocity + self.gusts)
+        air = self.velocity + self.gusts
+        if self.phases is not None:
+            wave = self.amplitude * np.sin(self.omega * t + self.phases)
+            air = air + wave[:, None] * self.direction
+        return DRAG_COEFFICIENTS * air
 
 
 def build(options: WindOptions, context: Context) -> Wind | None:
     """The wind of one run, or None when there is neither steady wind nor gusts."""
-    if not any(options.velocity) and options.gust_std == 0:
+    if not any(options.velocity) and options.gust_std == 0 and options.gust_amplitude == 0:
         return None
     return Wind(options, context)
 
