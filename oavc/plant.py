@@ -31,6 +31,7 @@ force
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -344,9 +345,8 @@ class Plant:
         array = np.asarray(thrusts, dtype=float)
         if array.shape != (self.n_drones, 4):
             raise ValueError(f"thrusts must have shape ({self.n_drones}, 4), got {array.shape}")
-        if not np.all(np.isfinite(array)):
+        if not _clip_finite(array, self.params.thrust_max, self._command):
             raise ValueError("thrusts must be finite")
-        np.clip(array, 0.0, self.params.thrust_max, out=self._command)
         if self._ctrl_idx is not None:
             self.data.ctrl[self._ctrl_idx] = self._command
 
@@ -398,22 +398,23 @@ class Plant:
         ``xfrc_applied`` path to rounding).
         """
         model, data, n = self.model, self.data, self.n_drones
-        body_z = data.xmat[self._bodies].reshape(n, 3, 3)[:, :, 2]  # view into MjData, live
+        rotations = data.xmat[self._bodies]  # (n, 9) view into MjData, live
         applied = data.qfrc_applied[self._qvel_rows].reshape(n, 6)
         thrust, command, lag = self._thrust, self._command, self._lag_factor
         moment_map = self._moment_map
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         thrust_hook, force_hook = self._thrust_hook, self._force_hook
+        no_force = np.zeros((0, 3))
         for _ in range(nstep):
             step1(model, data)
             acting = thrust if thrust_hook is None else thrust_hook(float(data.time), thrust)
-            np.multiply(body_z, acting.sum(axis=1, keepdims=True), out=applied[:, :3])
-            np.matmul(acting, moment_map, out=applied[:, 3:])
+            force = no_force
             if force_hook is not None:
                 position, velocity = data.qpos[self._pos_idx], data.qvel[self._vel_idx]
-                applied[:, :3] += force_hook(float(data.time), position, velocity)
+                force = np.asarray(force_hook(float(data.time), position, velocity), dtype=float)
+            _joint_wrench(rotations, np.asarray(acting, dtype=float), moment_map, force, applied)
             step2(model, data)
-            thrust += (command - thrust) * lag
+            _lag(thrust, command, lag)
 
     def set_target(self, xy) -> None:
         """Move the target marker to ``xy`` (m, shape (2,)) at the flight altitude."""
@@ -549,6 +550,48 @@ def _quaternion_products_to_rotation() -> np.ndarray:
 
 
 _QUATERNION_PRODUCTS_TO_ROTATION = _quaternion_products_to_rotation()
+
+
+@njit(cache=True)
+def _clip_finite(thrusts, thrust_max, out):  # pragma: no cover - compiled
+    """``out[:] = clip(thrusts, 0, thrust_max)`` if every thrust is finite (True), else False
+    with ``out`` untouched."""
+    for value in thrusts.flat:
+        if not math.isfinite(value):
+            return False
+    for d in range(thrusts.shape[0]):
+        for j in range(thrusts.shape[1]):
+            out[d, j] = min(max(thrusts[d, j], 0.0), thrust_max)
+    return True
+
+
+@njit(cache=True)
+def _joint_wrench(rotations, thrust, moment_map, force, applied):  # pragma: no cover - compiled
+    """The free joints' generalized forces (n, 6): ``T R e_z`` (+ ``force`` when given, world
+    frame) on the translational dofs, the rotor moments ``thrust @ moment_map`` (body frame) on
+    the rotational ones. ``rotations`` (n, 9) are MuJoCo's row-major ``xmat``."""
+    with_force = force.shape[0] > 0
+    for d in range(thrust.shape[0]):
+        total = thrust[d, 0] + thrust[d, 1] + thrust[d, 2] + thrust[d, 3]
+        for k in range(3):
+            value = rotations[d, 3 * k + 2] * total
+            if with_force:
+                value += force[d, k]
+            applied[d, k] = value
+            applied[d, 3 + k] = (
+                thrust[d, 0] * moment_map[0, k]
+                + thrust[d, 1] * moment_map[1, k]
+                + thrust[d, 2] * moment_map[2, k]
+                + thrust[d, 3] * moment_map[3, k]
+            )
+
+
+@njit(cache=True)
+def _lag(thrust, command, lag):  # pragma: no cover - compiled
+    """The motors' first-order lag over one step, in place: ``f += (f_cmd - f) lag``."""
+    for d in range(thrust.shape[0]):
+        for j in range(thrust.shape[1]):
+            thrust[d, j] += (command[d, j] - thrust[d, j]) * lag
 
 
 @njit(cache=True)
