@@ -350,6 +350,119 @@ def compute_cells(
     return _assemble(n, passes, empty)
 
 
+def compute_view_cells(
+    views,
+    obstacles,
+    bounds,
+    kind: str = "oavc",
+    agent_radius: float = 0.0,
+    sensing_radius: float | None = None,
+    neighbour_radius: float | None = None,
+    agents=None,
+    yield_to_neighbours: bool = False,
+) -> CellSet:
+    """Each agent's cell from its own view, all in one batched pass.
+
+    The cell of agent ``i`` is ``compute_cells(views[i], ..., agents=[i])`` (the same candidate
+    table, certified exact by the same rule, equal to rounding): the views are stacked into one
+    set of sites, agent ``i``'s candidates being the obstacles and the agents of ``views[i]``.
+    One pass for all agents instead of one call per agent (the per-call overhead dominated
+    the planner tick with the radio link).
+
+    Parameters
+    ----------
+    views : array_like, shape (n, n, 2)
+        ``views[i, k]``: where agent ``i`` places agent ``k`` (m); ``views[i, i]`` is its own
+        position.
+    agents : sequence of int or None
+        The agents whose cells are built (strictly increasing); None: all.
+
+    The other arguments are those of :func:`compute_cells` (``yield_to_neighbours`` applies to
+    every listed agent).
+
+    Returns
+    -------
+    CellSet
+        The listed agents' cells in their order (row sources ``m + k`` name agent ``k``).
+
+    Raises
+    ------
+    ValueError
+        Malformed or non-finite views, bad agents, two agents closer than
+        ``COINCIDENCE_TOLERANCE`` in one agent's view.
+    """
+    stacked = np.asarray(views, dtype=float)
+    if stacked.ndim != 3 or stacked.shape[2] != 2 or stacked.shape[0] != stacked.shape[1]:
+        raise ValueError(f"views must have shape (n, n, 2), got {stacked.shape}")
+    n = len(stacked)
+    own = np.ascontiguousarray(stacked[np.arange(n), np.arange(n)])
+    p, obstacle_set, box, r_s, s = _validate(
+        own, obstacles, bounds, kind, agent_radius, sensing_radius
+    )
+    if not np.isfinite(stacked).all():
+        raise ValueError("views must be finite")
+    r_n = r_s if neighbour_radius is None else check_radius(neighbour_radius, "neighbour_radius")
+    if r_n < r_s:
+        raise ValueError(f"neighbour_radius {r_n} must be >= agent_radius {r_s}")
+    selected = _index_range(n) if agents is None else np.asarray(agents, dtype=np.intp).reshape(-1)
+    if selected.size and (
+        selected.min() < 0 or selected.max() >= n or np.any(np.diff(selected) <= 0)
+    ):
+        raise ValueError(f"agents must be strictly increasing indices in 0..{n - 1}")
+    if n == 0 or selected.size == 0:
+        return CellSet([], [], [], np.zeros(0, dtype=bool))
+    m = len(obstacle_set)
+    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n)
+    alpha, beta, gamma = obstacle_set._cached_site_constants(kind, r_s, n * n, r_n)
+    sites = np.concatenate([obstacle_set.centres, stacked.reshape(-1, 2)])
+    world = world._replace(sites=sites, alpha=alpha, beta=beta, gamma=gamma)
+    # row of agent i: the obstacles, then view i's agents; its own entry points at site m + i,
+    # which _candidate_table marks as itself (no other row holds that site)
+    site_ids = np.empty((selected.size, m + n), dtype=np.intp)
+    site_ids[:, :m] = np.arange(m)
+    site_ids[:, m:] = m + selected[:, None] * n + np.arange(n)
+    site_ids[np.arange(selected.size), m + selected] = m + selected
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table = _candidate_table(world, selected, site_ids, _infinities(selected.size))
+        agent_dist = table.dist[:, m:]
+        if agent_dist.size and agent_dist.min() <= COINCIDENCE_TOLERANCE:
+            row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
+            i = selected[row]
+            raise ValueError(f"agents {i} and {k} coincide in agent {i}'s view")
+        if yield_to_neighbours:  # a too-near neighbour's row through (just beyond) the agent
+            agent_rows = table.h[:, m:]
+            np.maximum(agent_rows, YIELD_OFFSET, out=agent_rows)
+        blocked = (world.arena_h[selected].min(axis=1) < 0.0) | _blocked(table)
+        free_rows = np.flatnonzero(~blocked)
+        scale = max(box[2] - box[0], box[3] - box[1])
+        passes = _certified_cells(world, table.rows(free_rows), selected[free_rows], scale)
+    passes = [
+        result._replace(
+            sources=np.where(result.sources >= m, m + (result.sources - m) % n, result.sources)
+        )
+        for result in passes
+    ]
+    empty = np.zeros(n, dtype=bool)
+    empty[selected[blocked]] = True
+    return _listed(_assemble(n, passes, empty), selected)
+
+
+def _listed(full: CellSet, selected: np.ndarray) -> CellSet:
+    """The cells of ``selected`` (strictly increasing) out of a CellSet of all agents."""
+    rows = selected.tolist()
+    flat = full.flat
+    if flat is not None:
+        where = {agent: k for k, agent in enumerate(rows)}
+        flat = flat._replace(owners=[where[agent] for agent in flat.owners])
+    return CellSet(
+        [full.vertices[i] for i in rows],
+        [full.halfplanes[i] for i in rows],
+        [full.sources[i] for i in rows],
+        full.empty[selected],
+        flat,
+    )
+
+
 def _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yielding=False):
     """:func:`compute_cells` for the listed ``agents`` only (every site a candidate)."""
     n = len(p)
@@ -372,19 +485,7 @@ def _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yielding=Fals
         passes = _certified_cells(world, table.rows(free_rows), selected[free_rows], scale)
     empty = np.zeros(n, dtype=bool)
     empty[selected[blocked]] = True
-    full = _assemble(n, passes, empty)
-    rows = selected.tolist()
-    flat = full.flat
-    if flat is not None:
-        where = {agent: k for k, agent in enumerate(rows)}
-        flat = flat._replace(owners=[where[agent] for agent in flat.owners])
-    return CellSet(
-        [full.vertices[i] for i in rows],
-        [full.halfplanes[i] for i in rows],
-        [full.sources[i] for i in rows],
-        full.empty[selected],
-        flat,
-    )
+    return _listed(_assemble(n, passes, empty), selected)
 
 
 @functools.lru_cache(maxsize=16)

@@ -531,3 +531,45 @@ def test_flat_vertices_absent_or_partial_with_empty_cells():
     assert result.flat is not None and result.flat.owners == [0]
     nobody = compute_cells([[3.0, 1.0]], [[3.0, 1.0, 0.5]], (0, 0, 4, 2), "oavc", 0.1)
     assert nobody.flat is None
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_view_cells_in_one_pass_equal_one_call_per_agent(seed):
+    """compute_view_cells gives each agent compute_cells(views[i], agents=[i]): same vertices,
+    rows and sources, yielding, sensing, subsets of agents, blocked agents."""
+    from oavc.geometry import compute_view_cells
+
+    rng = np.random.default_rng(seed)
+    n, m = 9, 25
+    obstacles = np.column_stack([rng.uniform(0, 10, (m, 2)), rng.uniform(0.2, 0.6, m)])
+    views = rng.uniform(0, 10, (n, 2))[None] + rng.normal(size=(n, n, 2)) * 0.05
+    views[3, 4] = views[3, 3] + [0.1, 0.0]  # agent 4 too near in agent 3's view: yielded to
+    options = dict(kind="oavc", agent_radius=0.15, neighbour_radius=0.2)
+    for sensing, agents in ((None, None), (3.0, np.array([0, 3, 5, 8]))):
+        chosen = range(n) if agents is None else agents.tolist()
+        got = compute_view_cells(
+            views, obstacles, (0, 0, 10, 10), sensing_radius=sensing, agents=agents,
+            yield_to_neighbours=True, **options,
+        )  # fmt: skip
+        assert len(got.vertices) == len(chosen)
+        for row, i in enumerate(chosen):
+            one = compute_cells(
+                views[i], obstacles, (0, 0, 10, 10), sensing_radius=sensing, agents=[i],
+                yield_to_neighbours=True, **options,
+            )  # fmt: skip
+            assert bool(got.empty[row]) == bool(one.empty[0])
+            np.testing.assert_allclose(got.vertices[row], one.vertices[0], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got.halfplanes[row][1], one.halfplanes[0][1], atol=1e-12)
+            np.testing.assert_array_equal(got.sources[row], one.sources[0])
+    assert not got.empty.all()
+
+
+def test_view_cells_reject_coincident_agents_in_a_view():
+    from oavc.geometry import compute_view_cells
+
+    views = np.tile([[1.0, 1.0], [3.0, 1.0], [1.0, 3.0]], (3, 1, 1))
+    views[2, 0] = views[2, 2]
+    with pytest.raises(ValueError, match="coincide in agent 2's view"):
+        compute_view_cells(views, [], (0, 0, 4, 4))
+    with pytest.raises(ValueError, match="views must have shape"):
+        compute_view_cells(np.zeros((3, 2, 2)), [], (0, 0, 4, 4))

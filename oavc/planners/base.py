@@ -13,17 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from oavc.density import flat_mass_centroids, gaussian_mass_centroids
-from oavc.geometry import CellSet, ObstacleSet, compute_cells
-
-
-def _stack_cells(parts: list[CellSet]) -> CellSet:
-    """One :class:`CellSet` of single-agent cell sets, in their order (no stacked vertices)."""
-    return CellSet(
-        [part.vertices[0] for part in parts],
-        [part.halfplanes[0] for part in parts],
-        [part.sources[0] for part in parts],
-        np.array([bool(part.empty[0]) for part in parts], dtype=bool),
-    )
+from oavc.geometry import CellSet, ObstacleSet, compute_cells, compute_view_cells
 
 
 def merge_outputs(previous: PlannerOutput, agents, update: PlannerOutput) -> PlannerOutput:
@@ -178,20 +168,15 @@ class CentroidPlanner:
             cells = compute_cells(
                 snapshot.positions, obstacles, snapshot.bounds, agents=agents, **arguments
             )
-        else:  # each agent's cell from its own view; a neighbour too near in it is yielded to
-            chosen = range(len(snapshot.views)) if agents is None else agents.tolist()
-            cells = _stack_cells(
-                [
-                    compute_cells(
-                        snapshot.views[i],
-                        obstacles,
-                        snapshot.bounds,
-                        agents=[i],
-                        yield_to_neighbours=True,
-                        **arguments,
-                    )
-                    for i in chosen
-                ]
+        else:  # each agent's cell from its own view (one batched pass); too-near neighbours
+            # are yielded to
+            cells = compute_view_cells(
+                snapshot.views,
+                obstacles,
+                snapshot.bounds,
+                agents=agents,
+                yield_to_neighbours=True,
+                **arguments,
             )
         if cells.flat is not None:  # the same cells, already stacked
             masses, centroids = flat_mass_centroids(
