@@ -8,7 +8,6 @@ naming the file and the field, nothing written), 3 the run failed inside (status
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 from pathlib import Path
@@ -220,59 +219,51 @@ def _cmd_run(args) -> int:
         controller=args.controller,
     )
     out = args.out if args.out is not None else Path("out") / scenario.name
-    if out.exists() and not out.is_dir():
-        raise InputError("--out", "out", f"{out} exists and is not a folder")
-
     from oavc.loop import prepare
-    from oavc.outputs import write_json, write_npz
+    from oavc.outputs import RUN_FIGURES, RunFolder
     from oavc.recording import NullRecorder
 
+    folder = RunFolder(out)  # the run owns it (see oavc.outputs)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         simulation = prepare(scenario)  # every input check, before any output is opened
-        _make_out(out)  # an --out that cannot be created is bad input, found before flying
+        # created, the previous run's outputs removed; not a folder, not writable or holding
+        # files oavc may not replace: bad input found before flying, nothing changed
+        folder.claim(_identity(scenario))
         recorder = NullRecorder()
         if not args.no_record:
             from oavc.rerun_recorder import RerunRecorder
 
-            recorder = RerunRecorder(out / "recording.rrd")
+            recorder = RerunRecorder(folder.reserve("recording.rrd"))
         result = simulation.fly(recorder, progress=not args.quiet)
     except InputError:
         raise
     except Exception as exc:  # the world could not be set up: say so in summary.json too
         error = f"{type(exc).__name__}: {exc}"
-        write_json(
-            out / "summary.json",
-            _identity(scenario) | {"status": RunStatus.ERROR.value, "error": error},
+        folder.claim(_identity(scenario))
+        folder.write_json(
+            "summary.json", _identity(scenario) | {"status": RunStatus.ERROR.value, "error": error}
         )
+        folder.finish(RunStatus.ERROR.value)
         print(f"oavc: run failed: {error}", file=sys.stderr)
         return EXIT_ERROR
     finally:
         signal.signal(signal.SIGTERM, previous)
-    write_npz(out / "trajectory.npz", result.trajectory)
+    folder.write_npz("trajectory.npz", result.trajectory)
     summary = result.summary.to_json()
-    write_json(out / "summary.json", summary)
-    written = ["summary.json", "trajectory.npz"] + ([] if args.no_record else ["recording.rrd"])
+    folder.write_json("summary.json", summary)
     if args.plots and len(result.trajectory["t"]):
         from oavc.plots import write_run_figures
 
-        written += [path.name for path in write_run_figures(result, out)]
-    _print_summary(summary, out, written)
+        for name in RUN_FIGURES:
+            folder.reserve(name)
+        write_run_figures(result, out)
+    folder.finish(summary["status"])
+    _print_summary(summary, out, folder.files)
     status = result.summary.status
     if status is RunStatus.ERROR:
         print(f"oavc: run failed: {result.summary.error}", file=sys.stderr)
     return EXIT_CODES[RunStatus(status)]
-
-
-def _make_out(out: Path) -> None:
-    """Create the output folder (and its parents), or fail as bad input naming ``--out``."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        reason = error.strerror or type(error).__name__
-        raise InputError("--out", "out", f"cannot create {out}: {reason}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise InputError("--out", "out", f"{out} is not writable")
 
 
 def _identity(scenario) -> dict:

@@ -111,7 +111,8 @@ def inspect(path: str | Path) -> dict[str, Any]:
         ``scenario_text``, ``recording_id`` (as stored; None if absent); ``entities``: entity path
         -> ``{"static": bool, "frames": int}`` (frames = temporal rows on ``sim_time``);
         ``time_range``: (first, last) ``sim_time``, s, or None; ``contacts``: list of dicts
-        ``time`` (s), ``kind``, ``geom1``, ``geom2``, ``position`` (m), ``penetration`` (m),
+        ``time`` (s), ``kind``, ``geom1``, ``geom2``, ``position`` (m, world coordinates:
+        the recording's origin added back), ``penetration`` (m),
         sorted by time; ``cell_overlaps``: ``frames`` (recorded frames with overlapping cells),
         ``max`` (most pairs at once) and ``first`` (time of the first, s, or None), from the
         ``plots/cell_overlaps`` series; ``summary``: the run summary (None if the run died before ending);
@@ -158,6 +159,11 @@ def inspect(path: str | Path) -> dict[str, Any]:
             overlaps.extend(zip(_times(batch).tolist(), values, strict=True))
     if not entities:
         raise InputError(str(path), "<file>", "the recording holds no data")
+    # stored relative to the recording's origin (oavc.rerun_recorder, "Precision"); older: 0
+    origin = np.array([properties.get("origin_x") or 0.0, properties.get("origin_y") or 0.0, 0.0])
+    for contact in contacts:
+        if contact["position"] is not None:
+            contact["position"] = (np.asarray(contact["position"]) + origin).tolist()
     return {
         "path": str(path),
         "rerun_version": properties.get("rerun_version"),

@@ -4,6 +4,23 @@
 buffered in memory and sent in columns (``send_columns``) every ``flush_every`` seconds of
 simulated time and at :meth:`RerunRecorder.end`, so a killed run loses at most that much.
 
+Precision. Rerun stores positions as float32, whose steps are 6 cm at 1e6 m (coordinates may
+reach 1e6). So everything under ``world/`` and ``top/map/`` is stored relative to the recording's
+**origin**, the arena centre rounded to float32 (exactly representable, hence exact as a float32
+translation too): positions keep float32's relative precision over the arena's extent (1e-6 m
+over a 10 m arena, wherever it is). Static ``Transform3D`` translations by the origin on the
+children of ``world`` (and in the ``top/map`` transform) make the viewer show world coordinates;
+the origin itself is stored in float64 in the ``oavc`` property (``origin_x``, ``origin_y``;
+absent in older recordings: 0), and :func:`oavc.inspect_rrd.inspect` adds it back, so a reader
+of the raw columns gets world coordinates as ``stored + origin``. Heights are not shifted.
+
+Interrupts. A flush sends one batch of frames entity by entity; a KeyboardInterrupt in the middle
+would leave some entities up to 2 s (``flush_every``) shorter than others while the summary
+logged by ``end`` says the run ended normally. So the sections that write to the stream
+(``begin``, a flush, the per-agent set-up, ``end``) hold SIGINT, SIGTERM and SIGHUP back (main
+thread; signals that were ignored stay ignored) and deliver them once the section is complete:
+the recording always holds every frame handed over before the interrupt, in every entity.
+
 Entity layout (all temporal data on the ``sim_time`` timeline, a duration in seconds):
 
 - ``world/bounds``, ``world/obstacles`` (static): arena outline and obstacle cylinders.
@@ -18,14 +35,19 @@ Entity layout (all temporal data on the ``sim_time`` timeline, a duration in sec
 - ``top/map/...``: the same scene in 2D for the top-down view (``top/map`` flips y up).
 - ``plots/...``: time series of the frame scalars.
 - Recording property ``oavc``: scenario, seed, planner, controller, scenario text, rerun version,
-  recording id; property ``summary``: the run summary as JSON (absent if the run died first).
+  recording id, origin (``origin_x``, ``origin_y``, m); property ``summary``: the run summary as
+  JSON (absent if the run died first).
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
+import functools
 import json
 import math
+import signal
+import threading
 import uuid
 from pathlib import Path
 from typing import Any
@@ -65,6 +87,72 @@ _MEASUREMENT_COLOR = (150, 150, 150)
 _CONTACT_COLOR = (255, 0, 255)
 _OBSTACLE_COLOR = (110, 110, 120)
 _OVERLAP_COLOR = (255, 0, 0)
+#: The direct children of ``world`` that hold data: each gets the origin's translation.
+WORLD_CHILDREN = (
+    "bounds",
+    "obstacles",
+    "drones",
+    "cells",
+    "centroids",
+    "waypoints",
+    "mpc_paths",
+    "cell_overlaps",
+    "target",
+    "contacts",
+)
+#: Signals held back while the recorder writes (module docstring, "Interrupts").
+DEFERRED_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGINT, SIGTERM and SIGHUP back for the block, then deliver them (once each).
+
+    Only in the main thread (the only one Python runs signal handlers in, so other threads are
+    never interrupted anyway); a signal that is ignored or has a handler not set from Python is
+    left alone. On leaving, the previous handlers are restored and each signal that arrived is
+    raised again, so its handler (KeyboardInterrupt, the CLI's, the default action) runs then.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = {}
+    try:
+        for signum in DEFERRED_SIGNALS:
+            handler = signal.getsignal(signum)
+            if handler is signal.SIG_IGN or handler is None:
+                continue
+            previous[signum] = signal.signal(signum, lambda s, _: arrived.append(s))
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        for signum in dict.fromkeys(arrived):
+            signal.raise_signal(signum)
+
+
+def _uninterrupted(method):
+    """Run ``method`` inside :func:`signals_deferred`."""
+
+    @functools.wraps(method)
+    def wrapper(*args, **kwargs):
+        with signals_deferred():
+            return method(*args, **kwargs)
+
+    return wrapper
+
+
+def recording_origin(bounds: tuple) -> np.ndarray:
+    """The origin of a recording's coordinates: the arena centre rounded to float32, m, (2,).
+
+    Exactly representable in float32, so the viewer's float32 translation by it is exact.
+    """
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    centre = np.array([0.5 * (xmin + xmax), 0.5 * (ymin + ymax)])
+    return centre.astype(np.float32).astype(float)
 
 
 def wxyz_to_xyzw(quaternions: np.ndarray) -> np.ndarray:
@@ -183,9 +271,18 @@ def default_blueprint() -> rrb.Blueprint:
     )
 
 
-def _as_float_array(value: Any, shape: tuple, name: str) -> np.ndarray:
-    """Copy ``value`` to a float32 array of ``shape`` (-1 = any length), or raise ValueError."""
-    array = np.array(value, dtype=np.float32)
+def _as_float_array(
+    value: Any, shape: tuple, name: str, origin: np.ndarray | None = None
+) -> np.ndarray:
+    """Copy ``value`` to a float32 array of ``shape`` (-1 = any length), or raise ValueError.
+
+    With ``origin`` (float64, broadcast against the last axis), ``value - origin`` in float64
+    first: the precision is kept relative to the origin.
+    """
+    array = np.array(value, dtype=float)
+    if origin is not None and array.ndim and array.shape[-1] == origin.shape[-1]:
+        array = array - origin
+    array = array.astype(np.float32)
     actual = array.shape
     if actual != shape and (
         len(actual) != len(shape) or any(s not in (-1, a) for s, a in zip(shape, actual))  # noqa: B905
@@ -194,14 +291,14 @@ def _as_float_array(value: Any, shape: tuple, name: str) -> np.ndarray:
     return array
 
 
-def _as_polygon(value: Any, name: str) -> np.ndarray:
-    """Copy cell vertices to float32 (k, 2), or raise ValueError."""
-    array = np.array(value, dtype=np.float32)
+def _as_polygon(value: Any, name: str, origin: np.ndarray) -> np.ndarray:
+    """Copy cell vertices to float32 (k, 2) relative to ``origin`` (2,), or raise ValueError."""
+    array = np.array(value, dtype=float)
     if array.ndim != 2 or array.shape[1] != 2:
         if array.size == 0:
             return np.zeros((0, 2), dtype=np.float32)
         raise ValueError(f"{name} must have shape (k, 2), got {array.shape}")
-    return array
+    return (array - origin).astype(np.float32)
 
 
 def _strips_arrow(points: np.ndarray, strip_lengths: np.ndarray, batch_type: type) -> Any:
@@ -265,6 +362,8 @@ class RerunRecorder:
         self._n_agents: int | None = None
         self._overlaps_drawn = False  # overlap regions on screen since the last frame with cells
         self._altitude = 0.0
+        self._origin = np.zeros(2)  # set by begin (recording_origin)
+        self._origin3 = np.zeros(3)
         self._last_flush_time = -math.inf
         self._last_time = 0.0
         self._begun = False
@@ -272,6 +371,7 @@ class RerunRecorder:
         atexit.register(self._at_exit)
 
     # ------------------------------------------------------------------ protocol
+    @_uninterrupted
     def begin(
         self, info: dict[str, Any], obstacles: np.ndarray, bounds: tuple, altitude: float
     ) -> None:
@@ -299,6 +399,8 @@ class RerunRecorder:
             raise ValueError(f"altitude must be finite, got {altitude}")
         self._begun = True
         self._altitude = float(altitude)
+        self._origin = recording_origin((xmin, ymin, xmax, ymax))
+        self._origin3 = np.array([*self._origin, 0.0])
         self._log_identity(info)
         self._log_scene(obstacles, (xmin, ymin, xmax, ymax))
         self._stream.flush()
@@ -349,11 +451,13 @@ class RerunRecorder:
             }
         )
 
+    @_uninterrupted
     def end(self, summary: dict[str, Any] | None) -> None:
         """Flush everything, store ``summary`` (if any) and close the file. Idempotent.
 
         Safe to call from a ``finally`` block, an atexit hook or a signal handler: the closed
-        flag is set first, so a nested call returns at once.
+        flag is set first, so a nested call returns at once. An interrupt during it is held
+        back until the file is complete (module docstring).
         """
         if self._ended:
             return
@@ -378,6 +482,8 @@ class RerunRecorder:
             "scenario_text": str(info.get("scenario_text", "")),
             "rerun_version": rr.__version__,
             "recording_id": self.recording_id,
+            "origin_x": float(self._origin[0]),
+            "origin_y": float(self._origin[1]),
         }
         stream.send_property("oavc", rr.AnyValues(**properties))
         stream.send_recording_name(
@@ -392,14 +498,19 @@ class RerunRecorder:
         stream.log("scenario", rr.TextDocument(properties["scenario_text"]), static=True)
 
     def _log_scene(self, obstacles: np.ndarray, bounds: tuple) -> None:
-        stream, z = self._stream, self._altitude
+        stream, z, (ox, oy) = self._stream, self._altitude, self._origin
         xmin, ymin, xmax, ymax = bounds
         corners = np.array([[xmin, ymin], [xmax, ymin], [xmax, ymax], [xmin, ymax], [xmin, ymin]])
+        corners = corners - self._origin
+        obstacles = np.column_stack([obstacles[:, :2] - self._origin, obstacles[:, 2]])
         ground = np.column_stack([corners, np.zeros(5)])
         stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        for child in WORLD_CHILDREN:  # stored relative to the origin, shown in world coordinates
+            stream.log(f"world/{child}", rr.Transform3D(translation=[ox, oy, 0.0]), static=True)
         stream.log("world/bounds", rr.LineStrips3D([ground, ground + [0, 0, z]]), static=True)
-        # y up in the 2D view (its default is y down, image style)
-        stream.log("top/map", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
+        # y up in the 2D view (its default is y down, image style), then the origin's shift
+        flip = np.diag([1.0, -1.0, 1.0])
+        stream.log("top/map", rr.Transform3D(translation=[ox, -oy, 0.0], mat3x3=flip), static=True)
         stream.log(
             "top/map/bounds", rr.LineStrips2D([corners], colors=[(200, 200, 200)]), static=True
         )
@@ -453,6 +564,7 @@ class RerunRecorder:
         )
         log(f"{prefix}/covariance", lines.from_fields(colors=_ESTIMATE_COLOR), static=True)
 
+    @_uninterrupted
     def _setup_agents(self, n: int) -> None:
         """Per-agent static data, once the number of agents is known (first frame)."""
         self._n_agents = n
@@ -494,21 +606,22 @@ class RerunRecorder:
 
     # ------------------------------------------------------------------ buffering
     def _copy_frame(self, frame: Frame) -> Frame:
-        """Validate shapes and copy to float32 (what Rerun stores)."""
+        """Validate shapes and copy to float32 (what Rerun stores), relative to the origin."""
         if not math.isfinite(frame.time):
             raise ValueError(f"frame time must be finite, got {frame.time}")
         n = -1 if self._n_agents is None else self._n_agents
-        positions = _as_float_array(frame.positions, (n, 3), "positions")
+        positions = _as_float_array(frame.positions, (n, 3), "positions", self._origin3)
         n = positions.shape[0]
+        origin = self._origin
 
         def optional(value: Any, shape: tuple, name: str) -> np.ndarray | None:
-            return None if value is None else _as_float_array(value, shape, name)
+            return None if value is None else _as_float_array(value, shape, name, origin)
 
         cells = None
         if frame.cells is not None:
             if len(frame.cells) != n:
                 raise ValueError(f"cells must hold {n} vertex arrays, got {len(frame.cells)}")
-            cells = [_as_polygon(c, f"cells[{i}]") for i, c in enumerate(frame.cells)]
+            cells = [_as_polygon(c, f"cells[{i}]", origin) for i, c in enumerate(frame.cells)]
         overlaps = None
         if frame.overlaps is not None:
             if cells is None:
@@ -526,8 +639,8 @@ class RerunRecorder:
             time=float(frame.time),
             positions=positions,
             quaternions=_as_float_array(frame.quaternions, (n, 4), "quaternions"),
-            target=_as_float_array(frame.target, (2,), "target"),
-            estimate_mean=_as_float_array(frame.estimate_mean, (2,), "estimate_mean"),
+            target=_as_float_array(frame.target, (2,), "target", origin),
+            estimate_mean=_as_float_array(frame.estimate_mean, (2,), "estimate_mean", origin),
             estimate_cov=_as_float_array(frame.estimate_cov, (2, 2), "estimate_cov"),
             measurements=optional(frame.measurements, (-1, 2), "measurements"),
             cells=cells,
@@ -538,8 +651,12 @@ class RerunRecorder:
             scalars={str(k): float(v) for k, v in frame.scalars.items()},
         )
 
+    @_uninterrupted
     def _flush(self) -> None:
-        """Send the buffered frames and contacts in columns and push them to the file."""
+        """Send the buffered frames and contacts in columns and push them to the file.
+
+        Never cut short by an interrupt (module docstring): a batch is sent to every entity.
+        """
         frames, self._frames = self._frames, []
         contacts, self._contacts = self._contacts, []
         if frames:
@@ -692,7 +809,8 @@ class RerunRecorder:
 
     def _send_contacts(self, contacts: list[dict[str, Any]]) -> None:
         times = np.array([c["time"] for c in contacts])
-        positions = np.array([c["position"] for c in contacts], dtype=np.float32)
+        world = np.array([c["position"] for c in contacts], dtype=float)
+        positions = (world - self._origin3).astype(np.float32)
         details = rr.AnyValues.columns(
             kind=[c["kind"] for c in contacts],
             geom1=[c["geom1"] for c in contacts],

@@ -17,7 +17,12 @@ from rerun.chunk import RrdReader
 from oavc.errors import InputError
 from oavc.inspect_rrd import format_report, inspect, replay
 from oavc.recording import Frame
-from oavc.rerun_recorder import RerunRecorder, covariance_ellipses, wxyz_to_xyzw
+from oavc.rerun_recorder import (
+    RerunRecorder,
+    covariance_ellipses,
+    recording_origin,
+    wxyz_to_xyzw,
+)
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
 N_AGENTS = 4
@@ -30,6 +35,8 @@ INFO = {
 }
 OBSTACLES = np.array([[2.0, 2.0, 0.5], [6.0, 3.0, 0.8], [4.0, 7.0, 0.3]])
 BOUNDS = (0.0, 0.0, 10.0, 10.0)
+ORIGIN = recording_origin(BOUNDS)  # the arena centre: what stored coordinates are relative to
+ORIGIN3 = np.array([*ORIGIN, 0.0])
 CONTACTS = [
     {
         "time": 0.52,
@@ -181,7 +188,7 @@ def test_cell_frames_match_frames_with_cells(recorded):
                 assert strip == []
             else:  # closed outline at flight altitude
                 assert len(strip) == len(cell) + 1
-                np.testing.assert_allclose(np.array(strip)[:-1, :2], cell, atol=1e-5)
+                np.testing.assert_allclose(np.array(strip)[:-1, :2] + ORIGIN, cell, atol=1e-5)
                 np.testing.assert_allclose(strip[-1], strip[0])
                 assert all(abs(p[2] - 1.0) < 1e-6 for p in strip)
     assert len(rows_of(path, "/top/map/cells")) == len(with_cells)
@@ -198,7 +205,7 @@ def test_every_frame_is_recorded_with_its_time(recorded):
     assert report["time_range"] == pytest.approx((frames[0].time, frames[-1].time))
     points = [row["Points3D:positions"] for row in rows_of(path, "/world/drones")]
     for recorded_points, frame in zip(points, frames, strict=True):
-        np.testing.assert_allclose(np.array(recorded_points), frame.positions, atol=1e-5)
+        np.testing.assert_allclose(np.array(recorded_points) + ORIGIN3, frame.positions, atol=1e-5)
 
 
 def test_drone_pose_quaternion_is_stored_xyzw(recorded):
@@ -255,9 +262,11 @@ def test_obstacles_are_cylinders_of_the_given_radii(recorded):
         r
         for c in chunks_of(path, "/world/obstacles", static=True)
         for r in c.to_record_batch().to_pylist()
+        if "Cylinders3D:radii" in r  # the origin's Transform3D is its own static chunk
     ]
     np.testing.assert_allclose(row["Cylinders3D:radii"], OBSTACLES[:, 2])
-    np.testing.assert_allclose(np.array(row["Cylinders3D:centers"])[:, :2], OBSTACLES[:, :2])
+    centers = np.array(row["Cylinders3D:centers"])[:, :2] + ORIGIN
+    np.testing.assert_allclose(centers, OBSTACLES[:, :2])
 
 
 CHILD = textwrap.dedent(
@@ -467,7 +476,8 @@ def test_overlapping_cells_are_drawn_counted_and_inspected(tmp_path):
     strips = [row["LineStrips2D:strips"] for row in rows_of(path, "top/map/cell_overlaps")]
     assert [len(s) for s in strips] == pairs_per_frame
     np.testing.assert_allclose(
-        strips[0][0], [[1.5, 1.5], [2.0, 1.5], [2.0, 2.0], [1.5, 2.0], [1.5, 1.5]]
+        np.array(strips[0][0]) + ORIGIN,
+        [[1.5, 1.5], [2.0, 1.5], [2.0, 2.0], [1.5, 2.0], [1.5, 1.5]],
     )
     report = inspect(path)
     assert report["cell_overlaps"] == {"frames": 3, "max": 2, "first": 0.0}
@@ -489,3 +499,15 @@ def test_overlaps_without_cells_or_out_of_range_are_rejected(tmp_path):
         with pytest.raises(ValueError, match="distinct agents"):
             recorder.frame(Frame(**base, cells=cells, overlaps=np.array(bad)))
     recorder.end(None)
+
+
+def test_contacts_far_from_the_origin_are_inspected_in_world_coordinates(tmp_path):
+    bounds = (999_990.0, 999_990.0, 1_000_000.0, 1_000_000.0)
+    where = [999_991.2345678, 999_998.7654321, 1.0]  # float32 alone: 6 cm steps here
+    path = tmp_path / "far.rrd"
+    recorder = RerunRecorder(path)
+    recorder.begin(INFO, np.zeros((0, 3)), bounds, 1.0)
+    recorder.contact({**CONTACTS[0], "position": where})
+    recorder.end({"status": "collision"})
+    (contact,) = inspect(path)["contacts"]
+    np.testing.assert_allclose(contact["position"], where, atol=1e-6, rtol=0)

@@ -134,3 +134,80 @@ def test_replay_web_serves_the_viewer_on_loopback(tmp_path):
     assert f"http://127.0.0.1:{port}/" in stdout
     still_running = subprocess.run(["pgrep", "-f", "--", f"--web-viewer-port {port}"], check=False)
     assert still_running.returncode == 1, "Ctrl-C did not stop the viewer"
+
+
+def _frames_per_entity(path) -> dict[str, int]:
+    return {e: v["frames"] for e, v in inspect(path)["entities"].items() if v["frames"]}
+
+
+def test_an_interrupt_during_a_flush_loses_no_entity_s_frames(tmp_path):
+    """A real SIGINT in the middle of a flush (after the drones, before the target were sent):
+    the flush completes, then the run stops as interrupted with every entity equally long."""
+    from oavc.loop import prepare
+    from oavc.rerun_recorder import RerunRecorder
+    from oavc.scenario import load_scenario
+
+    class InterruptedAtSecondFlush(RerunRecorder):
+        flushes = 0
+
+        def _send_target(self, frames, times):
+            type(self).flushes += 1
+            if self.flushes == 2:
+                os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C, now
+            super()._send_target(frames, times)
+
+    path = tmp_path / "recording.rrd"
+    simulation = prepare(load_scenario(scenario_path("static_target"), duration=3.0))
+    recorder = InterruptedAtSecondFlush(path, flush_every=1.0)
+    result = simulation.fly(recorder)
+    assert recorder.flushes >= 2
+    assert result.summary.status == "interrupted"
+    frames = _frames_per_entity(path)
+    recorded = len(result.trajectory["t"])  # the frames handed to the recorder
+    for entity in ("/world/drones", "/world/drones/0", "/top/map/drones", "/world/target/truth",
+                   "/world/target/estimate", "/plots/cost", "/plots/tracking_error"):  # fmt: skip
+        assert frames[entity] == recorded, (entity, frames[entity], recorded)
+    report = inspect(path)
+    assert report["complete"] and report["summary"]["status"] == "interrupted"
+    assert report["time_range"][1] == pytest.approx(result.trajectory["t"][-1])
+
+
+def test_coordinates_near_1e6_are_recorded_to_the_micrometre(tmp_path):
+    """float32 has 6 cm steps at 1e6 m: the recording is relative to the arena centre, the
+    viewer's transforms and inspect give world coordinates back."""
+    import numpy as np
+    from rerun.chunk import RrdReader
+
+    scenario = tmp_path / "far.toml"
+    scenario.write_text(
+        'name = "far_away"\nduration = 1.0\nseed = 3\n'
+        "[arena]\nbounds = [999992.0, 999992.0, 1000000.0, 1000000.0]\naltitude = 1.0\n"
+        "[obstacles]\ncircles = [[999996.0, 999996.0, 0.6]]\n"
+        "[agents]\npositions = [[999992.5, 999992.5], [999993.5, 999992.5], [999992.5, 999993.5]]\n"
+        '[target]\nposition = [999998.5, 999998.5]\nbehavior = "static"\nspeed = 0.0\n'
+    )
+    out = tmp_path / "far"
+    proc = _run(str(scenario), "--out", str(out), "--quiet", capture_output=True, text=True,
+                home=str(tmp_path), timeout=600)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    truth = np.load(out / "trajectory.npz")["agents"]  # float64, world coordinates
+
+    def chunks(static: bool):
+        stream = RrdReader(out / "recording.rrd").stream()
+        return stream.filter(content="/world/drones", is_static=static).to_chunks()
+
+    (shift,) = [
+        row["Transform3D:translation"][0]
+        for chunk in chunks(static=True)
+        for row in chunk.to_record_batch().to_pylist()
+        if row.get("Transform3D:translation")
+    ]
+    assert shift == [999996.0, 999996.0, 0.0]  # the arena centre: what the viewer adds
+    points = [
+        row["Points3D:positions"]
+        for chunk in chunks(static=False)
+        for row in chunk.to_record_batch().drop_columns(["sim_time"]).to_pylist()
+    ]
+    stored = np.array(points)
+    assert stored.shape == truth.shape and np.abs(stored[..., :2]).max() < 10.0
+    np.testing.assert_allclose(stored + shift, truth, atol=2e-6, rtol=0)
