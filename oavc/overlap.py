@@ -1,4 +1,4 @@
-"""Which cells of one planner tick overlap (pure numpy; the ``cell_overlaps`` evidence).
+"""Which cells of one planner tick overlap (the ``cell_overlaps`` evidence).
 
 Cells built from one common view (buffered Voronoi, OAVC) are disjoint by construction: two
 neighbours' cells are separated by a band of width 2 r_s. Cells built from *different* views (each
@@ -11,14 +11,20 @@ theorem: on every edge normal of either polygon the two projection intervals ove
 ``depth`` (m). Polygons that only touch along an edge or at a vertex have depth 0 on the separating
 axis and do not overlap; empty cells (fewer than 3 vertices) and degenerate ones (zero area) have no
 interior and overlap nothing. Candidate pairs are first those whose bounding boxes overlap by more
-than ``depth`` on both axes; the test is then one batched pass over all candidate pairs.
+than ``depth`` on both axes; the test is then one pass over all candidate pairs.
+
+:func:`overlapping_pairs` is one compiled call (:func:`_overlap_kernel`, numba, cached on disk);
+:func:`overlapping_pairs_numpy` is the batched numpy formulation of the same test, kept as the
+reference the tests compare it with.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 OVERLAP_DEPTH = 1e-9  # m: interpenetration below this (rounding of touching cells) is no overlap
 _AREA_TOLERANCE = 1e-18  # m^2: a polygon of smaller area has no interior (degenerate)
@@ -47,6 +53,21 @@ def overlapping_pairs(cells: Sequence[np.ndarray], depth: float = OVERLAP_DEPTH)
     >>> overlapping_pairs([square, square + 0.5, square + [1.0, 0.0]]).tolist()
     [[0, 1], [1, 2]]
     """
+    if not depth >= 0:
+        raise ValueError(f"depth must be >= 0, got {depth!r}")
+    polygons = [np.asarray(c, dtype=float).reshape(-1, 2) for c in cells]
+    if len(polygons) < 2:
+        return np.zeros((0, 2), dtype=np.intp)
+    counts = np.array([len(c) for c in polygons], dtype=np.intp)
+    ends = np.cumsum(counts)
+    vertices = np.ascontiguousarray(np.concatenate(polygons))
+    return _overlap_kernel(vertices, ends - counts, ends, float(depth))
+
+
+def overlapping_pairs_numpy(
+    cells: Sequence[np.ndarray], depth: float = OVERLAP_DEPTH
+) -> np.ndarray:
+    """:func:`overlapping_pairs` in batched numpy (the reference its tests compare with)."""
     if not depth >= 0:
         raise ValueError(f"depth must be >= 0, got {depth!r}")
     polygons = [np.asarray(c, dtype=float).reshape(-1, 2) for c in cells]
@@ -126,3 +147,72 @@ def _counter_clockwise(polygon: np.ndarray) -> np.ndarray:
     x, y = polygon[:, 0], polygon[:, 1]
     signed = np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))
     return polygon[::-1].copy() if signed < 0 else polygon
+
+
+@njit(cache=True)
+def _overlap_kernel(vertices, starts, ends, depth):  # pragma: no cover - compiled
+    """:func:`overlapping_pairs` of the polygons ``vertices[starts[i]:ends[i]]`` (P, 2)."""
+    count = starts.size
+    usable = np.zeros(count, dtype=np.bool_)
+    normals = np.zeros((vertices.shape[0], 2))
+    has_normal = np.zeros(vertices.shape[0], dtype=np.bool_)
+    low, high = np.empty((count, 2)), np.empty((count, 2))
+    for c in range(count):
+        s, e = starts[c], ends[c]
+        if e - s < 3:
+            continue
+        twice = 0.0
+        for v in range(s, e):
+            w = v + 1 if v + 1 < e else s
+            twice += vertices[v, 0] * vertices[w, 1] - vertices[v, 1] * vertices[w, 0]
+        if not 0.5 * abs(twice) > _AREA_TOLERANCE:
+            continue
+        usable[c] = True
+        low[c, 0], low[c, 1] = np.inf, np.inf
+        high[c, 0], high[c, 1] = -np.inf, -np.inf
+        for v in range(s, e):
+            w = v + 1 if v + 1 < e else s
+            ex, ey = vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1]
+            length = math.hypot(ex, ey)
+            if length > _EDGE_TOLERANCE:
+                normals[v, 0], normals[v, 1] = ey / length, -ex / length
+                has_normal[v] = True
+            for k in range(2):
+                low[c, k] = min(low[c, k], vertices[v, k])
+                high[c, k] = max(high[c, k], vertices[v, k])
+    found = []
+    for a in range(count):
+        if not usable[a]:
+            continue
+        for b in range(a + 1, count):
+            if not usable[b]:
+                continue
+            if not (
+                min(high[a, 0], high[b, 0]) - max(low[a, 0], low[b, 0]) > depth
+                and min(high[a, 1], high[b, 1]) - max(low[a, 1], low[b, 1]) > depth
+            ):
+                continue
+            separated = False
+            for owner in (a, b):
+                for v in range(starts[owner], ends[owner]):
+                    if not has_normal[v]:
+                        continue
+                    nx, ny = normals[v, 0], normals[v, 1]
+                    lo_a, hi_a, lo_b, hi_b = np.inf, -np.inf, np.inf, -np.inf
+                    for u in range(starts[a], ends[a]):
+                        proj = nx * vertices[u, 0] + ny * vertices[u, 1]
+                        lo_a, hi_a = min(lo_a, proj), max(hi_a, proj)
+                    for u in range(starts[b], ends[b]):
+                        proj = nx * vertices[u, 0] + ny * vertices[u, 1]
+                        lo_b, hi_b = min(lo_b, proj), max(hi_b, proj)
+                    if not min(hi_a, hi_b) - max(lo_a, lo_b) > depth:
+                        separated = True
+                        break
+                if separated:
+                    break
+            if not separated:
+                found.append((a, b))
+    pairs = np.zeros((len(found), 2), dtype=np.intp)
+    for k in range(len(found)):
+        pairs[k, 0], pairs[k, 1] = found[k]
+    return pairs

@@ -167,3 +167,20 @@ def test_plan_reference_kernel_gives_the_numpy_formula():
         np.testing.assert_array_equal(got[0], position[rows, step] + (v + 0.5 * a * tau) * tau)
         np.testing.assert_array_equal(got[1], v + a * tau)
         np.testing.assert_array_equal(got[2], a)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_overlap_kernel_matches_the_numpy_test(seed):
+    """Cells from per-agent views (some overlapping), empty and degenerate ones among them."""
+    from oavc.geometry import compute_view_cells
+    from oavc.overlap import overlapping_pairs, overlapping_pairs_numpy
+
+    rng = np.random.default_rng(seed)
+    n = 12
+    views = rng.uniform(0, 10, (n, 2))[None] + rng.normal(size=(n, n, 2)) * 0.4
+    cells = list(compute_view_cells(views, [], (0, 0, 10, 10), agent_radius=0.05).vertices)
+    cells[1] = np.zeros((0, 2))
+    cells[2] = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]])  # no interior
+    got, expected = overlapping_pairs(cells), overlapping_pairs_numpy(cells)
+    np.testing.assert_array_equal(got, expected)
+    assert len(got) > 0
