@@ -40,10 +40,12 @@ the array skips re-validating them and re-deriving their constants every tick.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from oavc.validation import check_bounds, check_obstacles, check_radius
 
@@ -445,6 +447,65 @@ def compute_view_cells(
     empty = np.zeros(n, dtype=bool)
     empty[selected[blocked]] = True
     return _listed(_assemble(n, passes, empty), selected)
+
+
+def into_free_space(points, obstacles, bounds, inset: float, around_obstacles: bool = True):
+    """``points`` (..., 2) moved into the free space of the cells, a copy (m).
+
+    Into the arena shrunk by ``inset`` and, with ``around_obstacles``, out of every obstacle
+    inflated by it: a point inside one is moved radially to its boundary, up to 8 times (for
+    overlapping inflated obstacles, the deepest first), then clipped to the shrunk arena again.
+
+    Parameters
+    ----------
+    points : array_like, shape (..., 2)
+        Positions, m.
+    obstacles : array_like, shape (m, 3)
+        Rows ``x, y, R`` (m).
+    bounds : sequence of 4 float
+        Arena ``(xmin, ymin, xmax, ymax)`` (m).
+    inset : float
+        The margin, m.
+    around_obstacles : bool
+        Also move points out of the inflated obstacles.
+    """
+    flat = np.array(points, dtype=np.float64).reshape(-1, 2)
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    obs = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3)
+    if not around_obstacles:
+        obs = obs[:0]
+    _into_free_space(flat, np.ascontiguousarray(obs), xmin, ymin, xmax, ymax, float(inset))
+    return flat.reshape(np.shape(points))
+
+
+@njit(cache=True)
+def _into_free_space(
+    points, obstacles, xmin, ymin, xmax, ymax, inset
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """:func:`into_free_space` in place on ``points`` (P, 2)."""
+    low_x, low_y, high_x, high_y = xmin + inset, ymin + inset, xmax - inset, ymax - inset
+    m = obstacles.shape[0]
+    for i in range(points.shape[0]):
+        x = min(max(points[i, 0], low_x), high_x)
+        y = min(max(points[i, 1], low_y), high_y)
+        if m:
+            for _ in range(8):
+                deepest, best, best_gap, best_dx, best_dy = -np.inf, -1, 0.0, 0.0, 0.0
+                for j in range(m):
+                    dx, dy = x - obstacles[j, 0], y - obstacles[j, 1]
+                    gap = math.hypot(dx, dy)
+                    depth = obstacles[j, 2] + inset - gap
+                    if depth > deepest:
+                        deepest, best, best_gap, best_dx, best_dy = depth, j, gap, dx, dy
+                if not deepest > 0.0:
+                    break
+                reach = obstacles[best, 2] + inset
+                scale = max(best_gap, 1e-12)
+                x = obstacles[best, 0] + best_dx / scale * reach
+                y = obstacles[best, 1] + best_dy / scale * reach
+            x = min(max(x, low_x), high_x)
+            y = min(max(y, low_y), high_y)
+        points[i, 0], points[i, 1] = x, y
 
 
 def _listed(full: CellSet, selected: np.ndarray) -> CellSet:

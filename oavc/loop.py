@@ -21,7 +21,7 @@ from oavc.estimation import TargetEstimator, measure
 from oavc.faults.base import Context as HookContext
 from oavc.faults.hooks import Hooks
 from oavc.faults.wind import DRAG_COEFFICIENTS
-from oavc.geometry import compute_cells
+from oavc.geometry import compute_cells, into_free_space
 from oavc.layout import START_TOLERANCE, Layout
 from oavc.link import Link, LinkModel
 from oavc.margin import derived_terms, wind_term
@@ -401,26 +401,13 @@ class Simulation:
         exit is counted. Every position a drone plans from goes through here, so every view of
         one drone agrees.
         """
-        xmin, ymin, xmax, ymax = self.bounds
-        inset = self.margins.obstacle_total + 1e-9
-        low, high = (xmin + inset, ymin + inset), (xmax - inset, ymax - inset)
-        points = np.clip(points, low, high)
-        if self.planner.obstacle_safe and len(self.obstacles):
-            flat = points.reshape(-1, 2)
-            reach = self.obstacles[:, 2] + inset
-            for _ in range(8):
-                offset = flat[:, None, :] - self.obstacles[None, :, :2]
-                gap = np.hypot(offset[..., 0], offset[..., 1])
-                depth = reach - gap
-                j = np.argmax(depth, axis=1)
-                inside = np.flatnonzero(depth[np.arange(len(flat)), j] > 0.0)
-                if not inside.size:
-                    break
-                k = j[inside]
-                direction = offset[inside, k] / np.maximum(gap[inside, k], 1e-12)[:, None]
-                flat[inside] = self.obstacles[k, :2] + direction * reach[k, None]
-            points = np.clip(flat.reshape(points.shape), low, high)
-        return points
+        return into_free_space(
+            points,
+            self.obstacles,
+            self.bounds,
+            self.margins.obstacle_total + 1e-9,
+            around_obstacles=self.planner.obstacle_safe,
+        )
 
     def _conflicts(self, views: np.ndarray, agents: np.ndarray) -> int:
         """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin."""

@@ -184,3 +184,42 @@ def test_overlap_kernel_matches_the_numpy_test(seed):
     got, expected = overlapping_pairs(cells), overlapping_pairs_numpy(cells)
     np.testing.assert_array_equal(got, expected)
     assert len(got) > 0
+
+
+def _into_free_space_numpy(points, obstacles, bounds, inset):
+    """The loop's former numpy formulation (the reference)."""
+    xmin, ymin, xmax, ymax = bounds
+    low, high = (xmin + inset, ymin + inset), (xmax - inset, ymax - inset)
+    flat = np.clip(points, low, high).reshape(-1, 2)
+    reach = obstacles[:, 2] + inset
+    for _ in range(8):
+        offset = flat[:, None, :] - obstacles[None, :, :2]
+        gap = np.hypot(offset[..., 0], offset[..., 1])
+        depth = reach - gap
+        j = np.argmax(depth, axis=1)
+        inside = np.flatnonzero(depth[np.arange(len(flat)), j] > 0.0)
+        if not inside.size:
+            break
+        k = j[inside]
+        direction = offset[inside, k] / np.maximum(gap[inside, k], 1e-12)[:, None]
+        flat[inside] = obstacles[k, :2] + direction * reach[k, None]
+    return np.clip(flat.reshape(points.shape), low, high)
+
+
+def test_into_free_space_kernel_gives_the_numpy_numbers():
+    """Points inside overlapping inflated pillars, outside the arena, at a centre."""
+    from oavc.geometry import into_free_space
+
+    rng = np.random.default_rng(5)
+    obstacles = np.array([[2.0, 2.0, 0.5], [2.6, 2.0, 0.5], [6.0, 6.0, 0.8], [8.0, 3.0, 0.3]])
+    points = rng.uniform(-1.0, 11.0, (40, 6, 2))
+    points[0, 0] = obstacles[0, :2]  # exactly at a centre
+    points[0, 1] = [2.3, 2.0]  # in both overlapping pillars
+    bounds = (0.0, 0.0, 10.0, 10.0)
+    got = into_free_space(points, obstacles, bounds, 0.2)
+    np.testing.assert_array_equal(got, _into_free_space_numpy(points, obstacles, bounds, 0.2))
+    assert got.shape == points.shape and not np.shares_memory(got, points)
+    np.testing.assert_array_equal(
+        into_free_space(points, obstacles, bounds, 0.2, around_obstacles=False),
+        np.clip(points, 0.2, 9.8),
+    )
