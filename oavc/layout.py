@@ -1,9 +1,11 @@
-"""Realizing a scenario's world: random obstacles, agent starts and the target start.
+"""Realizing a scenario's world: obstacle families, random obstacles, agent starts, target start.
 
 The schema (:mod:`oavc.scenario`) says what may be random; this module draws it, deterministically
-from the seed (streams "obstacles", "agents" and "target_start" of :func:`oavc.seeding.scenario_rng`),
-and holds the clearance rules for agent starts that both the schema (explicit starts against
-explicit obstacles) and the realization (against every obstacle) apply.
+from the seed (streams "obstacles", "agents" and "target_start" of :func:`oavc.seeding.scenario_rng`;
+forest i of ``[[obstacles.forests]]`` draws from sub-stream i of "obstacles"), builds the obstacle
+families (:mod:`oavc.families`), and holds the clearance rules for agent starts that both the
+schema (explicit starts against explicit obstacles) and the realization (against every obstacle)
+apply.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
+from oavc import families
 from oavc.errors import ScenarioError
 from oavc.seeding import scenario_rng
 
@@ -106,6 +109,41 @@ def start_box(region: Box, bounds: Box, clearance: float) -> tuple[tuple[float, 
     return lo, hi
 
 
+def _family_obstacles(scenario: Scenario, before: np.ndarray) -> np.ndarray:
+    """``before`` followed by the cylinders of every family (walls, corridors, rings, forests).
+
+    Forest i draws from sub-stream i of "obstacles" and keeps its gap from every row before it.
+    """
+    spec = scenario.obstacles
+    rows = [before]
+    builders = {
+        "walls": lambda w, i: families.wall(
+            w.start, w.end, w.radius, w.spacing, w.gaps, w.gap_width, w.gap_at
+        ),
+        "corridors": lambda c, i: families.corridor(c.start, c.end, c.width, c.radius, c.spacing),
+        "rings": lambda r, i: families.ring(
+            r.centre, r.radius, r.cylinder_radius, r.spacing, r.gaps, r.gap_width, r.gap_at
+        ),
+        "forests": lambda f, i: families.forest(
+            scenario_rng(scenario.seed, "obstacles", i),
+            scenario.arena.bounds if f.region is None else f.region,
+            f.coverage,
+            f.radius,
+            f.min_gap,
+            np.vstack(rows),
+        ),
+    }
+    for kind, build in builders.items():
+        for i, family in enumerate(getattr(spec, kind)):
+            try:
+                rows.append(build(family, i))
+            except families.FamilyError as error:
+                raise ScenarioError(
+                    scenario.source, f"obstacles.{kind}[{i}].{error.key}", error.message
+                ) from None
+    return np.vstack(rows)
+
+
 def _random_obstacles(scenario: Scenario) -> np.ndarray:
     spec = scenario.obstacles.random
     if spec is None or spec.count == 0:
@@ -178,6 +216,30 @@ def _sample_starts(scenario: Scenario, obstacles: np.ndarray, c: float) -> np.nd
     return accepted
 
 
+def _target_start(scenario: Scenario, obstacles: np.ndarray) -> np.ndarray:
+    """The first uniform draw in the arena outside every obstacle (stream "target_start").
+
+    The draws come in batches whose first row is the single draw of a free arena, so a layout
+    whose first draw was free keeps its target.
+    """
+    xmin, ymin, xmax, ymax = scenario.arena.bounds
+    rng = scenario_rng(scenario.seed, "target_start")
+    drawn, batch = 0, 1
+    while drawn < MAX_START_CANDIDATES:
+        candidates = rng.uniform((xmin, ymin), (xmax, ymax), size=(batch, 2))
+        drawn += batch
+        free = np.flatnonzero(_clear_of_obstacles(candidates, obstacles, 0.0))
+        if free.size:
+            return candidates[free[0]]
+        batch = min(4096, 4 * batch)
+    raise ScenarioError(
+        scenario.source,
+        "target.position",
+        f"no random point of the arena outside every obstacle in {drawn} candidates: give "
+        "target.position (it may sit in an obstacle) or leave room",
+    )
+
+
 def realize(scenario: Scenario, clearance: float | None = None) -> Layout:
     """Draw the random parts of a scenario deterministically from its seed.
 
@@ -196,7 +258,8 @@ def realize(scenario: Scenario, clearance: float | None = None) -> Layout:
     Layout
         ``obstacles`` (m, 3): explicit circles first, then the random ones (stream
         "obstacles"); ``agents`` (n, 2): explicit positions or rejection-sampled starts (stream
-        "agents"); ``target`` (2,): explicit or uniform in the arena (stream "target_start").
+        "agents"); ``target`` (2,): explicit, or uniform in the arena outside every obstacle
+        (stream "target_start").
         Arrays are read-only. Units m.
 
     Raises
@@ -206,7 +269,7 @@ def realize(scenario: Scenario, clearance: float | None = None) -> Layout:
         row in ``obstacles``), or random starts cannot be placed.
     """
     circles = np.asarray(scenario.obstacles.circles, dtype=float).reshape(-1, 3)
-    obstacles = np.vstack([circles, _random_obstacles(scenario)])
+    obstacles = np.vstack([_family_obstacles(scenario, circles), _random_obstacles(scenario)])
     agents_config = scenario.agents
     if agents_config.positions is not None:
         agents = np.asarray(agents_config.positions, dtype=float).reshape(-1, 2)
@@ -224,8 +287,7 @@ def realize(scenario: Scenario, clearance: float | None = None) -> Layout:
     if scenario.target.position is not None:
         target = np.asarray(scenario.target.position, dtype=float)
     else:
-        xmin, ymin, xmax, ymax = scenario.arena.bounds
-        target = scenario_rng(scenario.seed, "target_start").uniform((xmin, ymin), (xmax, ymax))
+        target = _target_start(scenario, obstacles)
     for array in (obstacles, agents, target):
         array.setflags(write=False)
     return Layout(obstacles=obstacles, agents=agents, target=target)

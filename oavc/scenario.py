@@ -50,13 +50,17 @@ __all__ = [
     "AgentsConfig",
     "ArenaConfig",
     "ControllerConfig",
+    "CorridorFamily",
+    "ForestFamily",
     "ObstaclesConfig",
     "PhysicsConfig",
     "PlannerConfig",
     "RandomObstacles",
+    "RingFamily",
     "Scenario",
     "SensingConfig",
     "TargetConfig",
+    "WallFamily",
     "json_schema",
     "load_scenario",
     "parse_scenario",
@@ -164,7 +168,7 @@ class ArenaConfig(StrictModel):
 
 
 class RandomObstacles(StrictModel):
-    """Random pillars (stream "obstacles"), appended after the explicit circles.
+    """Random pillars (stream "obstacles"), appended after the circles and the families.
 
     Usually written inline: ``random = { count = 30, radius = [0.3, 0.8] }``.
     """
@@ -176,11 +180,149 @@ class RandomObstacles(StrictModel):
     )
 
 
+Length = Annotated[float, Field(gt=0.0, le=MAX_COORDINATE)]
+Fractions = Annotated[
+    tuple[Annotated[float, Field(gt=0.0, lt=1.0)], ...], Field(title="[f, ...]", max_length=1000)
+]
+MAX_FAMILIES = 100  # tables of each family kind
+
+
+class _GapsMixin:
+    """The gap keys of walls and rings: ``gap_width`` with gaps, one ``gap_at`` per gap."""
+
+    def _check_gaps(self) -> None:
+        if self.gaps and self.gap_width is None:
+            raise FieldError("gap_width", "required when gaps > 0")
+        if self.gap_at is not None and len(self.gap_at) != self.gaps:
+            raise FieldError(
+                "gap_at", f"needs {self.gaps} entries (one per gap), got {len(self.gap_at)}"
+            )
+
+
+class WallFamily(_GapsMixin, StrictModel):
+    """A straight wall of overlapping cylinders with k gaps of width w (``oavc.families.wall``).
+
+    The end cylinders are centred on ``start`` and ``end``; gap i's flanking cylinders are centred
+    w / 2 + R from its centre, so the strip across the wall w wide there is free of the wall.
+    """
+
+    start: Point = Field(description="one end of the wall's centre line, m")
+    end: Point = Field(description="the other end, m")
+    radius: Length = Field(description="cylinder radius R, m")
+    spacing: Length | None = Field(
+        None, description="most distance between neighbouring centres, m, < 2 R; absent: R"
+    )
+    gaps: int = Field(0, ge=0, le=1000, description="number of gaps k")
+    gap_width: Length | None = Field(
+        None, description="free width w of every gap, m; required when gaps > 0"
+    )
+    gap_at: Fractions | None = Field(
+        None,
+        description="gap centres as fractions of the length, increasing in (0, 1); absent: "
+        "evenly spaced, (i + 1) / (k + 1)",
+    )
+
+    @model_validator(mode="after")
+    def _gaps(self) -> WallFamily:
+        self._check_gaps()
+        return self
+
+
+class CorridorFamily(StrictModel):
+    """Two gapless walls either side of a centre line, w apart (``oavc.families.corridor``).
+
+    Their centres are w / 2 + R from the centre line: the free width is w at its narrowest.
+    """
+
+    start: Point = Field(description="one end of the corridor's centre line, m")
+    end: Point = Field(description="the other end, m")
+    width: Length = Field(description="free width w between the walls, m")
+    radius: Length = Field(description="cylinder radius R, m")
+    spacing: Length | None = Field(
+        None, description="most distance between neighbouring centres, m, < 2 R; absent: R"
+    )
+
+
+class RingFamily(_GapsMixin, StrictModel):
+    """A circular wall of overlapping cylinders with k gaps of width w (``oavc.families.ring``)."""
+
+    centre: Point = Field(description="centre of the ring, m")
+    radius: Length = Field(description="radius of the circle through the cylinder centres, m")
+    cylinder_radius: Length = Field(description="cylinder radius R, m")
+    spacing: Length | None = Field(
+        None, description="most chord between neighbouring centres, m, < 2 R; absent: R"
+    )
+    gaps: int = Field(0, ge=0, le=1000, description="number of gaps k")
+    gap_width: Length | None = Field(
+        None,
+        description="free width w of every gap (between the flanking surfaces), m; required "
+        "when gaps > 0",
+    )
+    gap_at: Fractions | None = Field(
+        None,
+        description="gap centres as fractions of the turn counter-clockwise from +x, increasing "
+        "in (0, 1); absent: evenly spaced, (i + 1/2) / k",
+    )
+
+    @model_validator(mode="after")
+    def _gaps(self) -> RingFamily:
+        self._check_gaps()
+        return self
+
+
+class ForestFamily(StrictModel):
+    """Non-overlapping random trunks covering a stated share of a region (``oavc.families.forest``).
+
+    Drawn by random sequential addition from the family's own sub-stream of "obstacles" (index:
+    its position among the forests); every trunk lies wholly inside the region and keeps
+    ``min_gap`` from every other trunk and every obstacle listed before it (circles, walls,
+    corridors, rings, earlier forests). The covered share is within pi lo^2 / 2 of the stated
+    area; near 55 % coverage (less with a gap) the addition jams: an error on ``coverage``.
+    """
+
+    coverage: float = Field(
+        gt=0.0, lt=1.0, description="share of the region's area covered by the trunks"
+    )
+    radius: RadiusRange = Field(description="trunk radii uniform in [lo, hi], m; 0 < lo <= hi")
+    min_gap: float = Field(
+        0.0,
+        ge=0.0,
+        le=MAX_COORDINATE,
+        description="least surface distance between trunks and to earlier obstacles, m",
+    )
+    region: Box | None = Field(None, description="where the trunks stand, m; absent: the arena")
+
+
 class ObstaclesConfig(StrictModel):
-    """Circular pillars; they may overlap each other and extend beyond the arena. None is valid."""
+    """Circular pillars; they may overlap each other and extend beyond the arena. None is valid.
+
+    Layout rows, in order: ``circles``, then the families (``[[obstacles.walls]]``,
+    ``[[obstacles.corridors]]``, ``[[obstacles.rings]]``, ``[[obstacles.forests]]``, each in file
+    order), then ``random``.
+    """
 
     circles: Circles = Field(
         (), description="explicit pillars [x, y, r], m, r > 0 (layout rows 0..k-1)"
+    )
+    walls: tuple[WallFamily, ...] = Field(
+        (),
+        max_length=MAX_FAMILIES,
+        description="walls of overlapping cylinders with gaps, one [[obstacles.walls]] table each",
+    )
+    corridors: tuple[CorridorFamily, ...] = Field(
+        (),
+        max_length=MAX_FAMILIES,
+        description="corridors between two walls, one [[obstacles.corridors]] table each",
+    )
+    rings: tuple[RingFamily, ...] = Field(
+        (),
+        max_length=MAX_FAMILIES,
+        description="circular walls with gaps, one [[obstacles.rings]] table each",
+    )
+    forests: tuple[ForestFamily, ...] = Field(
+        (),
+        max_length=MAX_FAMILIES,
+        description="random trunks of a stated coverage, one [[obstacles.forests]] table each",
     )
     random: RandomObstacles | None = Field(None, description="random pillars; absent: none")
 
@@ -250,7 +392,7 @@ class TargetConfig(StrictModel):
     position: Point | None = Field(
         None,
         description="start, m, inside the arena (it may sit in an obstacle: the target flies "
-        'over them); absent: uniform in the arena (stream "target_start")',
+        'over them); absent: uniform in the arena outside every obstacle (stream "target_start")',
     )
     behavior: Literal["evade", "static", "waypoints"] = Field("evade", description="how it moves")
     speed: float = Field(0.5, ge=0.0, description="(top) speed, m/s")

@@ -47,6 +47,15 @@ def _is_table(schema: dict, defs: dict) -> bool:
     return "properties" in _resolve(_branch(schema), defs)
 
 
+def _table_items(schema: dict, defs: dict) -> dict | None:
+    """The model of an array of tables (``[[section.key]]`` in TOML), or None."""
+    schema = _branch(schema)
+    if schema.get("type") != "array" or "$ref" not in schema.get("items", {}):
+        return None
+    items = _resolve(schema["items"], defs)
+    return items if "properties" in items else None
+
+
 def _type(schema: dict) -> str:
     schema = _branch(schema)
     if "anyOf" in schema:
@@ -119,7 +128,8 @@ def _table(schema: dict, defs: dict) -> list[str]:
         if _is_table(field, defs):
             continue
         default = "required" if key in required else _toml(field.get("default"))
-        cells = [f"`{key}`", _type(field), default, _limits(field), field.get("description", "")]
+        kind = "tables" if _table_items(field, defs) is not None else _type(field)
+        cells = [f"`{key}`", kind, default, _limits(field), field.get("description", "")]
         rows.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     if not rows:
         return []
@@ -149,6 +159,12 @@ def _section(
             if "properties" not in inner or not inner["properties"]:
                 sub_note = " (optional)"
             lines += _section(f"{path}.{key}", field, inner, defs, sub_note, level)
+        items = _table_items(field, defs)
+        if items is not None:
+            most = field.get("maxItems")
+            count = f"any number up to {most}" if most else "any number"
+            lines += [f"{'#' * level} `[[{path}.{key}]]` (optional; {count})", ""]
+            lines += _description({}, items) + _table(items, defs)
     if not schema.get("properties"):
         lines += ["No keys yet.", ""]
     return lines
