@@ -197,8 +197,7 @@ def _compile_scene(
     spec.option.integrator = robot.option.integrator
     spec.stat.extent = float(max(bounds[2] - bounds[0], bounds[3] - bounds[1]))
     _add_environment(spec, bounds, obstacles, height)
-    for index, (x, y) in enumerate(starts):
-        _attach_drone(spec, robot, index, (x, y, altitude), with_actuators)
+    _attach_drones(spec, _drone_spec(robot, with_actuators), starts, altitude)
     _add_target(spec, target, altitude)
     return spec.compile()
 
@@ -231,24 +230,65 @@ def _add_environment(
         )
 
 
-def _attach_drone(
-    spec: mujoco.MjSpec,
-    robot: mujoco.MjSpec,
-    index: int,
-    position: tuple[float, float, float],
-    with_actuators: bool,
-) -> None:
+def _drone_spec(robot: mujoco.MjSpec, with_actuators: bool) -> mujoco.MjSpec:
+    """The robot as it is stamped into a scene: no keyframes, and no actuators if not wanted."""
     child = robot.copy()
     for key in list(child.keys):  # the robot's keyframes describe the robot alone
         child.delete(key)
     if not with_actuators:
         for actuator in list(child.actuators):
             child.delete(actuator)
-    frame = spec.worldbody.add_frame()
-    spec.attach(child, frame=frame, prefix=f"uav{index}/")
-    body = spec.body(f"uav{index}/{DRONE_BODY}")
-    body.pos = list(position)
-    body.quat = [1.0, 0.0, 0.0, 0.0]
+    return child
+
+
+def _attach_drones(
+    spec: mujoco.MjSpec, drone: mujoco.MjSpec, starts: np.ndarray, altitude: float
+) -> None:
+    """Stamp drone i at ``(starts[i], altitude)``, level, its names prefixed ``uav{i}/``.
+
+    ``MjSpec.attach`` costs time in proportion to the spec attached to, so attaching n drones
+    one by one to the scene costs O(n^2): 29 s for 1,000 drones. Instead the drones are attached
+    along their decimal digits: drone 735 is attached (prefix ``5/``) to a block of 10, that
+    block (prefix ``3``) to a block of 100, that one (prefix ``uav7``) to the scene, so its names
+    are ``uav735/...`` as before and the drones (their bodies, joints, actuators) come in the
+    same order, 0 to n - 1: the compiled model is the same, in O(n log n).
+    """
+    n = len(starts)
+
+    def stamped(i: int) -> mujoco.MjSpec:
+        child = drone.copy()
+        body = child.body(DRONE_BODY)
+        body.pos = [float(starts[i, 0]), float(starts[i, 1]), altitude]
+        body.quat = [1.0, 0.0, 0.0, 0.0]
+        return child
+
+    def block(lead: int, digits: int) -> mujoco.MjSpec:
+        """Drones ``lead * 10**digits + j`` (j < 10**digits, those < n), names ``{j}/...``
+        with j written with ``digits`` digits."""
+        part = mujoco.MjSpec()
+        for d in range(10):
+            first = (lead * 10 + d) * 10 ** (digits - 1)
+            if first >= n:
+                break
+            if digits == 1:
+                _attach(part, stamped(first), f"{d}/")
+            else:
+                _attach(part, block(lead * 10 + d, digits - 1), f"{d}")
+        return part
+
+    for i in range(min(n, 10)):
+        _attach(spec, stamped(i), f"uav{i}/")
+    digits = 1
+    while 10**digits < n:  # the drones with digits + 1 decimal digits, by leading digit
+        for lead in range(1, 10):
+            if lead * 10**digits >= n:
+                break
+            _attach(spec, block(lead, digits), f"uav{lead}")
+        digits += 1
+
+
+def _attach(parent: mujoco.MjSpec, child: mujoco.MjSpec, prefix: str) -> None:
+    parent.attach(child, frame=parent.worldbody.add_frame(), prefix=prefix)
 
 
 def _add_target(spec: mujoco.MjSpec, target: np.ndarray, altitude: float) -> None:

@@ -153,3 +153,27 @@ def test_bad_input_raises_value_error(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         build_world(**args)
+
+
+def test_many_drones_keep_their_names_order_and_starts():
+    """Drones are attached along their decimal digits (oavc.world._attach_drones: O(n log n)
+    instead of O(n^2)); drone i must still be uav{i}, body i in order, at its start, with its
+    own rotors, sensors and motors, for every digit count (1, 2 and 3 digits here)."""
+    n = 123
+    starts = np.column_stack([0.5 + (np.arange(n) % 12), 0.5 + (np.arange(n) // 12)])
+    world = build_world((0.0, 0.0, 12.0, 11.0), ALTITUDE, np.zeros((0, 3)), starts, (6.0, 6.0))
+    model = world.model
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    ids = np.array([model.body(f"uav{i}/cf2").id for i in range(n)])
+    np.testing.assert_array_equal(ids, world.drone_body_ids)
+    np.testing.assert_array_equal(ids, ids[0] + np.arange(n))  # in order, contiguous
+    np.testing.assert_allclose(data.xpos[ids], np.column_stack([starts, np.full(n, ALTITUDE)]))
+    assert model.nu == 4 * n and model.nsensor == 3 * n and world.model_xfrc.nbody == model.nbody
+    for i in (0, 9, 10, 99, 100, 122):
+        assert model.site(f"uav{i}/thrust4").bodyid == ids[i]
+        assert model.actuator(f"uav{i}/motor1").trnid[0] == model.site(f"uav{i}/thrust1").id
+        imu = model.sensor(f"uav{i}/gyro").objid
+        assert (
+            model.sensor(f"uav{i}/accelerometer").objid == imu and model.site_bodyid[imu] == ids[i]
+        )
