@@ -3,7 +3,9 @@
 Prints, measured in this one run (medians over repetitions):
 - the real-time factor of the closed loop without recording,
 - the real-time factor of physics alone (the same world, drones hovering, no controllers),
-- the share of loop time per stage (plan, MPC, flight control, physics, metrics),
+- the share of loop time per stage (plan, MPC, flight control, physics, on-board estimate,
+  metrics) and each stage's time per tick of its rate,
+- the flight controller's and the on-board estimator's time per step against one physics step,
 - the closed loop with the Rerun recording, and its overhead over the unrecorded run,
 - the closed loop with the simulator's truth (``model = "perfect"`` / ``"ideal"``), for what the
   realistic defaults (on-board estimation, radio link) cost.
@@ -21,16 +23,18 @@ from pathlib import Path
 
 import numpy as np
 
-from oavc.loop import run
+from oavc.loop import prepare, run
 from oavc.paths import scenarios_dir
 from oavc.plant import Plant
+from oavc.recording import NullRecorder
 from oavc.rerun_recorder import RerunRecorder
 from oavc.scenario import load_scenario, vary
 from oavc.world import build_world
 
 
-def physics_alone(scenario, duration: float) -> float:
-    """Real-time factor of the plant stepping the scenario's world with hover thrust held."""
+def physics_alone(scenario, duration: float, clock=time.perf_counter) -> float:
+    """Real-time factor of the plant stepping the scenario's world with hover thrust held
+    (``clock``: wall time, or ``time.process_time`` for this process's CPU time)."""
     layout = scenario.layout()
     world = build_world(
         scenario.arena.bounds, scenario.arena.altitude, layout.obstacles, layout.agents,
@@ -39,12 +43,117 @@ def physics_alone(scenario, duration: float) -> float:
     plant = Plant(world)
     thrust = np.full((plant.n_drones, 4), plant.params.hover_thrust)
     steps = int(round(duration / plant.timestep))
-    t0 = time.perf_counter()
+    t0 = clock()
     for _ in range(steps):
         plant.command(thrust)
         plant.step()
         plant.state()
-    return duration / (time.perf_counter() - t0)
+    return duration / (clock() - t0)
+
+
+def per_step_costs(scenario, steps: int = 2000) -> dict[str, float]:
+    """Microseconds per physics step of the flight controller and of the on-board estimator, on
+    a state of a short flight of ``scenario``, and of one physics step (hover, same world)."""
+    simulation = prepare(scenario)
+    simulation.fly(NullRecorder())
+    flight, onboard, plant = simulation.flight, simulation.onboard, simulation.plant
+    truth, state = simulation.truth, simulation.state
+    p_ref, v_ref = state.position[:, :2].copy(), np.zeros((simulation.n, 2))
+    a_ref = np.zeros_like(v_ref)
+    gyro, accel = (a.copy() for a in plant.imu())
+
+    def timed(call) -> float:  # CPU time of this process: robust on a shared machine
+        call()
+        t0 = time.process_time()
+        for _ in range(steps):
+            call()
+        return (time.process_time() - t0) / steps * 1e6
+
+    flight_us = timed(lambda: flight(state, p_ref, v_ref, a_ref))
+    motor = flight.motor_thrust.copy()
+    estimate_us = timed(lambda: onboard.step_imu(truth, gyro, accel))
+    flight.motor_thrust[...] = motor
+    physics_us = 1e6 * simulation.dt / physics_alone(scenario, 4.0, time.process_time)
+    return {"flight": flight_us, "estimate": estimate_us, "physics_step": physics_us}
+
+
+def measure(duration: float, repeats: int) -> dict:
+    """Every figure of this script, medians over ``repeats``, all measured in this one run."""
+    scenario = load_scenario(scenarios_dir() / "paper_moving_target.toml", duration=duration)
+    truth = vary(
+        scenario, {"localization": {"model": "perfect"}, "communication": {"model": "ideal"}}
+    )
+    run(vary(scenario, {"duration": 0.2}))  # warm-up: the compiled kernels load from their cache
+    figures: dict[str, list] = {
+        key: []
+        for key in ("loop", "loop_cpu", "recorded", "physics", "physics_cpu", "truth", "stages")
+    }
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        s = run(scenario).summary
+        w, c = time.perf_counter() - w, time.process_time() - c
+        figures["loop"].append(s.duration / w)
+        figures["loop_cpu"].append(s.duration / c)
+        figures["stages"].append(dict(s.time_per_stage))
+        with tempfile.TemporaryDirectory() as tmp:
+            rec = RerunRecorder(Path(tmp) / "recording.rrd")
+            figures["recorded"].append(run(scenario, recorder=rec).summary.real_time_factor)
+        figures["physics"].append(physics_alone(scenario, duration))
+        figures["physics_cpu"].append(physics_alone(scenario, duration, time.process_time))
+        figures["truth"].append(run(truth).summary.real_time_factor)
+    result = {key: statistics.median(values) for key, values in figures.items() if key != "stages"}
+    ticks = {
+        "plan": duration * scenario.planner.rate,
+        "mpc": duration * scenario.controller.rate,
+    }
+    steps = duration / scenario.physics.timestep
+    stages = figures["stages"]
+    result["shares"] = {
+        key: statistics.median(s[key] / sum(s.values()) for s in stages) for key in stages[0]
+    }
+    result["per_tick_ms"] = {
+        key: statistics.median(s[key] for s in stages) / ticks.get(key, steps) * 1e3
+        for key in stages[0]
+    }
+    result["per_step_us"] = per_step_costs(vary(scenario, {"duration": 1.0}))
+    result["duration"], result["repeats"] = duration, repeats
+    result["agent_solves_per_tick"] = scenario.agents.count
+    return result
+
+
+def print_figures(f: dict) -> None:
+    loop, physics, recorded = f["loop"], f["physics"], f["recorded"]
+    print(
+        f"paper_moving_target (realistic knowledge), {f['duration']:.0f} s simulated, "
+        f"median of {f['repeats']}"
+    )
+    print(f"  closed loop, no recording   real-time factor {loop:7.1f}x (cpu {f['loop_cpu']:.1f}x)")
+    print(f"  closed loop, recording      real-time factor {recorded:7.1f}x")
+    print(f"  recording overhead          {loop / recorded - 1:7.1%} of the unrecorded wall time")
+    print(
+        f"  physics alone (hover)       real-time factor {physics:7.1f}x (cpu {f['physics_cpu']:.1f}x)"
+    )
+    print(
+        f"  loop cost / physics cost    {physics / loop:7.2f} (cpu "
+        f"{f['physics_cpu'] / f['loop_cpu']:.2f})"
+    )
+    print(f"  closed loop, truth          real-time factor {f['truth']:7.1f}x (perfect / ideal)")
+    print("  share of loop time and time per tick of each stage (median):")
+    units = {"plan": "planner tick (20 Hz)", "mpc": "MPC tick (20 Hz)"}
+    for key, share in f["shares"].items():
+        per = f["per_tick_ms"][key]
+        where = units.get(key, "physics step (500 Hz)")
+        value = f"{per:7.3f} ms" if key in units else f"{per * 1e3:7.1f} us"
+        print(f"    {key:10s} {share:6.1%}  {value} per {where}")
+    mpc_agent = f["per_tick_ms"]["mpc"] / f["agent_solves_per_tick"]
+    print(f"    (MPC {mpc_agent:.3f} ms per agent-solve, whole tick / agents)")
+    s = f["per_step_us"]
+    both = s["flight"] + s["estimate"]
+    print(
+        f"  flight controller {s['flight']:.1f} us + on-board estimator {s['estimate']:.1f} us "
+        f"per step = {both / s['physics_step']:.2f} x one physics step ({s['physics_step']:.1f} us; "
+        "CPU time)"
+    )
 
 
 def main() -> None:
@@ -52,37 +161,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    scenario = load_scenario(scenarios_dir() / "paper_moving_target.toml", duration=args.duration)
-    truth = vary(
-        scenario, {"localization": {"model": "perfect"}, "communication": {"model": "ideal"}}
-    )
-
-    loop_rtf, rec_rtf, phys_rtf, truth_rtf, shares = [], [], [], [], []
-    for _ in range(args.repeats):
-        s = run(scenario).summary.to_json()
-        loop_rtf.append(s["real_time_factor"])
-        stages = s["time_per_stage"]
-        total = sum(stages.values())
-        shares.append({k: v / total for k, v in stages.items()})
-        with tempfile.TemporaryDirectory() as tmp:
-            rec = RerunRecorder(Path(tmp) / "recording.rrd")
-            rec_rtf.append(run(scenario, recorder=rec).summary.real_time_factor)
-        phys_rtf.append(physics_alone(scenario, args.duration))
-        truth_rtf.append(run(truth).summary.real_time_factor)
-
-    loop, recorded, physics, with_truth = (
-        statistics.median(v) for v in (loop_rtf, rec_rtf, phys_rtf, truth_rtf)
-    )
-    print(f"paper_moving_target, {args.duration:.0f} s simulated, median of {args.repeats}")
-    print(f"  closed loop, no recording   real-time factor {loop:7.1f}x")
-    print(f"  physics alone (hover)       real-time factor {physics:7.1f}x")
-    print(f"  loop cost / physics cost    {physics / loop:7.2f}")
-    print(f"  closed loop, recording      real-time factor {recorded:7.1f}x")
-    print(f"  recording overhead          {loop / recorded - 1:7.1%} of the unrecorded wall time")
-    print(f"  closed loop, truth          real-time factor {with_truth:7.1f}x (perfect / ideal)")
-    print("  share of loop time per stage (median):")
-    for key in shares[0]:
-        print(f"    {key:10s} {statistics.median(s[key] for s in shares):6.1%}")
+    print_figures(measure(args.duration, args.repeats))
 
 
 if __name__ == "__main__":

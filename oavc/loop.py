@@ -320,7 +320,11 @@ class Simulation:
         self._everyone = np.arange(n)
         self._reset_link()
         self.fresh: dict = {}  # what changed since the last recorded frame
-        self.timers = dict.fromkeys(("plan", "mpc", "flight", "physics", "metrics"), 0.0)
+        # wall time per stage: flight = references + flight controller + command, physics =
+        # mj_step + reading the state, estimate = on-board estimator + own-state hooks
+        self.timers = dict.fromkeys(
+            ("plan", "mpc", "flight", "physics", "estimate", "metrics"), 0.0
+        )
         plan_steps = np.arange(0, self.n_steps, self.every_plan)
         wanted = np.linspace(0, plan_steps[-1], N_SNAPSHOTS)
         self.snapshot_steps = set(plan_steps[np.searchsorted(plan_steps, wanted)].tolist())
@@ -474,12 +478,15 @@ class Simulation:
         c1 = time.perf_counter()
         self.plant.step()
         self.truth = self.plant.state()
+        c2 = time.perf_counter()
         self.state = self.hooks.own_state(
             t + self.dt, self.onboard.step(t + self.dt, self.truth, self.plant)
         )
         self._check_estimate(t + self.dt)
-        self.timers["flight"] += c1 - c0
-        self.timers["physics"] += time.perf_counter() - c1
+        timers = self.timers
+        timers["flight"] += c1 - c0
+        timers["physics"] += c2 - c1
+        timers["estimate"] += time.perf_counter() - c2
 
     def _check_estimate(self, t: float) -> None:
         """Stop at a non-finite own-state estimate where it enters, before anything flies on it.
