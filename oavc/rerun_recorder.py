@@ -57,6 +57,7 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
+from oavc.outputs import finite_json
 from oavc.overlap import intersection_polygon
 from oavc.recording import Frame
 from oavc.summary import RunStatus
@@ -589,7 +590,8 @@ class RerunRecorder:
             )
 
     def _log_summary(self, summary: dict[str, Any]) -> None:
-        text = json.dumps(summary, default=str, sort_keys=True)
+        # strict JSON: a NaN (a run that ended on a non-finite estimate) is null, as in summary.json
+        text = json.dumps(finite_json(summary), default=str, sort_keys=True, allow_nan=False)
         self._stream.send_property("summary", rr.AnyValues(json=text))
         status = summary.get("status", "?")
         level = rr.TextLogLevel.INFO if status == RunStatus.OK else rr.TextLogLevel.WARN

@@ -511,3 +511,31 @@ def test_contacts_far_from_the_origin_are_inspected_in_world_coordinates(tmp_pat
     recorder.end({"status": "collision"})
     (contact,) = inspect(path)["contacts"]
     np.testing.assert_allclose(contact["position"], where, atol=1e-6, rtol=0)
+
+
+def test_non_finite_values_never_stop_the_recording(tmp_path):
+    """A run ending on a NaN estimate: frames full of NaN are recorded, the recording ends
+    complete and its summary is strict JSON (NaN as null, like summary.json)."""
+    nan = float("nan")
+    path = tmp_path / "nan.rrd"
+    recorder = RerunRecorder(path, flush_every=0.05)
+    recorder.begin(INFO, OBSTACLES, BOUNDS, 1.0)
+    for k in range(4):
+        recorder.frame(
+            Frame(
+                time=k * 0.04, positions=np.full((2, 3), nan), quaternions=np.full((2, 4), nan),
+                target=np.array([nan, 1.0]), estimate_mean=np.full(2, nan),
+                estimate_cov=np.full((2, 2), nan), measurements=np.full((2, 2), nan),
+                cells=[np.full((3, 2), nan), np.zeros((0, 2))], centroids=np.full((2, 2), nan),
+                waypoints=np.full((2, 2), nan), predicted_paths=np.full((2, 4, 2), nan),
+                overlaps=np.array([[0, 1]]), scalars={"cost": nan, "tracking_error": np.inf},
+            )
+        )  # fmt: skip
+    recorder.contact({**CONTACTS[0], "position": [nan, nan, nan], "penetration": nan})
+    recorder.end({"status": "error", "min_agent_clearance": nan, "error": "estimate is NaN"})
+    report = inspect(path)
+    assert report["complete"] and report["entities"]["/world/drones"]["frames"] == 4
+    assert report["summary"] == {
+        "status": "error", "min_agent_clearance": None, "error": "estimate is NaN"
+    }  # fmt: skip
+    assert len(report["contacts"]) == 1
