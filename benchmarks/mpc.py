@@ -1,13 +1,19 @@
 """Cell MPC: solve time and accuracy of candidate QP solvers, and the closed-loop fallback rate.
 
-Run: ``.venv/bin/python benchmarks/mpc.py [--ticks 150] [--seed 0]``. Prints medians; no pass/fail.
+Run: ``.venv/bin/python benchmarks/mpc.py [--ticks 150] [--seed 0] [--duration 20]``. Prints
+medians; no pass/fail.
 
+0. The real closed loop: paper_moving_target flown in MuJoCo (realistic defaults, ``--duration``
+   simulated seconds) with the default MPC (daqp called directly); every call is also handed, with
+   the same inputs, to a shadow controller on the former CasADi path (``casadi-daqp``), the two in
+   alternating order. Median wall and CPU (``time.process_time``) time per agent-solve of each, in
+   the same run, and the largest difference of their plans.
 1. Time: a closed loop without physics (agents crowding toward a moving target inside buffered
    Voronoi cells, exact double-integrator tracking of the plan references, MPC at 50 Hz), median
-   wall time per call and per agent, for n = 10 and 50, for daqp dense, qpOASES dense and OSQP
-   sparse (mapped over agents), and daqp called in a Python loop over agents.
+   wall time per call and per agent, for n = 10 and 50: daqp called directly (the default), daqp
+   through CasADi (mapped over agents, and in a Python loop), qpOASES dense and OSQP sparse.
 2. Accuracy: the first input and the whole plan against ipopt (sparse form, tol 1e-10) on the
-   problems met in that loop.
+   problems met in that loop, for the direct daqp path and the CasADi plugins.
 3. Fallbacks: failed solves / active agent-solves in the daqp loop, and the largest excursion of
    the tracked position beyond its cell.
 """
@@ -16,12 +22,18 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from oavc.controllers.mpc import CellMPC, MPCConfig
+from oavc.controllers.mpc_daqp import solve_cold
 from oavc.controllers.mpc_qp import build_condensed_qp, build_sparse_qp
 from oavc.controllers.mpc_verify import normalize_cells
+from oavc.loop import prepare
+from oavc.paths import scenarios_dir
+from oavc.recording import NullRecorder
+from oavc.scenario import load_scenario
 
 ARENA = (-5.0, -5.0, 5.0, 5.0)
 SAFETY_RADIUS = 0.15  # m, buffered-Voronoi shift r_s
@@ -111,6 +123,55 @@ def closed_loop(
     return np.array(times), rates, worst_exit, problems
 
 
+def real_loop(duration: float) -> None:
+    """Section 0: the default MPC and a CasADi shadow on the same calls of the real closed loop."""
+    scenario = load_scenario(scenarios_dir() / "paper_moving_target.toml", duration=duration)
+    sim = prepare(scenario)
+    flown = sim.controller
+    shadow = CellMPC(replace(flown.config, solver="casadi-daqp"), flown.n_agents)
+    timings: dict[str, list[tuple[float, float, int]]] = {"daqp": [], "casadi-daqp": []}
+    worst = [0.0, 0.0]  # plan difference where both are fresh; agents whose verdicts differ
+    solve = flown.solve
+
+    def timed(name, controller, args, kwargs):
+        wall, cpu = time.perf_counter(), time.process_time()
+        step = controller(*args, **kwargs)
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
+        active = kwargs.get("active")
+        timings[name].append((wall, cpu, flown.n_agents if active is None else int(active.sum())))
+        return step
+
+    def both(*args, **kwargs):
+        pair = [("daqp", solve), ("casadi-daqp", shadow.solve)]
+        if len(timings["daqp"]) % 2:
+            pair.reverse()
+        steps = {name: timed(name, controller, args, kwargs) for name, controller in pair}
+        fresh = steps["daqp"].ok & steps["casadi-daqp"].ok
+        gap = np.abs(steps["daqp"].plan.accel[fresh] - steps["casadi-daqp"].plan.accel[fresh])
+        worst[0] = max(worst[0], float(gap.max(initial=0.0)))
+        worst[1] += int((steps["daqp"].ok != steps["casadi-daqp"].ok).sum())
+        return steps["daqp"]
+
+    flown.solve = both
+    result = sim.fly(NullRecorder())
+    summary = result.summary
+    print(
+        f"real closed loop: paper_moving_target, {duration:g} s, seed {scenario.seed}:"
+        f" {summary.status}, contacts {summary.contacts}, MPC fallbacks {flown.total_fallbacks}"
+        f" / {flown.total_solves} solves (shadow: {shadow.total_fallbacks})"
+    )
+    print(f"{'solver':>12} {'ms/agent wall':>14} {'ms/agent CPU':>13}   (medians over calls)")
+    for name, rows in timings.items():
+        wall, cpu, agents = (np.array(column, dtype=float) for column in zip(*rows, strict=True))
+        print(
+            f"{name:>12} {np.median(wall / agents) * 1e3:14.4f} {np.median(cpu / agents) * 1e3:13.4f}"
+        )
+    print(
+        f"plans, daqp vs casadi-daqp: largest input difference {worst[0]:.1e} m/s^2,"
+        f" agent-solves verified by one and not the other: {worst[1]}"
+    )
+
+
 def accuracy_against_ipopt(config: MPCConfig, problems, solver_names) -> dict[str, tuple]:
     """Max |first input| and |whole plan| differences against ipopt on the recorded problems."""
     reference = build_sparse_qp(config, "ipopt")
@@ -118,7 +179,14 @@ def accuracy_against_ipopt(config: MPCConfig, problems, solver_names) -> dict[st
     solvers = {
         name: build_condensed_qp(config, name) if name != "osqp" else build_sparse_qp(config, name)
         for name in solver_names
+        if name != "direct daqp"
     }
+    if "direct daqp" in solver_names:
+
+        def direct(state, cell_a, cell_b, goal, a_prev, _guess):
+            return solve_cold(config, state, cell_a, cell_b, goal, a_prev).ravel()
+
+        solvers = {"direct daqp": direct, **solvers}
     for position, velocity, cell_a, cell_b, goal, _ in problems:
         unit_a, unit_b, _ = normalize_cells(cell_a, cell_b, config.n_halfplanes)
         for i in range(position.shape[0]):
@@ -137,25 +205,40 @@ def main() -> None:
     parser.add_argument("--ticks", type=int, default=400, help="MPC ticks per run (50 Hz)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-slow", action="store_true", help="time daqp only")
+    parser.add_argument(
+        "--duration", type=float, default=20.0, help="simulated s of the real loop (0: skip it)"
+    )
     args = parser.parse_args()
-    candidates = [("daqp", "map"), ("daqp", "loop"), ("qpoases", "map"), ("osqp", "map")]
+    if args.duration > 0:
+        real_loop(args.duration)
+        print()
+    candidates = [
+        ("daqp", "map"),
+        ("casadi-daqp", "map"),
+        ("casadi-daqp", "loop"),
+        ("qpoases", "map"),
+        ("osqp", "map"),
+    ]
     if args.skip_slow:
-        candidates = candidates[:2]
-    print(f"{'solver':>8} {'batch':>5} {'n':>3} {'ms/call':>8} {'ms/agent':>9} {'fallback':>9}")
+        candidates = candidates[:3]
+    print("closed loop without physics (buffered Voronoi cells, 16 rows)")
+    print(f"{'solver':>11} {'batch':>5} {'n':>3} {'ms/call':>8} {'ms/agent':>9} {'fallback':>9}")
     problems = []
     for n_agents in (10, 50):
         for solver, batching in candidates:
             config = MPCConfig(solver=solver, batching=batching)
             keep = 3 if (solver, batching, n_agents) == ("daqp", "map", 10) else 0
             start = time.perf_counter()
-            ticks = args.ticks if solver == "daqp" else max(args.ticks // 4, 10)  # slow ones
+            fast = solver in ("daqp", "casadi-daqp")
+            ticks = args.ticks if fast else max(args.ticks // 4, 10)  # slow ones
             times, (fallbacks, solves, _), worst_exit, kept = closed_loop(
                 config, n_agents, ticks, args.seed, keep
             )
             problems += kept
             median = np.median(times[5:]) * 1e3
+            batching = "-" if solver == "daqp" else batching
             print(
-                f"{solver:>8} {batching:>5} {n_agents:>3} {median:8.3f} {median / n_agents:9.4f}"
+                f"{solver:>11} {batching:>5} {n_agents:>3} {median:8.3f} {median / n_agents:9.4f}"
                 f" {fallbacks / solves:9.2%}  (run {time.perf_counter() - start:.1f} s,"
                 f" worst exit {worst_exit * 1e3:.3f} mm)"
             )
@@ -175,11 +258,13 @@ def main() -> None:
                     f" fallbacks {fallbacks}/{solves} = {fallbacks / solves:.2%},"
                     f" emergency {emergency / solves:.2%}, worst exit {worst_exit * 1e3:.2f} mm"
                 )
-    errors = accuracy_against_ipopt(MPCConfig(), problems, ["daqp", "qpoases", "osqp"])
+    solvers = ["direct daqp", "daqp", "qpoases", "osqp"]
+    errors = accuracy_against_ipopt(MPCConfig(), problems, solvers)
     n_problems = sum(p[0].shape[0] for p in problems)
     print(f"\naccuracy vs ipopt on {n_problems} closed-loop problems (max abs, m/s^2):")
     for name, (first, whole) in errors.items():
-        print(f"{name:>8}: first input {first:.2e}, whole plan {whole:.2e}")
+        label = "CasADi " + name if name in ("daqp", "qpoases") else name
+        print(f"{label:>14}: first input {first:.2e}, whole plan {whole:.2e}")
 
 
 if __name__ == "__main__":

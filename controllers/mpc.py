@@ -18,17 +18,22 @@ Only the grid points are constrained: between them the constant-acceleration arc
 (DESIGN; `CellMPC.discretisation_margin`).
 
 The Hessian is constant and positive definite (r_a > 0); only the gradient, the cell rows and the
-bounds change per agent. The dense QP is built once as one CasADi Function (mapped over agents) and
-solved with the ``daqp`` plugin: measured fastest, with accuracy matching ipopt (benchmarks/mpc.py).
+bounds change per agent. By default (``solver = "daqp"``) the dense QP is built in numpy for all
+agents at once, with H factored once, and each agent's QP is solved by daqp directly, warm-started
+from that agent's previous active set (`oavc.controllers.mpc_daqp`): measured about 4x faster than
+the CasADi path with the same answers to 1e-9 (benchmarks/mpc.py). ``solver = "casadi-daqp"`` keeps
+the former path (one CasADi Function, mapped over agents, with CasADi's daqp plugin); qpoases, osqp
+and ipopt go through CasADi too.
 Plans are made with a reserve (``nominal_accel_fraction`` of a_max); an agent whose nominal QP fails
 is re-solved with the full a_max (status ``emergency``). Every answer is VERIFIED in numpy
 (`oavc.controllers.mpc_verify`); an unverified answer is a fallback: the agent follows its previous
 plan (inside its previous cell, ending at rest), or, without one, brakes to rest as hard as the
 limits allow.
 
-Warm start: the previous inputs shifted by one step are passed as the initial guess ``x0``. The
-CasADi 3.8.2 daqp interface ignores it (it sets up and solves from scratch each call; measured: no
-change in solve time); qpOASES, OSQP and ipopt use it.
+Warm start: the direct daqp path starts from each agent's previous active set. On the CasADi paths
+the previous inputs shifted by one step are passed as the initial guess ``x0``; the CasADi 3.8.2
+daqp interface ignores it (it sets up and solves from scratch each call); qpOASES, OSQP and ipopt
+use it.
 
 Scenario options (``[controller.options]`` of ``name = "mpc"``): `MPCOptions`.
 """
@@ -44,6 +49,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from oavc.controllers.base import ControllerContext, ControlStep, Plan, SolveStatus
+from oavc.controllers.mpc_daqp import LeastDistanceQP
 from oavc.controllers.mpc_model import SOLVERS, MPCConfig, prediction_matrices, rollout
 from oavc.controllers.mpc_qp import build_qp
 from oavc.controllers.mpc_verify import (
@@ -67,7 +73,9 @@ class MPCOptions(StrictModel):
     horizon: int = Field(_DEFAULT.horizon, ge=2, description="N, steps of the prediction horizon")
     dt: float = Field(_DEFAULT.dt, gt=0, description="step of the prediction grid, s")
     solver: Literal[SOLVERS] = Field(  # type: ignore[valid-type]
-        _DEFAULT.solver, description="QP plugin: daqp or qpoases (dense), osqp or ipopt (sparse)"
+        _DEFAULT.solver,
+        description="QP solver: daqp (direct, warm-started), or through CasADi casadi-daqp or"
+        " qpoases (dense), osqp or ipopt (sparse)",
     )
     position_weight: float = Field(
         _DEFAULT.position_weight, ge=0, description="q_p, weight of ||p_k - goal||^2, 1/m^2"
@@ -130,14 +138,22 @@ class CellMPC:
         self.n_agents = int(n_agents)
         self.prediction = prediction_matrices(config.horizon, config.dt)
         self.nominal = replace(config, max_accel=config.nominal_accel_fraction * config.max_accel)
-        # One Function per row count (8 and K): a call uses the smallest that holds every agent's
-        # rows (padding does not change the answer; fewer rows make daqp faster).
+        self._direct = config.solver == "daqp"
         self._functions: dict[int, tuple[ca.Function, ca.Function | None]] = {}
-        for n_rows in sorted({min(ROW_VARIANT, config.n_halfplanes), config.n_halfplanes}):
-            single = build_qp(replace(self.nominal, n_halfplanes=n_rows))
-            mapped = single.map(self.n_agents) if config.batching == "map" else None
-            self._functions[n_rows] = (single, mapped)
-        self._emergency = build_qp(config) if config.nominal_accel_fraction < 1 else None
+        reserve = config.nominal_accel_fraction < 1
+        if self._direct:  # one problem: rows that cannot bind (and padding) are left out
+            self._direct_qp = LeastDistanceQP(self.nominal, self.n_agents)
+            self._emergency = (
+                LeastDistanceQP(config, self.n_agents, warm_start=False) if reserve else None
+            )
+        else:
+            # One Function per row count (8 and K): a call uses the smallest that holds every
+            # agent's rows (padding does not change the answer; fewer rows make daqp faster).
+            for n_rows in sorted({min(ROW_VARIANT, config.n_halfplanes), config.n_halfplanes}):
+                single = build_qp(replace(self.nominal, n_halfplanes=n_rows))
+                mapped = single.map(self.n_agents) if config.batching == "map" else None
+                self._functions[n_rows] = (single, mapped)
+            self._emergency = build_qp(config) if reserve else None
         self._plan: Plan | None = None
         self.total_solves = 0
         self.total_fallbacks = 0
@@ -164,17 +180,28 @@ class CellMPC:
             arrays.append(array)
         return tuple(arrays)
 
-    def _warm_start_and_previous_input(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Initial guess (previous inputs shifted by one step) and the input applied now."""
+    def _warm_start_and_previous_input(self, t: float) -> tuple[np.ndarray | None, np.ndarray]:
+        """Initial guess (previous inputs shifted by one step; None on the direct path, which
+        starts from the previous active set instead) and the input applied now."""
         n_steps = self.config.horizon
         if self._plan is None:
             return np.zeros((self.n_agents, n_steps, 2)), np.zeros((self.n_agents, 2))
         _, _, applied = self._plan.reference(t)
+        if self._direct:
+            return None, applied
         guess = np.concatenate([self._plan.accel[:, 1:], np.zeros_like(self._plan.accel[:, :1])], 1)
         return guess, applied
 
+    def _call_direct(self, state, unit_a, unit_b, goal, applied, agents) -> np.ndarray:
+        """Solve the QPs of ``agents`` (bool) with daqp directly; inputs (n, N, 2), 0 elsewhere."""
+        accel = np.zeros((self.n_agents, self.config.horizon, 2))
+        group = np.flatnonzero(agents)
+        if group.size:
+            accel[group] = self._direct_qp.solve(state, unit_a, unit_b, goal, applied, group)
+        return accel
+
     def _call_solver(self, state, unit_a, unit_b, goal, applied, guess) -> np.ndarray:
-        """Solve all agents' QPs (one mapped call, or one call per agent); inputs (n, N, 2)."""
+        """Solve all agents' QPs through CasADi (one mapped call, or one call per agent)."""
         n_steps, n_agents = self.config.horizon, self.n_agents
         flat_guess = guess.reshape(n_agents, 2 * n_steps)
         used = int((np.abs(unit_a).sum(axis=2) > 0).sum(axis=1).max())
@@ -251,13 +278,17 @@ class CellMPC:
         unit_a[~to_solve], unit_b[~to_solve] = 0.0, 1.0  # trivially feasible dummy problems
         guess, applied = self._warm_start_and_previous_input(t)
         state = np.hstack([position, velocity])
-        accel = self._call_solver(state, unit_a, unit_b, goal, applied, guess)
+        if self._direct:
+            accel = self._call_direct(state, unit_a, unit_b, goal, applied, to_solve)
+        else:
+            accel = self._call_solver(state, unit_a, unit_b, goal, applied, guess)
         positions, velocities = rollout(position, velocity, accel, self.config.dt)
         ok = to_solve & verify_plans(self.nominal, unit_a, unit_b, positions, velocities, accel)
         rescued = self._solve_emergency(to_solve & ~ok, state, unit_a, unit_b, goal, applied)
         for i, agent_accel in rescued.items():
             accel[i] = agent_accel
-        positions, velocities = rollout(position, velocity, accel, self.config.dt)
+        if rescued:
+            positions, velocities = rollout(position, velocity, accel, self.config.dt)
         emergency = np.zeros(self.n_agents, bool)
         emergency[list(rescued)] = True
         ok |= emergency
@@ -284,8 +315,11 @@ class CellMPC:
         cfg, rescued = self.config, {}
         zero_guess = np.zeros(2 * cfg.horizon)
         for i in np.flatnonzero(agents):
-            u = self._emergency(state[i], unit_a[i], unit_b[i], goal[i], applied[i], zero_guess)
-            accel = np.asarray(u).reshape(1, cfg.horizon, 2)
+            if self._direct:
+                accel = self._emergency.solve(state, unit_a, unit_b, goal, applied, [i])
+            else:
+                u = self._emergency(state[i], unit_a[i], unit_b[i], goal[i], applied[i], zero_guess)
+                accel = np.asarray(u).reshape(1, cfg.horizon, 2)
             positions, velocities = rollout(state[None, i, :2], state[None, i, 2:], accel, cfg.dt)
             if verify_plans(
                 cfg, unit_a[i : i + 1], unit_b[i : i + 1], positions, velocities, accel

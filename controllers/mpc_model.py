@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SOLVERS = ("daqp", "qpoases", "osqp", "ipopt")
+SOLVERS = ("daqp", "casadi-daqp", "qpoases", "osqp", "ipopt")
 SPEED_RECOVERY_STEPS = 3  # steps over which a speed above the limit must be brought back
 
 
@@ -113,7 +113,9 @@ class MPCConfig:
     n_halfplanes : int
         Fixed number K of cell rows in the QP; smaller cells are padded with ``0.p <= 1``.
     solver : str
-        QP plugin: "daqp" (dense, default), "qpoases" (dense), "osqp" or "ipopt" (sparse form).
+        "daqp" (default): the dense QP built in numpy and solved with daqp directly, warm-started
+        (`oavc.controllers.mpc_daqp`); "casadi-daqp" and "qpoases": the same dense QP as one
+        CasADi Function with that plugin; "osqp" or "ipopt": the sparse form through CasADi.
     position_weight : float
         q_p, weight of ``||p_k - goal||^2`` on every stage, 1/m^2.
     terminal_weight : float
@@ -123,7 +125,8 @@ class MPCConfig:
     accel_change_weight : float
         r_da, weight of ``||a_k - a_{k-1}||^2``, s^4/m^2.
     batching : str
-        "map": one CasADi Function mapped over all agents (one call); "loop": one call per agent.
+        CasADi solvers only: "map": one Function mapped over all agents (one call); "loop": one
+        call per agent.
     recovery_steps : int
         R. Where the current position is outside a cell row by e (tracking error), the predicted
         position p_k may exceed that row by at most ``e max(0, 1 - (k-1)/R)``: never farther out

@@ -77,7 +77,8 @@ def build_condensed_qp(config: MPCConfig, solver: str | None = None) -> ca.Funct
     -------
     casadi.Function
     """
-    solver = config.solver if solver is None else solver
+    if solver is None:  # the direct "daqp" path solves this same problem (mpc_daqp)
+        solver = "daqp" if config.solver == "casadi-daqp" else config.solver
     if solver not in ("daqp", "qpoases"):
         raise ValueError(f"dense condensed QP supports 'daqp' or 'qpoases', got {solver!r}")
     n_inputs = 2 * config.horizon
@@ -236,7 +237,7 @@ def build_sparse_qp(config: MPCConfig, solver: str = "ipopt") -> ca.Function:
 
 
 def build_qp(config: MPCConfig) -> ca.Function:
-    """The problem of ``config`` in the form its solver takes (dense for daqp and qpOASES).
+    """The problem of ``config`` as a CasADi Function (dense for daqp and qpOASES).
 
     Parameters
     ----------
@@ -248,6 +249,6 @@ def build_qp(config: MPCConfig) -> ca.Function:
     casadi.Function
         See `build_condensed_qp` for the signature.
     """
-    if config.solver in ("daqp", "qpoases"):
+    if config.solver in ("daqp", "casadi-daqp", "qpoases"):
         return build_condensed_qp(config)
     return build_sparse_qp(config, config.solver)

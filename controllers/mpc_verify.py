@@ -11,6 +11,7 @@ polygons.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -52,16 +53,21 @@ def normalize_cells(
         )
     n_agents, n_given = cell_b.shape
     finite = np.isfinite(cell_a).all(axis=(1, 2)) & np.isfinite(cell_b).all(axis=1)
-    a_clean = np.where(np.isfinite(cell_a), cell_a, 0.0)
-    b_clean = np.where(np.isfinite(cell_b), cell_b, 1.0)
-    norms = np.linalg.norm(a_clean, axis=2)
+    if finite.all():  # the usual case: nothing to clean
+        a_clean, b_clean = cell_a, cell_b
+    else:
+        a_clean = np.where(np.isfinite(cell_a), cell_a, 0.0)
+        b_clean = np.where(np.isfinite(cell_b), cell_b, 1.0)
+    norms = np.sqrt(np.einsum("nkd,nkd->nk", a_clean, a_clean))
     zero_row = norms <= 1e-12
     valid = finite & ~(zero_row & (b_clean < 0)).any(axis=1)
     scale = np.where(zero_row, 1.0, norms)
-    order = np.argsort(zero_row, axis=1, kind="stable")  # used rows first, then padding
-    rows = np.arange(n_agents)[:, None]
-    unit_rows = np.where(zero_row[..., None], 0.0, a_clean / scale[..., None])[rows, order]
-    unit_offsets = np.where(zero_row, 1.0, b_clean / scale)[rows, order]
+    unit_rows = np.where(zero_row[..., None], 0.0, a_clean / scale[..., None])
+    unit_offsets = np.where(zero_row, 1.0, b_clean / scale)
+    if (zero_row[:, :-1] > zero_row[:, 1:]).any():  # used rows first, then padding
+        order = np.argsort(zero_row, axis=1, kind="stable")
+        rows = np.arange(n_agents)[:, None]
+        unit_rows, unit_offsets = unit_rows[rows, order], unit_offsets[rows, order]
     unit_a, unit_b, too_many = pad_halfplanes(unit_rows, unit_offsets, n_rows)
     if too_many.any():
         raise ValueError(f"{n_given} cell half-planes given, the MPC was built for {n_rows}")
@@ -138,19 +144,29 @@ def verify_plans(
         |v_N| <= tol, the speed octagon holds for v_1..v_{N-1} and the acceleration octagon for
         every a_k.
     """
-    normals_v, bound_v = octagon_rows(config.max_speed)
-    normals_a, bound_a = octagon_rows(config.max_accel)
-    excursion = np.maximum(np.einsum("nkd,nd->nk", unit_a, positions[:, 0]) - unit_b, 0.0)
-    allowed = recovery_profile(config)[None, :, None] * excursion[:, None, :]
-    slack = np.einsum("nkd,ntd->ntk", unit_a, positions[:, 1:]) - unit_b[:, None, :]
+    normals_v, bound_v, normals_a, bound_a, recovery, speed_recovery = _limits(config)
+    rows_t = unit_a.transpose(0, 2, 1)  # (n, 2, K)
+    excursion = np.maximum((positions[:, :1] @ rows_t)[:, 0] - unit_b, 0.0)
+    allowed = recovery[None, :, None] * excursion[:, None, :]
+    slack = positions[:, 1:] @ rows_t - unit_b[:, None, :]
     inside = (slack <= allowed + tol).all(axis=(1, 2))
     speed_excess = np.maximum(velocities[:, 0] @ normals_v.T - bound_v, 0.0)  # (n, 8)
-    speed_allowed = recovery_profile(config, True)[None, :-1, None] * speed_excess[:, None, :]
+    speed_allowed = speed_recovery[None, :, None] * speed_excess[:, None, :]
     speed_ok = (velocities[:, 1:-1] @ normals_v.T <= bound_v + speed_allowed + tol).all(axis=(1, 2))
     accel_ok = (accel @ normals_a.T <= bound_a + tol).all(axis=(1, 2))
     rest = np.linalg.norm(velocities[:, -1], axis=1) <= tol
     finite = np.isfinite(accel).all(axis=(1, 2)) & np.isfinite(positions).all(axis=(1, 2))
     return inside & speed_ok & accel_ok & rest & finite
+
+
+@functools.lru_cache(maxsize=16)
+def _limits(config: MPCConfig) -> tuple:
+    """Octagons and recovery profiles of ``config`` for `verify_plans` (computed once per config)."""
+    normals_v, bound_v = octagon_rows(config.max_speed)
+    normals_a, bound_a = octagon_rows(config.max_accel)
+    recovery = recovery_profile(config)
+    speed_recovery = recovery_profile(config, True)[:-1]
+    return normals_v, bound_v, normals_a, bound_a, recovery, speed_recovery
 
 
 def brake_inputs(velocity: np.ndarray, max_accel: float, horizon: int, dt: float) -> np.ndarray:

@@ -10,6 +10,7 @@ import pytest
 from oavc.controllers.base import Plan, SolveStatus
 from oavc.controllers.direct import DirectController
 from oavc.controllers.mpc import CellMPC, MPCConfig
+from oavc.controllers.mpc_daqp import solve_cold
 from oavc.controllers.mpc_model import limits_from_vehicle, rollout
 from oavc.controllers.mpc_qp import build_condensed_qp, build_sparse_qp
 from oavc.controllers.mpc_verify import halfplanes_from_vertices, normalize_cells
@@ -77,6 +78,60 @@ def test_daqp_matches_ipopt_on_random_feasible_problems():
     assert touching >= 10  # the cell constraints were active in many of the problems
 
 
+def test_direct_daqp_matches_ipopt_and_the_casadi_path_on_random_feasible_problems():
+    # the default path (numpy rows, H factored once, daqp called directly) solves the same QP
+    rng = np.random.default_rng(11)
+    casadi_daqp = build_condensed_qp(CONFIG, "daqp")
+    reference = build_sparse_qp(CONFIG, "ipopt")
+    zero_guess = np.zeros(2 * CONFIG.horizon)
+    worst_first, worst_plan, worst_casadi, touching = 0.0, 0.0, 0.0, 0
+    for _ in range(40):
+        problem = random_problem(rng)
+        u_direct = solve_cold(CONFIG, *problem).ravel()
+        u_ref = np.asarray(reference(*problem, zero_guess)).ravel()
+        u_casadi = np.asarray(casadi_daqp(*problem, zero_guess)).ravel()
+        worst_first = max(worst_first, np.abs(u_direct[:2] - u_ref[:2]).max())
+        worst_plan = max(worst_plan, np.abs(u_direct - u_ref).max())
+        worst_casadi = max(worst_casadi, np.abs(u_direct - u_casadi).max())
+        x0, unit_a, unit_b = problem[:3]
+        positions, _ = rollout(x0[None, :2], x0[None, 2:], u_direct.reshape(1, -1, 2), CONFIG.dt)
+        touching += (positions[0, 1:] @ unit_a.T - unit_b).max() > -1e-6
+    assert worst_first < 1e-4 and worst_plan < 1e-4
+    assert worst_casadi < 1e-8  # same problem, same solver: equal to round-off
+    assert touching >= 10
+
+
+def closed_loop_plans(config: MPCConfig, ticks: int = 60, n_agents: int = 6):
+    """Plans of a closed loop of crowding agents in shrinking square cells (warm starts matter)."""
+    rng = np.random.default_rng(12)
+    position = rng.uniform(-2.0, 2.0, (n_agents, 2))
+    velocity = np.zeros((n_agents, 2))
+    mpc, steps = CellMPC(config, n_agents), []
+    for tick in range(ticks):
+        t = 0.05 * tick
+        half = 0.8 + 0.3 * np.cos(0.5 * t)  # a square cell around each agent, breathing
+        x, y = position.T
+        cell_b = np.column_stack([x + half, half - x, y + half, half - y])
+        goal = np.array([[2.0 * np.cos(t), 2.0 * np.sin(t)]]).repeat(n_agents, 0)
+        step = mpc.solve(t, position, velocity, np.tile(SQUARE_A, (n_agents, 1, 1)), cell_b, goal)
+        steps.append(step)
+        position, velocity, _ = step.plan.reference(t + 0.05)
+    return mpc, steps
+
+
+def test_direct_path_equals_casadi_path_in_closed_loop_and_is_deterministic():
+    direct, direct_steps = closed_loop_plans(CONFIG)
+    _, casadi_steps = closed_loop_plans(MPCConfig(solver="casadi-daqp"))
+    _, again = closed_loop_plans(CONFIG)
+    assert direct.total_solves == 360 and direct.total_fallbacks == 0
+    assert direct._direct_qp.iterations < 5 * direct._direct_qp.solves  # warm starts worked
+    for ours, theirs, repeat in zip(direct_steps, casadi_steps, again, strict=True):
+        assert ours.status == theirs.status
+        np.testing.assert_allclose(ours.plan.accel, theirs.plan.accel, atol=1e-8)
+        assert ours.plan.accel.tobytes() == repeat.plan.accel.tobytes()  # same run, same bytes
+        assert ours.plan.position.tobytes() == repeat.plan.position.tobytes()
+
+
 def test_qpoases_dense_agrees_with_daqp():
     rng = np.random.default_rng(2)
     dense = build_condensed_qp(CONFIG, "daqp")
@@ -103,11 +158,13 @@ def test_batched_plans_inside_cell_at_rest_and_within_limits():
     np.testing.assert_allclose(step.plan.position[:, 0], position)
 
 
-def test_map_and_loop_batching_give_the_same_plans():
+def test_map_and_loop_batching_and_the_direct_path_give_the_same_plans():
     rng = np.random.default_rng(4)
     problem = batch_of_random_problems(rng, 5)
-    steps = [CellMPC(MPCConfig(batching=mode), 5).solve(0.0, *problem) for mode in ("map", "loop")]
+    configs = [MPCConfig(solver="casadi-daqp", batching=mode) for mode in ("map", "loop")]
+    steps = [CellMPC(config, 5).solve(0.0, *problem) for config in [*configs, CONFIG]]
     np.testing.assert_allclose(steps[0].plan.accel, steps[1].plan.accel, atol=1e-9)
+    np.testing.assert_allclose(steps[0].plan.accel, steps[2].plan.accel, atol=1e-9)
 
 
 def tiny_cell_problem():

@@ -1,0 +1,242 @@
+"""The MPC's condensed QP built in numpy for all agents at once and solved with daqp directly.
+
+Same problem as `oavc.controllers.mpc_qp.build_condensed_qp` (rows, bounds and cost term by term),
+without CasADi in the loop:
+
+- **Factored once.** The Hessian H is constant for fixed weights: ``H = L L'`` is factored when the
+  controller is built. With ``U = L'^-1 w`` the QP becomes daqp's least-distance form
+  ``min 1/2 |w|^2 + (L^-1 f)' w  s.t.  lower <= A L'^-1 w <= upper`` with H = I, for which daqp
+  skips its own factorization and forms its internal matrices by a copy (with the real H it would
+  multiply every row by ``L'^-1`` on each update). The input bounds
+  ``|a_k,x|, |a_k,y| <= a_max cos(pi/8)`` become ordinary rows (rows of ``L'^-1``).
+- **Constant rows stored.** Only the cell rows ``kron(I_N, A_cell) G_p L'^-1`` change per agent:
+  one product over all agents per tick, written in place into each agent's constraint matrix. The
+  speed, rest and acceleration rows are computed once. The gradient is linear in
+  ``(p_0 - goal, v_0, a_prev)``: one (6, 2N) matrix, one product per tick.
+- **Only the rows in use.** A call hands daqp K_used cell rows per step, the most any agent has in
+  this call (cells have about 5 edges and at most 8 were seen, of the 16 the loop allows); agents
+  with fewer rows get zero rows, which daqp drops.
+- **Warm start.** Each agent keeps one ``daqp.Model`` (set up again only when K_used changes) and
+  starts from the active set of its own previous solve (measured on paper_moving_target: 3.1
+  iterations per solve instead of about 20 from scratch). A warm start that daqp rejects is retried
+  from scratch. The warm start is part of the controller's state, so a run stays deterministic
+  (same inputs in the same order give the same answers).
+
+Leaving out the rows that provably cannot bind (reach of p_k under the acceleration and speed
+limits) was measured too: it removed a third of the rows but gathering the rest cost more than
+daqp saved, so every row of the problem is handed over.
+
+A solver exit flag below 1 gives NaN inputs, so the plan fails verification
+(`oavc.controllers.mpc_verify.verify_plans`, unchanged); the CasADi path left that to verification
+alone.
+"""
+
+from __future__ import annotations
+
+import daqp
+import numpy as np
+
+from oavc.controllers.mpc_model import (
+    MPCConfig,
+    cost_matrices,
+    octagon_rows,
+    prediction_matrices,
+    recovery_profile,
+)
+
+DAQP_SETTINGS = {"primal_tol": 1e-9}  # as the CasADi path (mpc_qp._QP_OPTIONS): see there
+_ACTIVE, _LOWER = 1, 2  # daqp's constraint sense flags
+_NO_BOUND = 1e30  # daqp's infinity (DAQP_INF)
+
+
+class LeastDistanceQP:
+    """The condensed QP of every agent, solved with daqp (one workspace per agent).
+
+    Parameters
+    ----------
+    config : MPCConfig
+        Horizon, limits, weights and the most cell rows K (``n_halfplanes``).
+    n_agents : int
+        Agents n.
+    warm_start : bool
+        Start each agent from the active set of its previous solve (False: always from scratch).
+
+    Attributes
+    ----------
+    iterations, solves, rows_used : int
+        daqp iterations, daqp calls and rows handed to daqp since construction (benchmarks).
+    """
+
+    def __init__(self, config: MPCConfig, n_agents: int, warm_start: bool = True):
+        self.config, self.n_agents, self.warm_start = config, n_agents, warm_start
+        n_steps, n_inputs, n_rows = config.horizon, 2 * config.horizon, config.n_halfplanes
+        pred = prediction_matrices(n_steps, config.dt)
+        hessian, weights, _ = cost_matrices(config)
+        lower = np.linalg.cholesky(hessian)
+        lower_inv = np.linalg.solve(lower, np.eye(n_inputs))  # L^-1
+        self.to_inputs = np.ascontiguousarray(lower_inv)  # U' = w' L^-1 (rows: agents)
+        # f = 2 G_p' W (P(0) - goal) - 2 r_da (a_prev, 0, ..., 0),
+        # P(0) - goal = repeat(p0 - goal) + kron(times, v0)
+        weighted = 2.0 * pred.position_gain.T * weights
+        eye = np.eye(2)
+        first_step = np.zeros((n_inputs, 2))
+        first_step[:2] = eye
+        gradient = np.hstack(
+            [
+                weighted @ np.tile(eye, (n_steps, 1)),
+                weighted @ np.kron(pred.step_times[:, None], eye),
+                -2.0 * config.accel_change_weight * first_step,
+            ]
+        )
+        self._gradient_w = (lower_inv @ gradient).T  # (6, 2N): L^-1 f from (p0 - goal, v0, a_prev)
+        # (2, N 2N): column block k maps a cell normal to the row of p_k (times L'^-1)
+        basis = (pred.position_gain @ lower_inv.T).reshape(n_steps, 2, n_inputs)
+        self._cell_basis = np.ascontiguousarray(basis.transpose(1, 0, 2).reshape(2, -1))
+        self._times = pred.step_times[None, None, :]
+        self._recovery = recovery_profile(config)[None, None, :]
+        normals_v, self._bound_v = octagon_rows(config.max_speed)
+        self._normals_v = np.ascontiguousarray(normals_v[:4].T)  # (2, 4): two-sided rows
+        normals_a, bound_a = octagon_rows(config.max_accel)
+        # Speed rows at steps k where rest at N is too close to allow the speed anyway,
+        # (N - k) dt a_max <= v_max cos(pi/8), cannot bind (|v_k| = |v_N - v_k| is at most that):
+        # left out. Steps 1..n_speed keep them (15 of 19 at the defaults).
+        stop_reach = (n_steps - np.arange(1, n_steps)) * config.dt * config.max_accel
+        self._n_speed = n_speed = int(np.count_nonzero(stop_reach > self._bound_v - 1e-9))
+        rows_speed = np.kron(np.eye(n_speed), normals_v[:4]) @ pred.velocity_gain[: 2 * n_speed]
+        rows_accel = np.kron(np.eye(n_steps), normals_a[[1, 3]])
+        # Row layout of every agent's problem: input bounds, acceleration diagonals, speed
+        # (4 per step k < N), v_N = 0, then the cell rows (for each used cell row, N steps).
+        constant_rows = np.vstack(
+            [np.eye(n_inputs), rows_accel, rows_speed, pred.velocity_gain[-2:]]
+        )
+        n_accel = n_inputs + rows_accel.shape[0]
+        self._speed = slice(n_accel, n_accel + rows_speed.shape[0])
+        self._rest = slice(self._speed.stop, self._speed.stop + 2)
+        self._cell_start = self._rest.stop
+        n_full = self._cell_start + n_steps * n_rows
+        self.rows = np.zeros((n_agents, n_full, n_inputs))
+        self.rows[:, : self._cell_start] = constant_rows @ lower_inv.T
+        self.upper = np.full((n_agents, n_full), _NO_BOUND)
+        self.lower = np.full((n_agents, n_full), -_NO_BOUND)
+        self.upper[:, :n_accel], self.lower[:, :n_accel] = bound_a, -bound_a
+        self._speed_upper = _view(self.upper, self._speed, (n_agents, n_speed, 4))
+        self._speed_lower = _view(self.lower, self._speed, (n_agents, n_speed, 4))
+        self._speed_recovery = recovery_profile(config, speed=True)[None, :n_speed, None]
+        self._identity = np.eye(n_inputs)
+        self._models: list[daqp.Model | None] = [None] * n_agents
+        self._sizes = np.zeros(n_agents, int)
+        self._warm = np.zeros((n_agents, n_full), dtype=np.intc)
+        self.iterations = self.solves = self.rows_used = 0
+
+    def data(self, state, unit_a, unit_b, goal, a_prev) -> tuple[np.ndarray, int]:
+        """Fill every agent's cell and speed rows and bounds.
+
+        Returns
+        -------
+        linear : np.ndarray
+            ``L^-1 f``, shape (n, 2N).
+        n_used : int
+            Rows in use: the cell rows take K_used rows per step (the most any agent has) from
+            the end of the constant rows on.
+        """
+        n_agents, n_steps = self.n_agents, self.config.horizon
+        p0, v0 = state[:, :2], state[:, 2:]
+        used_rows = max(int(unit_a.any(axis=2).sum(axis=1).max(initial=0)), 1)
+        cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
+        cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
+        # rows: (n K, 2) @ (2, N 2N) in one product, laid out as (n, K, N, 2N)
+        rows = cell_a.reshape(-1, 2) @ self._cell_basis
+        self.rows[:, cells] = rows.reshape(n_agents, used_rows * n_steps, -1)
+        a_p0 = (cell_a @ p0[:, :, None])[:, :, None, 0]  # (n, K, 1)
+        a_v0 = (cell_a @ v0[:, :, None])[:, :, None, 0]
+        # A p_k <= b + r_k e, e = max(A p_0 - b, 0): A G_p,k U <= b - A p_0 - k dt A v_0 + r_k e
+        offset = cell_b[:, :, None] - a_p0
+        cell_upper = _view(self.upper, cells, (n_agents, used_rows, n_steps))
+        np.multiply(a_v0, -self._times, out=cell_upper)
+        cell_upper += offset
+        if self.config.recovery_steps:
+            cell_upper += self._recovery * np.maximum(-offset, 0.0)
+        # speed rows: -bound - r_k e_lo <= n.v_k <= bound + r_k e_hi (e: excess over the octagon)
+        speed_now = (v0 @ self._normals_v)[:, None, :]  # (n, 1, 4)
+        excess_hi = np.maximum(speed_now - self._bound_v, 0.0)
+        excess_lo = np.maximum(-speed_now - self._bound_v, 0.0)
+        np.multiply(self._speed_recovery, excess_hi, out=self._speed_upper)
+        self._speed_upper += self._bound_v - speed_now
+        np.multiply(self._speed_recovery, -excess_lo, out=self._speed_lower)
+        self._speed_lower -= self._bound_v + speed_now
+        self.upper[:, self._rest] = -v0
+        self.lower[:, self._rest] = -v0
+        linear = np.hstack([p0 - goal, v0, a_prev]) @ self._gradient_w
+        return linear, cells.stop
+
+    def solve(self, state, unit_a, unit_b, goal, a_prev, agents) -> np.ndarray:
+        """Inputs of ``agents`` (indices), shape (len(agents), N, 2); NaN where daqp failed.
+
+        The arrays cover every agent (shapes (n, ...)); only ``agents`` are solved.
+        """
+        linear, size = self.data(state, unit_a, unit_b, goal, a_prev)
+        solutions = np.empty((len(agents), 2 * self.config.horizon))
+        multipliers = np.zeros((len(agents), size))
+        for j, i in enumerate(agents):
+            solutions[j], multipliers[j] = self._solve_one(int(i), linear[i], size)
+        self.rows_used += size * len(agents)
+        if self.warm_start:  # next time, each agent starts from this active set
+            flags = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
+            self._warm[agents, :size] = flags
+        return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)
+
+    def _solve_one(self, i: int, linear: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """One agent's daqp call on its first ``size`` rows: (w, multipliers); NaN w and zero
+        multipliers on failure."""
+        rows, upper, lower = self.rows[i, :size], self.upper[i, :size], self.lower[i, :size]
+        warm = self._warm[i, :size]
+        model = self._models[i]
+        if model is None or self._sizes[i] != size:  # first call, or another K_used
+            warm[:] = 0  # the previous active set was in another layout
+            model = self._models[i] = daqp.Model()
+            model.settings = DAQP_SETTINGS
+            model.setup(self._identity, linear, rows, upper, lower, warm)
+            self._sizes[i] = size
+        else:
+            model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=warm)
+        w, _, flag, info = model.solve()
+        if flag < 1 and warm.any():  # a rejected warm start: once more from scratch
+            warm[:] = 0
+            model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=warm)
+            w, _, flag, info = model.solve()
+        self.iterations += info["iterations"]
+        self.solves += 1
+        if flag < 1:
+            return np.full_like(w, np.nan), 0.0
+        return w, info["lam"]
+
+
+def _view(array: np.ndarray, columns: slice, shape: tuple) -> np.ndarray:
+    """``array[:, columns]`` reshaped to ``shape``, guaranteed a view (writes reach ``array``)."""
+    view = array[:, columns].reshape(shape)
+    if view.size and not np.shares_memory(view, array):
+        raise AssertionError("reshape copied")  # pragma: no cover - numpy layout guarantee
+    return view
+
+
+def solve_cold(config: MPCConfig, state, cell_a, cell_b, goal, a_prev) -> np.ndarray:
+    """One agent's inputs (N, 2) from scratch (no warm start): tests and benchmarks.
+
+    Parameters
+    ----------
+    config : MPCConfig
+        Problem (``n_halfplanes`` rows).
+    state : np.ndarray
+        (p, v), shape (4,).
+    cell_a, cell_b : np.ndarray
+        Unit cell rows (K, 2), used rows first, and offsets (K,).
+    goal, a_prev : np.ndarray
+        Goal and the input applied before the solve, shape (2,) each.
+
+    Returns
+    -------
+    np.ndarray
+        Inputs, m/s^2, shape (N, 2); NaN where daqp failed.
+    """
+    qp = LeastDistanceQP(config, 1, warm_start=False)
+    return qp.solve(state[None], cell_a[None], cell_b[None], goal[None], a_prev[None], [0])[0]
