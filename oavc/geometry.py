@@ -482,22 +482,54 @@ def into_free_space(points, obstacles, bounds, inset: float, around_obstacles: b
 def _into_free_space(
     points, obstacles, xmin, ymin, xmax, ymax, inset
 ):  # pragma: no cover - compiled; tested against the numpy formulation
-    """:func:`into_free_space` in place on ``points`` (P, 2)."""
+    """:func:`into_free_space` in place on ``points`` (P, 2).
+
+    The obstacles are bucketed on a grid of cells at least as wide as the largest inflated
+    radius, so a point is compared only with the obstacles of the 3 x 3 cells around it (every
+    obstacle it can be inside of); among those the deepest is taken, ties to the lowest index
+    (as numpy's ``argmax`` over all obstacles).
+    """
     low_x, low_y, high_x, high_y = xmin + inset, ymin + inset, xmax - inset, ymax - inset
     m = obstacles.shape[0]
+    size = inset
+    for j in range(m):
+        size = max(size, obstacles[j, 2] + inset)
+    size = max(size, 1e-6)
+    gx0, gy0 = min(xmin, ymin) - 2.0 * size, min(xmin, ymin) - 2.0 * size
+    cols = int((max(xmax, ymax) - gx0) / size) + 3
+    bucket = np.empty(m, dtype=np.int64)
+    counts = np.zeros(cols * cols + 1, dtype=np.int64)
+    for j in range(m):
+        cx = min(max(int((obstacles[j, 0] - gx0) / size), 0), cols - 1)
+        cy = min(max(int((obstacles[j, 1] - gy0) / size), 0), cols - 1)
+        bucket[j] = cy * cols + cx
+        counts[bucket[j] + 1] += 1
+    for c in range(cols * cols):
+        counts[c + 1] += counts[c]
+    order = np.empty(m, dtype=np.int64)
+    fill = counts[:-1].copy()
+    for j in range(m):  # ascending j within each bucket
+        order[fill[bucket[j]]] = j
+        fill[bucket[j]] += 1
     for i in range(points.shape[0]):
         x = min(max(points[i, 0], low_x), high_x)
         y = min(max(points[i, 1], low_y), high_y)
         if m:
             for _ in range(8):
-                deepest, best, best_gap, best_dx, best_dy = -np.inf, -1, 0.0, 0.0, 0.0
-                for j in range(m):
-                    dx, dy = x - obstacles[j, 0], y - obstacles[j, 1]
-                    gap = math.hypot(dx, dy)
-                    depth = obstacles[j, 2] + inset - gap
-                    if depth > deepest:
-                        deepest, best, best_gap, best_dx, best_dy = depth, j, gap, dx, dy
-                if not deepest > 0.0:
+                deepest, best, best_gap, best_dx, best_dy = 0.0, -1, 0.0, 0.0, 0.0
+                px = min(max(int((x - gx0) / size), 1), cols - 2)
+                py = min(max(int((y - gy0) / size), 1), cols - 2)
+                for cy in range(py - 1, py + 2):
+                    for cx in range(px - 1, px + 2):
+                        c = cy * cols + cx
+                        for slot in range(counts[c], counts[c + 1]):
+                            j = order[slot]
+                            dx, dy = x - obstacles[j, 0], y - obstacles[j, 1]
+                            gap = math.hypot(dx, dy)
+                            depth = obstacles[j, 2] + inset - gap
+                            if depth > deepest or (depth == deepest and best >= 0 and j < best):
+                                deepest, best, best_gap, best_dx, best_dy = depth, j, gap, dx, dy
+                if best < 0:
                     break
                 reach = obstacles[best, 2] + inset
                 scale = max(best_gap, 1e-12)

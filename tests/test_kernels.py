@@ -223,3 +223,10 @@ def test_into_free_space_kernel_gives_the_numpy_numbers():
         into_free_space(points, obstacles, bounds, 0.2, around_obstacles=False),
         np.clip(points, 0.2, 9.8),
     )
+    # a large scene (the kernel buckets the obstacles on a grid): still the same numbers
+    crowd = np.column_stack([rng.uniform(-1, 31, (300, 2)), rng.uniform(0.3, 0.8, 300)])
+    many = rng.uniform(-2.0, 32.0, (3000, 2))
+    wide = (0.0, 0.0, 30.0, 30.0)
+    moved = into_free_space(many, crowd, wide, 0.25)
+    np.testing.assert_array_equal(moved, _into_free_space_numpy(many, crowd, wide, 0.25))
+    assert np.any(moved != np.clip(many, 0.25, 29.75))  # points were moved out of pillars
