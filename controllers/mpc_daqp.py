@@ -13,14 +13,18 @@ without CasADi in the loop:
   one product over all agents per tick, written in place into each agent's constraint matrix. The
   speed, rest and acceleration rows are computed once. The gradient is linear in
   ``(p_0 - goal, v_0, a_prev)``: one (6, 2N) matrix, one product per tick.
-- **Only the rows in use.** A call hands daqp K_used cell rows per step, the most any agent has in
-  this call (cells have about 5 edges and at most 8 were seen, of the 16 the loop allows); agents
-  with fewer rows get zero rows, which daqp drops.
-- **Warm start.** Each agent keeps one ``daqp.Model`` (set up again only when K_used changes) and
-  starts from the active set of its own previous solve (measured on paper_moving_target: 3.1
-  iterations per solve instead of about 20 from scratch). A warm start that daqp rejects is retried
-  from scratch. The warm start is part of the controller's state, so a run stays deterministic
-  (same inputs in the same order give the same answers).
+- **Only the rows in use.** The cell rows are laid out by cell row (its N steps together), so an
+  agent's used rows are a prefix of its matrix and daqp gets just those: the constant rows and N per
+  edge of the agent's cell (cells have about 5 edges, at most 8 were seen, of the 16 rows the loop
+  allows). Speed rows at steps where the rest at N is too close to allow that speed anyway,
+  ``(N - k) dt a_max <= v_max cos(pi/8)``, cannot bind and are left out (the last 5 of 19 at the
+  defaults); the plans are verified against every row anyway.
+- **Warm start.** Each agent keeps one ``daqp.Model`` (set up again only when its row count
+  changes) and starts from the active set of its own previous solve, rows matched by identity
+  (measured on paper_moving_target: about 3 iterations per solve instead of about 20 from scratch).
+  A warm start that daqp rejects is retried from scratch. The warm start is part of the
+  controller's state, so a run stays deterministic (same inputs in the same order give the same
+  answers).
 
 Leaving out the rows that provably cannot bind (reach of p_k under the acceleration and speed
 limits) was measured too: it removed a third of the rows but gathering the rest cost more than
@@ -99,7 +103,7 @@ class LeastDistanceQP:
         normals_a, bound_a = octagon_rows(config.max_accel)
         # Speed rows at steps k where rest at N is too close to allow the speed anyway,
         # (N - k) dt a_max <= v_max cos(pi/8), cannot bind (|v_k| = |v_N - v_k| is at most that):
-        # left out. Steps 1..n_speed keep them (15 of 19 at the defaults).
+        # left out. Steps 1..n_speed keep them (14 of 19 at the defaults' nominal 0.8 a_max).
         stop_reach = (n_steps - np.arange(1, n_steps)) * config.dt * config.max_accel
         self._n_speed = n_speed = int(np.count_nonzero(stop_reach > self._bound_v - 1e-9))
         rows_speed = np.kron(np.eye(n_speed), normals_v[:4]) @ pred.velocity_gain[: 2 * n_speed]
@@ -136,8 +140,7 @@ class LeastDistanceQP:
         linear : np.ndarray
             ``L^-1 f``, shape (n, 2N).
         n_used : int
-            Rows in use: the cell rows take K_used rows per step (the most any agent has) from
-            the end of the constant rows on.
+            Rows written: the constant rows, then N per cell row up to the most any agent uses.
         """
         n_agents, n_steps = self.n_agents, self.config.horizon
         p0, v0 = state[:, :2], state[:, 2:]
@@ -174,15 +177,18 @@ class LeastDistanceQP:
 
         The arrays cover every agent (shapes (n, ...)); only ``agents`` are solved.
         """
-        linear, size = self.data(state, unit_a, unit_b, goal, a_prev)
+        linear, n_used = self.data(state, unit_a, unit_b, goal, a_prev)
+        # agent i's rows: the constant ones and N per used cell row (its used rows come first)
+        sizes = self._cell_start + self.config.horizon * unit_a[agents].any(axis=2).sum(axis=1)
         solutions = np.empty((len(agents), 2 * self.config.horizon))
-        multipliers = np.zeros((len(agents), size))
+        multipliers = np.zeros((len(agents), n_used))
         for j, i in enumerate(agents):
-            solutions[j], multipliers[j] = self._solve_one(int(i), linear[i], size)
-        self.rows_used += size * len(agents)
-        if self.warm_start:  # next time, each agent starts from this active set
+            size = int(sizes[j])
+            solutions[j], multipliers[j, :size] = self._solve_one(int(i), linear[i], size)
+        self.rows_used += int(sizes.sum())
+        if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
             flags = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
-            self._warm[agents, :size] = flags
+            self._warm[agents, :n_used] = flags
         return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)
 
     def _solve_one(self, i: int, linear: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -191,8 +197,7 @@ class LeastDistanceQP:
         rows, upper, lower = self.rows[i, :size], self.upper[i, :size], self.lower[i, :size]
         warm = self._warm[i, :size]
         model = self._models[i]
-        if model is None or self._sizes[i] != size:  # first call, or another K_used
-            warm[:] = 0  # the previous active set was in another layout
+        if model is None or self._sizes[i] != size:  # first call, or another row count
             model = self._models[i] = daqp.Model()
             model.settings = DAQP_SETTINGS
             model.setup(self._identity, linear, rows, upper, lower, warm)
