@@ -51,6 +51,10 @@ __all__ = [
 
 #: Relative floor added to the covariance, ``cov + eps * trace(cov) * I`` (dimensionless).
 COV_REGULARIZATION = 1e-12
+#: Mahalanobis radius beyond which the density is treated as 0 by configuration_cost:
+#: exp(-40^2 / 2) = exp(-800) ~ 1e-348 (times any normalization and squared distance of a
+#: testbed arena, still below the smallest double, 5e-324).
+NEGLIGIBLE_SIGMAS = 40.0
 #: Whitened distance (sigma) from the mean to a cell beyond which the scaled path is used.
 FAR_DISTANCE = 5.0
 
@@ -932,7 +936,12 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
     """Configuration cost H (paper eq. 5): ``int_Q min_i ||q - p_i||^2 phi(q) dq`` (m^2).
 
     Evaluated exactly as the sum of :func:`cell_costs` over the agents' plain Voronoi cells
-    clipped to the arena.
+    clipped to the arena, computed only where the density is representable: an agent farther
+    from the mean than the nearest agent plus ``2 x NEGLIGIBLE_SIGMAS`` standard deviations (the
+    largest, of ``cov``) has a cell outside the disc of ``NEGLIGIBLE_SIGMAS`` sigma around the
+    mean (every point of it is nearer to that agent), where ``phi`` is below ``exp(-800)``,
+    under double precision's smallest number even times the squared arena diagonal: its term
+    is 0.0 and its cell is not built.
 
     Parameters
     ----------
@@ -955,5 +964,19 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
         raise ValueError(f"positions must have shape (n, 2) with n >= 1, got {p.shape}")
-    cells = geometry.cells(p, np.zeros((0, 3)), bounds, kind="voronoi")
+    centre, spread = np.asarray(mean, dtype=float), np.asarray(cov, dtype=float)
+    if spread.shape == (2, 2) and np.isfinite(spread).all() and centre.shape == (2,):
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(spread)[-1]), 0.0) + COV_REGULARIZATION)
+        distance = np.hypot(p[:, 0] - centre[0], p[:, 1] - centre[1])
+        near = distance <= distance.min() + 2.0 * NEGLIGIBLE_SIGMAS * sigma
+    else:  # malformed: cell_costs names the problem
+        near = np.ones(len(p), dtype=bool)
+    if near.all():
+        cells = geometry.cells(p, np.zeros((0, 3)), bounds, kind="voronoi")
+    else:
+        agents = np.flatnonzero(near)
+        cells = geometry.compute_cells(
+            p, np.zeros((0, 3)), bounds, kind="voronoi", agents=agents
+        ).vertices
+        p = p[agents]
     return float(np.sum(cell_costs(cells, p, mean, cov)))

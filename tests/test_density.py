@@ -368,6 +368,26 @@ def test_cell_costs_sum_to_the_configuration_cost():
     assert total == pytest.approx(direct, rel=1e-4)
 
 
+def test_configuration_cost_skips_only_cells_where_the_density_is_zero():
+    """A narrow density among 60 agents: H from the cells near it equals the sum over all
+    cells (the others' terms are exactly 0.0), and a broad density uses every cell."""
+    rng = np.random.default_rng(8)
+    bounds = (0.0, 0.0, 40.0, 40.0)
+    positions = rng.uniform((0, 0), (40, 40), size=(60, 2))
+    cells = clipped_voronoi_cells(positions, bounds)
+    for std in (0.05, 0.2, 30.0):
+        mean, cov = np.array([21.0, 17.0]), np.array([[1.0, 0.2], [0.2, 0.6]]) * std**2
+        every = cell_costs(cells, positions, mean, cov)
+        distance = np.hypot(*(positions - mean).T)
+        far = distance > distance.min() + 2 * 40.0 * std * np.sqrt(
+            np.linalg.eigvalsh(cov / std**2)[-1]
+        )
+        assert (far.any() and not far.all()) if std < 1 else not far.any()
+        assert np.all(every[far] == 0.0)  # the skipped terms are exactly zero
+        got = configuration_cost(positions, bounds, mean, cov)
+        assert got == pytest.approx(every.sum(), rel=1e-10)
+
+
 def test_configuration_cost_falls_as_agents_close_in_on_the_mean():
     bounds = (0.0, 0.0, 20.0, 20.0)
     mean, cov = np.array([12.0, 7.0]), np.array([[2.0, 0.5], [0.5, 1.0]])
