@@ -22,9 +22,12 @@ outlier and treated like a lost one (the filter only predicts for it). ``gate`` 
 rejecting a measurement that does fit: ``GATE_PROBABILITY`` = 1e-6 (threshold 27.6, 5.3 sigma), so
 a well-modelled run practically never loses a measurement to it, while a fix metres off with
 centimetres of noise is rejected (d^2 in the hundreds). The gate widens by itself when the filter
-is uncertain: after a dropout or a manoeuvre that it lost, ``P`` grows with every prediction
-until the measurements fit again, so the gate cannot lock the filter out for good. The rejected
-count is :attr:`TargetEstimator.rejected`.
+is uncertain: after a dropout ``P`` has grown with every prediction. A gate can still lock a
+filter out of the truth (a target farther from the prior ``x_0`` than ``initial_std`` allows, a
+manoeuvre the model lost: every true fix rejected while the estimate drifts), so a filter that
+rejected every measurement it had at ``GATE_PATIENCE`` = 5 sensing ticks in a row takes the next
+ones ungated (at 20% outliers five in a row happen at 3e-4 of the ticks; a prior 6 sigma off costs
+half a second at 10 Hz). The rejected count is :attr:`TargetEstimator.rejected`.
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ __all__ = [
 
 ESTIMATION_MODES = ("shared", "per-agent")
 GATE_PROBABILITY = 1e-6  # chance that the outlier gate rejects a measurement that fits the model
+GATE_PATIENCE = 5  # sensing ticks of all-rejected measurements after which a filter takes them
 MEASUREMENT_MATRIX = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # H = [I 0]
 INITIAL_VELOCITY_STD = 1.0  # m/s, P_0 velocity block
 
@@ -203,6 +207,7 @@ class TargetEstimator:
             raise ValueError(f"gate must be in (0, 1) or None, got {gate!r}")
         self.gate_threshold = np.inf if gate is None else -2.0 * float(np.log(gate))
         self.rejected = 0
+        self._misses = np.zeros(self.n_agents, dtype=int)  # ticks in a row all rejected
         self.noise_std = _positive("noise_std", noise_std)
         self.process_noise = _positive("process_noise", process_noise)
         self.initial_std = _positive("initial_std", initial_std)
@@ -308,6 +313,16 @@ class TargetEstimator:
         d2 = np.full(self.n_agents, 0.0)
         d2[mask] = self.mahalanobis2(np.where(mask[:, None], z, 0.0))[mask]
         outside = mask & (d2 > self.gate_threshold)
+        if self.mode == "shared":  # one filter: it missed if it keeps none of this tick's
+            missed = np.full(self.n_agents, not (mask & ~outside).any())
+        else:
+            missed = outside
+        patient = missed & (self._misses >= GATE_PATIENCE)  # locked out: take them ungated
+        if patient.any():
+            outside = outside & ~patient if self.mode == "per-agent" else np.zeros_like(outside)
+            missed = missed & ~patient
+        had = mask.any() if self.mode == "shared" else mask
+        self._misses = np.where(missed, self._misses + 1, np.where(had, 0, self._misses))
         self.rejected += int(outside.sum())
         return mask & ~outside
 

@@ -17,7 +17,7 @@ from oavc.controllers.mpc import CellMPC
 from oavc.controllers.mpc_model import MPCConfig
 from oavc.controllers.mpc_verify import continue_plan
 from oavc.errors import ScenarioError
-from oavc.estimation import GATE_PROBABILITY, TargetEstimator
+from oavc.estimation import GATE_PATIENCE, GATE_PROBABILITY, TargetEstimator
 from oavc.faults import hooks as hooks_module
 from oavc.faults import registry
 from oavc.faults.base import Context, EffectSpec, Stage
@@ -749,8 +749,22 @@ def test_the_gate_tests_each_measurement_against_its_own_innovation_covariance()
     d2 = estimator.mahalanobis2(np.array([[1.0, 0.0], [0.0, 2.0]]))
     np.testing.assert_allclose(d2, [1.0 / 1.01, 4.0 / 1.01])  # S = P0 + R = 1.01 I
     far = TargetEstimator(2, np.zeros(2), 0.1, 0.5, 0.1, mode="shared")
-    far.update(np.array([[0.01, 0.0], [5.0, 0.0]]))  # d^2 = 5^2 / 0.02 = 1250: rejected
+    far.update(np.zeros((2, 2)))
+    far.update(np.array([[0.01, 0.0], [5.0, 0.0]]))  # d^2 = 5^2 / 0.013 ~ 1900: rejected
     assert far.rejected == 1 and abs(far.densities()[0][0, 0]) < 0.01
+    # a target far outside the prior: rejected GATE_PATIENCE ticks in a row, then taken
+    for mode in ("shared", "per-agent"):
+        guess = TargetEstimator(2, np.zeros(2), 0.1, 0.5, 0.5, mode=mode)
+        for _ in range(GATE_PATIENCE):
+            guess.predict(0.1)
+            assert guess.mahalanobis2(np.full((2, 2), 4.0)).min() > guess.gate_threshold
+            guess.update(np.full((2, 2), 4.0))
+        assert guess.rejected == 2 * GATE_PATIENCE
+        guess.predict(0.1)
+        guess.update(np.full((2, 2), 4.0))
+        assert guess.rejected == 2 * GATE_PATIENCE and np.allclose(
+            guess.densities()[0], 4, atol=0.1
+        )
 
 
 def test_outliers_in_flight_are_rejected_and_the_estimate_stays_on_the_target():
