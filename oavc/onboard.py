@@ -310,6 +310,20 @@ class OnboardEstimator:
         self._phi_fix = math.exp(-self.dt / fix.correlation_time) if fix.correlation_time else 0.0
         self._phi_att = math.exp(-self.dt / fix.attitude_time)
         self._no_fix_noise = np.zeros((2, n, 3))
+        phi = self._phi_fix**self.filter.every  # the fix error's decay over one fix period
+        self._kernel_scalars = np.array(
+            [
+                self.filter.R,
+                imu.accel_bias_walk * math.sqrt(self.dt),
+                imu.accel_density * (1.0 / math.sqrt(self.dt)),
+                imu.gyro_density * (1.0 / math.sqrt(self.dt)),
+                self._phi_att,
+                math.sqrt(1.0 - self._phi_att**2) * fix.attitude_std,
+                phi,
+                math.sqrt(1.0 - phi**2) * fix.correlated_std,
+                fix.white_std,
+            ]
+        )
         self.state = self._estimate(truth, truth.angular_velocity)
         return self.state
 
@@ -338,22 +352,15 @@ class OnboardEstimator:
         ``standard_normal`` call each for the IMU part (4 terms) and the fix (2 terms), which
         gives the values of one call per term, in the same order.
         """
-        rng, imu, fix, dt, n = self.rng, self.imu, self.fix, self.dt, self.n
-        flt = self.filter
-        noise = rng.standard_normal((4, n, 3))
+        n, flt = self.n, self.filter
+        noise = self.rng.standard_normal((4, n, 3))
         self.step_count += 1
         due = self.step_count % flt.every == 0
-        if due:
-            fix_noise = rng.standard_normal((2, n, 3))
-            phi = self._phi_fix**flt.every
-            fix_terms = (phi, math.sqrt(1.0 - phi**2) * fix.correlated_std, fix.white_std)
-        else:
-            fix_noise, fix_terms = self._no_fix_noise, (0.0, 0.0, 0.0)
+        fix_noise = self.rng.standard_normal((2, n, 3)) if due else self._no_fix_noise
         if not isinstance(flt.P, np.ndarray) or not flt.P.flags.c_contiguous:
             flt.P = np.ascontiguousarray(flt.P, dtype=float)
-        position, velocity = np.empty((n, 3)), np.empty((n, 3))
+        kinematics = np.empty((3, n, 3))  # position, velocity, angular velocity (the gyro)
         rotation, quaternion = np.empty((n, 3, 3)), np.empty((n, 4))
-        w_meas = np.empty((n, 3))
         _imu_step(
             np.ascontiguousarray(truth.rotation, dtype=float),
             np.ascontiguousarray(truth.position, dtype=float),
@@ -371,21 +378,12 @@ class OnboardEstimator:
             flt.F,
             flt.B,
             flt.Q,
-            flt.R,
-            imu.accel_bias_walk * math.sqrt(dt),
-            imu.accel_density * (1.0 / math.sqrt(dt)),
-            imu.gyro_density * (1.0 / math.sqrt(dt)),
-            self._phi_att,
-            math.sqrt(1.0 - self._phi_att**2) * fix.attitude_std,
-            fix_terms[0],
-            fix_terms[1],
-            fix_terms[2],
-            position,
-            velocity,
+            self._kernel_scalars,
+            kinematics,
             rotation,
             quaternion,
-            w_meas,
         )
+        position, velocity, w_meas = kinematics
         self.state = OwnState(position, velocity, rotation, quaternion, w_meas)
         return self.state
 
@@ -482,26 +480,28 @@ def _imu_step(
     F,
     B,
     Q,
-    R,
-    walk_scale,
-    accel_scale,
-    gyro_scale,
-    phi_att,
-    kick,
-    phi_fix,
-    fix_kick,
-    white_std,
-    position,
-    velocity,
+    scalars,
+    kinematics,
     rotation,
     quaternion,
-    w_meas,
 ):  # pragma: no cover - compiled; tested against step_imu_numpy
     """One estimator step in place (the formulas of :meth:`OnboardEstimator.step_imu_numpy`).
 
     Updates the biases, the attitude error, the filter state ``x`` (n, 3, 4) and covariance ``P``
-    (4, 4), the fix error when ``due``; writes the estimate into the last five arrays.
+    (4, 4), the fix error when ``due``; writes the estimate into ``kinematics`` (position,
+    velocity, measured angular velocity), ``rotation`` and ``quaternion``. ``scalars``: the fix
+    noise R, the bias walk, accelerometer and gyro noise scales, the attitude error's decay and
+    kick, the fix error's decay and kick over one fix period, the fix's white std.
     """
+    R, walk_scale, accel_scale, gyro_scale = scalars[0], scalars[1], scalars[2], scalars[3]
+    phi_att, kick, phi_fix, fix_kick, white_std = (
+        scalars[4],
+        scalars[5],
+        scalars[6],
+        scalars[7],
+        scalars[8],
+    )
+    position, velocity, w_meas = kinematics[0], kinematics[1], kinematics[2]
     n = x.shape[0]
     small = np.empty((3, 3))
     world = np.empty(3)
