@@ -947,3 +947,40 @@ def test_a_nan_in_one_estimate_ends_the_run_in_error_naming_the_drone_with_files
     assert (
         early["status"] == "error" and "drone 0" in early["error"] and "t = 0.000" in early["error"]
     )
+
+
+def test_every_new_fault_at_once_flies_deterministically_and_safely():
+    tables = """
+[disturbances.wind]
+velocity = [1.0, 0.0]
+gust_std = 0.2
+gust_amplitude = 0.5
+gust_period = 1.0
+[faults.target_dropout]
+intervals = [[0.4, 0.8]]
+agents = [1, 3]
+[faults.measurement_outliers]
+probability = 0.2
+[faults.rotor_loss]
+agent = 2
+rotor = 1
+at = 0.5
+fraction = 0.2
+[faults.solver_failure]
+probability = 0.1
+every = 5
+[faults.loss_burst]
+intervals = [[0.3, 0.6]]
+agents = [0]
+"""
+    scenario = _over_radio(tables, duration=1.5)
+    simulation = prepare(scenario)
+    assert {"wind", "target_dropout", "measurement_outliers", "rotor_loss", "loss_burst"} <= set(
+        simulation.hooks.names
+    )
+    _, first, a = _fly(scenario)
+    _, again, b = _fly(scenario)
+    assert first["status"] == "ok" and first["contacts"] == 0
+    assert first["mpc_fallbacks"] == again["mpc_fallbacks"] > 0
+    for key in a.trajectory:
+        np.testing.assert_array_equal(a.trajectory[key], b.trajectory[key])
