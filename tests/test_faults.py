@@ -984,3 +984,22 @@ agents = [0]
     assert first["mpc_fallbacks"] == again["mpc_fallbacks"] > 0
     for key in a.trajectory:
         np.testing.assert_array_equal(a.trajectory[key], b.trajectory[key])
+
+
+def _mean_pair_distance(trajectory, when: float) -> float:
+    k = np.searchsorted(trajectory["t"], when)
+    p = trajectory["agents"][k, :, :2]
+    return float(np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(len(p), 1)].mean())
+
+
+def test_through_a_long_target_dropout_the_pursuers_stay_spread_out():
+    # the widening density pulls the centroids apart: measured 2.08 m against 1.42 m at 4.9 s
+    _, summary, gap = _fly(_scenario("[faults.target_dropout]\nintervals = [[1.0, 5.0]]\n", 5.0))
+    _, _, heard = _fly(_scenario(duration=5.0))
+    assert summary["contacts"] == 0
+    start = _mean_pair_distance(heard.trajectory, 1.0)
+    assert _mean_pair_distance(gap.trajectory, 1.0) == start
+    assert _mean_pair_distance(heard.trajectory, 4.9) < start - 0.5  # converging on the target
+    assert (
+        _mean_pair_distance(gap.trajectory, 4.9) > _mean_pair_distance(heard.trajectory, 4.9) + 0.4
+    )
