@@ -46,10 +46,12 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/recording.py
 	$(BIN)/python benchmarks/batch.py
 
-# The safety campaign: 10 seeds of both paper scenarios with oavc + MPC, 60 s each (fails on a contact).
+# The safety campaign (issue 11): every family of scenarios/campaign/ (11 files) x 91 seeds =
+# 1,001 randomized runs of oavc + MPC with the realistic defaults, 8-10 s each; fails on a contact
+# or an error. Resumable: the same command completes an interrupted campaign.
 campaign: $(STAMP)
-	$(BIN)/oavc batch scenarios/paper_moving_target.toml scenarios/paper_barricade.toml \
-		--seeds 10 --planners oavc --workers 2 --out out/campaign
+	$(BIN)/oavc batch scenarios/campaign/*.toml \
+		--seeds 91 --planners oavc --controllers mpc --workers 2 --out out/campaign
 
 # Every registered planner on the moving-target scenario (the baselines do collide: exit 1 is expected).
 compare: $(STAMP)
