@@ -9,19 +9,22 @@ without CasADi in the loop:
   skips its own factorization and forms its internal matrices by a copy (with the real H it would
   multiply every row by ``L'^-1`` on each update). The input bounds
   ``|a_k,x|, |a_k,y| <= a_max cos(pi/8)`` become ordinary rows (rows of ``L'^-1``).
-- **Constant rows stored.** Only the cell rows ``kron(I_N, A_cell) G_p L'^-1`` change per agent:
-  one product over all agents per tick, written in place into each agent's constraint matrix. The
-  speed, rest and acceleration rows are computed once. The gradient is linear in
+- **Constant rows stored.** Only the cell rows ``kron(I_N, A_cell) G_p L'^-1`` change per agent
+  (one (K, 2) x (2, N 2N) product); the speed, rest and acceleration rows are computed once, the
+  bounds for all agents at once. The gradient is linear in
   ``(p_0 - goal, v_0, a_prev)``: one (6, 2N) matrix, one product per tick.
 - **Only the rows in use.** The cell rows are laid out by cell row (its N steps together), so an
-  agent's used rows are a prefix of its matrix and daqp gets just those: the constant rows and N per
+  agent's used rows are a prefix of its rows and daqp gets just those: the constant rows and N per
   edge of the agent's cell (cells have about 5 edges, at most 8 were seen, of the 16 rows the loop
   allows). Speed rows at steps where the rest at N is too close to allow that speed anyway,
   ``(N - k) dt a_max <= v_max cos(pi/8)``, cannot bind and are left out (the last 5 of 19 at the
   defaults); the plans are verified against every row anyway.
-- **Warm start.** Each agent keeps one ``daqp.Model`` (set up again only when its row count
-  changes) and starts from the active set of its own previous solve, rows matched by identity
-  (measured on paper_moving_target: about 3 iterations per solve instead of about 20 from scratch).
+- **Small working set.** One ``daqp.Model`` and one constraint matrix per row count, shared by the
+  agents with that count: an agent's cell rows are formed into it just before its solve (measured
+  with 50 agents: 6x faster than one matrix and one workspace per agent, which left the caches).
+- **Warm start.** Each agent starts from the active set of its own previous solve, kept by the
+  controller and handed to daqp as constraint senses, rows matched by identity (measured on
+  paper_moving_target: about 3 iterations per solve instead of about 20 from scratch).
   A warm start that daqp rejects is retried from scratch. The warm start is part of the
   controller's state, so a run stays deterministic (same inputs in the same order give the same
   answers).
@@ -118,8 +121,7 @@ class LeastDistanceQP:
         self._rest = slice(self._speed.stop, self._speed.stop + 2)
         self._cell_start = self._rest.stop
         n_full = self._cell_start + n_steps * n_rows
-        self.rows = np.zeros((n_agents, n_full, n_inputs))
-        self.rows[:, : self._cell_start] = constant_rows @ lower_inv.T
+        self._constant_rows = constant_rows @ lower_inv.T
         self.upper = np.full((n_agents, n_full), _NO_BOUND)
         self.lower = np.full((n_agents, n_full), -_NO_BOUND)
         self.upper[:, :n_accel], self.lower[:, :n_accel] = bound_a, -bound_a
@@ -127,13 +129,14 @@ class LeastDistanceQP:
         self._speed_lower = _view(self.lower, self._speed, (n_agents, n_speed, 4))
         self._speed_recovery = recovery_profile(config, speed=True)[None, :n_speed, None]
         self._identity = np.eye(n_inputs)
-        self._models: list[daqp.Model | None] = [None] * n_agents
-        self._sizes = np.zeros(n_agents, int)
+        # one daqp workspace per row count, shared by the agents of that count: the warm start is
+        # each agent's own (its active set, passed in as constraint senses)
+        self._workspaces: dict[int, tuple[daqp.Model, np.ndarray, np.ndarray]] = {}
         self._warm = np.zeros((n_agents, n_full), dtype=np.intc)
         self.iterations = self.solves = self.rows_used = 0
 
     def data(self, state, unit_a, unit_b, goal, a_prev) -> tuple[np.ndarray, int]:
-        """Fill every agent's cell and speed rows and bounds.
+        """Fill every agent's bounds (its cell rows are formed in `_solve_one`).
 
         Returns
         -------
@@ -147,9 +150,6 @@ class LeastDistanceQP:
         used_rows = max(int(unit_a.any(axis=2).sum(axis=1).max(initial=0)), 1)
         cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
         cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
-        # rows: (n K, 2) @ (2, N 2N) in one product, laid out as (n, K, N, 2N)
-        rows = cell_a.reshape(-1, 2) @ self._cell_basis
-        self.rows[:, cells] = rows.reshape(n_agents, used_rows * n_steps, -1)
         a_p0 = (cell_a @ p0[:, :, None])[:, :, None, 0]  # (n, K, 1)
         a_v0 = (cell_a @ v0[:, :, None])[:, :, None, 0]
         # A p_k <= b + r_k e, e = max(A p_0 - b, 0): A G_p,k U <= b - A p_0 - k dt A v_0 + r_k e
@@ -184,30 +184,35 @@ class LeastDistanceQP:
         multipliers = np.zeros((len(agents), n_used))
         for j, i in enumerate(agents):
             size = int(sizes[j])
-            solutions[j], multipliers[j, :size] = self._solve_one(int(i), linear[i], size)
+            solutions[j], multipliers[j, :size] = self._solve_one(
+                int(i), unit_a[i], linear[i], size
+            )
         self.rows_used += int(sizes.sum())
         if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
             flags = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
             self._warm[agents, :n_used] = flags
         return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)
 
-    def _solve_one(self, i: int, linear: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    def _solve_one(self, i: int, cell_a, linear, size: int) -> tuple[np.ndarray, np.ndarray]:
         """One agent's daqp call on its first ``size`` rows: (w, multipliers); NaN w and zero
-        multipliers on failure."""
-        rows, upper, lower = self.rows[i, :size], self.upper[i, :size], self.lower[i, :size]
-        warm = self._warm[i, :size]
-        model = self._models[i]
-        if model is None or self._sizes[i] != size:  # first call, or another row count
-            model = self._models[i] = daqp.Model()
+        multipliers on failure. Its cell rows are formed here, in the workspace's matrix."""
+        upper, lower, warm = self.upper[i, :size], self.lower[i, :size], self._warm[i, :size]
+        workspace = self._workspaces.get(size)
+        if workspace is None:
+            model, rows = daqp.Model(), np.zeros((size, 2 * self.config.horizon))
+            rows[: self._cell_start] = self._constant_rows
+            cell = rows[self._cell_start :].reshape(-1, self._cell_basis.shape[1])
+            np.matmul(cell_a[: len(cell)], self._cell_basis, out=cell)
             model.settings = DAQP_SETTINGS
             model.setup(self._identity, linear, rows, upper, lower, warm)
-            self._sizes[i] = size
+            self._workspaces[size] = model, rows, cell
         else:
+            model, rows, cell = workspace
+            np.matmul(cell_a[: len(cell)], self._cell_basis, out=cell)
             model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=warm)
         w, _, flag, info = model.solve()
         if flag < 1 and warm.any():  # a rejected warm start: once more from scratch
-            warm[:] = 0
-            model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=warm)
+            model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=np.zeros_like(warm))
             w, _, flag, info = model.solve()
         self.iterations += info["iterations"]
         self.solves += 1
