@@ -939,9 +939,10 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
     clipped to the arena, computed only where the density is representable: an agent farther
     from the mean than the nearest agent plus ``2 x NEGLIGIBLE_SIGMAS`` standard deviations (the
     largest, of ``cov``) has a cell outside the disc of ``NEGLIGIBLE_SIGMAS`` sigma around the
-    mean (every point of it is nearer to that agent), where ``phi`` is below ``exp(-800)``,
-    under double precision's smallest number even times the squared arena diagonal: its term
-    is 0.0 and its cell is not built.
+    mean (every point of the disc is nearer to the nearest agent), where ``phi`` is below
+    ``exp(-800)``, under double precision's smallest number even times the squared arena
+    diagonal: its term is 0.0. Such cells are not built when that leaves out most of them
+    (otherwise all are built in one batched pass, which is then cheaper).
 
     Parameters
     ----------
@@ -971,7 +972,7 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
         near = distance <= distance.min() + 2.0 * NEGLIGIBLE_SIGMAS * sigma
     else:  # malformed: cell_costs names the problem
         near = np.ones(len(p), dtype=bool)
-    if near.all():
+    if 2 * np.count_nonzero(near) > len(p):  # most cells needed: one batched pass is cheaper
         cells = geometry.cells(p, np.zeros((0, 3)), bounds, kind="voronoi")
     else:
         agents = np.flatnonzero(near)
