@@ -26,7 +26,7 @@ from oavc.layout import START_TOLERANCE, Layout
 from oavc.link import Link, LinkModel
 from oavc.margin import derived_terms, wind_term
 from oavc.metrics import StepMetrics
-from oavc.onboard import OnboardEstimator
+from oavc.onboard import OnboardEstimator, finite_estimate
 from oavc.overlap import overlapping_pairs
 from oavc.planners import registry as planner_registry
 from oavc.planners.base import PlannerInput, PlannerOutput, merge_outputs
@@ -497,9 +497,9 @@ class Simulation:
             Naming the first drone whose position or velocity estimate is not finite and the
             time (the run then ends with status ``error`` and this message).
         """
-        position, velocity = self.state.position, self.state.velocity
-        if np.isfinite(position.sum() + velocity.sum()):
+        if finite_estimate(self.state):
             return
+        position, velocity = self.state.position, self.state.velocity
         bad = ~(np.isfinite(position).all(axis=1) & np.isfinite(velocity).all(axis=1))
         raise FloatingPointError(
             f"drone {int(np.argmax(bad))}'s own-state estimate is not finite at t = {t:.3f} s "

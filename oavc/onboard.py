@@ -587,3 +587,22 @@ def _imu_step(
         quaternion[a, 1] = q1 / norm
         quaternion[a, 2] = q2 / norm
         quaternion[a, 3] = q3 / norm
+
+
+def finite_estimate(state: Any) -> bool:
+    """Whether every drone's position and velocity estimate is finite (one compiled pass)."""
+    return _all_finite(
+        np.ascontiguousarray(state.position, dtype=float),
+        np.ascontiguousarray(state.velocity, dtype=float),
+    )
+
+
+@njit(cache=True)
+def _all_finite(a, b):  # pragma: no cover - compiled
+    for value in a.flat:
+        if not math.isfinite(value):
+            return False
+    for value in b.flat:
+        if not math.isfinite(value):
+            return False
+    return True
