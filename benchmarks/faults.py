@@ -115,6 +115,12 @@ def sweep_cells() -> list[tuple[str, str, dict]]:
     for length in (0.05, 0.2, 0.5, 1.0, 3.0, 8.0):
         table = {"intervals": [[FAULT_AT, FAULT_AT + length]]}
         cells.append(("loss burst, s", f"{length:g}", {"faults.loss_burst": table}))
+    for fraction in (0.2, 0.3, 0.4, 0.6, 0.8):
+        table = {"agent": 0, "rotor": 0, "at": FAULT_AT, "fraction": fraction}
+        cells.append(("rotor loss (agent 0), 1", f"{fraction:g}", {"faults.rotor_loss": table}))
+    for every in (10, 4, 2):
+        table = {"every": every}
+        cells.append(("solver failure every k", f"{every}", {"faults.solver_failure": table}))
     return cells
 
 
@@ -197,7 +203,9 @@ def main() -> None:
     sweep = sub.add_parser("sweep", help="paper_moving_target under faults")
     sweep.add_argument("--seeds", type=int, default=2)
     sweep.add_argument("--duration", type=float, default=15.0)
-    sweep.add_argument("--only", help="only the cells whose fault starts so: wind, target, loss")
+    sweep.add_argument(
+        "--only", help="only the cells whose fault starts so: wind, target, loss, rotor, solver"
+    )
     sweep.add_argument(
         "--margins", default="derived", help="comma-separated: derived, nominal (default derived)"
     )
