@@ -134,6 +134,7 @@ class LeastDistanceQP:
         self._workspaces: dict[int, tuple[daqp.Model, np.ndarray, np.ndarray]] = {}
         self._warm = np.zeros((n_agents, n_full), dtype=np.intc)
         self.iterations = self.solves = self.rows_used = 0
+        self.used = np.zeros(n_agents, int)  # cell rows of each agent in the last call
 
     def data(self, state, unit_a, unit_b, goal, a_prev) -> tuple[np.ndarray, int]:
         """Fill every agent's bounds (its cell rows are formed in `_solve_one`).
@@ -147,7 +148,8 @@ class LeastDistanceQP:
         """
         n_agents, n_steps = self.n_agents, self.config.horizon
         p0, v0 = state[:, :2], state[:, 2:]
-        used_rows = max(int(unit_a.any(axis=2).sum(axis=1).max(initial=0)), 1)
+        self.used = unit_a.any(axis=2).sum(axis=1)  # cell rows of each agent (used rows first)
+        used_rows = max(int(self.used.max(initial=0)), 1)
         cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
         cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
         a_p0 = (cell_a @ p0[:, :, None])[:, :, None, 0]  # (n, K, 1)
@@ -179,7 +181,7 @@ class LeastDistanceQP:
         """
         linear, n_used = self.data(state, unit_a, unit_b, goal, a_prev)
         # agent i's rows: the constant ones and N per used cell row (its used rows come first)
-        sizes = self._cell_start + self.config.horizon * unit_a[agents].any(axis=2).sum(axis=1)
+        sizes = self._cell_start + self.config.horizon * self.used[agents]
         solutions = np.empty((len(agents), 2 * self.config.horizon))
         multipliers = np.zeros((len(agents), n_used))
         for j, i in enumerate(agents):
@@ -187,7 +189,7 @@ class LeastDistanceQP:
             solutions[j], multipliers[j, :size] = self._solve_one(
                 int(i), unit_a[i], linear[i], size
             )
-        self.rows_used += int(sizes.sum())
+        self.rows_used += sizes.sum()
         if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
             flags = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
             self._warm[agents, :n_used] = flags
