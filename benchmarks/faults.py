@@ -115,6 +115,15 @@ def sweep_cells() -> list[tuple[str, str, dict]]:
     for length in (0.05, 0.2, 0.5, 1.0, 3.0, 8.0):
         table = {"intervals": [[FAULT_AT, FAULT_AT + length]]}
         cells.append(("loss burst, s", f"{length:g}", {"faults.loss_burst": table}))
+    for leave in (0.5, 0.2, 0.1, 0.05):  # mean burst 2, 5, 10, 20 copies (max_lost 3)
+        table = {"burst_enter": 0.02, "burst_leave": leave}
+        cells.append(
+            (
+                "random loss bursts (Gilbert-Elliott), mean copies",
+                f"{1 / leave:g}",
+                {"faults.loss_burst": table},
+            )
+        )
     for fraction in (0.2, 0.3, 0.4, 0.6, 0.8):
         table = {"agent": 0, "rotor": 0, "at": FAULT_AT, "fraction": fraction}
         cells.append(("rotor loss (agent 0), 1", f"{fraction:g}", {"faults.rotor_loss": table}))

@@ -1003,3 +1003,35 @@ def test_through_a_long_target_dropout_the_pursuers_stay_spread_out():
     assert (
         _mean_pair_distance(gap.trajectory, 4.9) > _mean_pair_distance(heard.trajectory, 4.9) + 0.4
     )
+
+
+def test_gilbert_elliott_bursts_have_the_stated_share_and_mean_length():
+    enter, leave = 0.05, 0.2
+    options = LossBurstOptions(burst_enter=enter, burst_leave=leave)
+    hooks = _hooks({"loss_burst": options}, n=3)
+    kept = []
+    for k in range(4000):  # two copies of every sender to receiver 0 per batch, in send order
+        batch = _messages([0.02 * k, 0.02 * k + 0.01, 0.02 * k, 0.02 * k + 0.01], [1, 1, 2, 2])
+        out = hooks.message(0.02 * k + 0.02, batch)
+        kept.append([(s, t) for s, t in zip(out.sender.tolist(), out.sent.tolist(), strict=True)])
+    for sender in (1, 2):
+        lost = np.array(
+            [
+                (sender, stamp) not in set(batch)
+                for k, batch in enumerate(kept)
+                for stamp in (0.02 * k, 0.02 * k + 0.01)
+            ]
+        )
+        assert lost.mean() == pytest.approx(enter / (enter + leave), abs=0.04)
+        edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))
+        lengths = edges[1::2] - edges[::2]
+        assert lengths.mean() == pytest.approx(1.0 / leave, rel=0.2)
+
+
+def test_random_loss_bursts_beyond_max_lost_are_held_through_and_nothing_touches():
+    table = "[faults.loss_burst]\nburst_enter = 0.05\nburst_leave = 0.15\n"  # ~7 copies long
+    simulation, summary, _ = _fly(_over_radio(table, duration=2.0))
+    _, quiet, _ = _fly(_over_radio(duration=2.0))
+    assert simulation.hooks.names == ["loss_burst"]
+    assert summary["status"] == "ok" and summary["contacts"] == 0
+    assert summary["stale_holds"] > quiet["stale_holds"] + 10
