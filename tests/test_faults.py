@@ -682,6 +682,8 @@ def test_fault_options_naming_a_missing_agent_are_bad_input_naming_the_key():
             prepare(_scenario(table))
     with pytest.raises(ScenarioError, match="intervals"):
         _scenario("[faults.target_dropout]\nintervals = [[2.0, 1.0]]\n")
+    with pytest.raises(ScenarioError, match=r"faults\.loss_burst: acts on messages, but .*ideal"):
+        prepare(_scenario("[faults.loss_burst]\nintervals = [[0.5, 1.0]]\n"))
 
 
 def test_target_dropout_in_flight_the_covariance_grows_through_the_gap_and_nothing_touches():

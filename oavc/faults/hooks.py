@@ -104,12 +104,23 @@ class Hooks:
         ------
         ScenarioError
             If an effect's options do not fit the run (an agent index the run does not have,
-            say): ``build`` raised ``ValueError``; the message names the effect's table.
+            say): ``build`` raised ``ValueError``; the message names the effect's table. Also
+            for an effect of the ``message`` stage with the ideal link, which has no messages.
         """
         try:
-            return cls.build(configured_effects(scenario), context, scenario.seed)
+            hooks = cls.build(configured_effects(scenario), context, scenario.seed)
         except _OptionsError as exc:
             raise ScenarioError(scenario.source, exc.key, exc.message) from None
+        link = getattr(getattr(scenario, "communication", None), "model", None)
+        for name, _ in hooks._by_stage[Stage.MESSAGE] if link == "ideal" else ():
+            spec = effects()[name]
+            raise ScenarioError(
+                scenario.source,
+                f"{spec.section}.{name}",
+                'acts on messages, but [communication] model = "ideal" sends none (every agent '
+                'sees the current estimates): use model = "radio" or "custom"',
+            )
+        return hooks
 
     # ------------------------------------------------------------------ what is on
     @property
