@@ -1,39 +1,67 @@
-"""Headless batches: every (scenario, planner, controller, seed) run, locally or on Dask.
+"""Headless batches: every (scenario, variant, planner, controller, seed) run, locally or on Dask.
 
 Running batches
 ---------------
 ``oavc batch SCENARIO.toml... [options]`` flies every combination of the given scenarios,
 planners (``--planners oavc,bvc``; default: each scenario's own), controllers
-(``--controllers mpc,direct``; default: each scenario's own) and seeds (``--seeds N`` seeds from
-``--seed-start S``, default 0) and writes, in ``--out DIR`` (default ``out/batch``):
+(``--controllers mpc,direct``; default: each scenario's own), sweeps (``--set KEY=V1,V2,...``,
+below) and seeds (``--seeds N`` seeds from ``--seed-start S``, default 0) and writes, in
+``--out DIR`` (default ``out/batch``):
 
 - ``results.jsonl``: one JSON line per finished run: the run's ``summary.json`` fields plus
-  ``run_id`` (``"scenario/planner/controller/seed"``), ``scenario_path``, ``requested_duration``,
+  ``run_id`` (``"scenario/planner/controller/seed"``; with ``--set``
+  ``"scenario[key=value,...]/planner/controller/seed"``), ``set`` (``{dotted key: value}``, empty
+  without ``--set``), ``scenario_path``, ``requested_duration``,
   ``capture_radius``, ``time_to_capture`` (s, first time a pursuer is within the capture radius of
   the target; null if never), ``mean_cell_area`` (m^2, over the run's cell snapshots),
   ``cost_series`` (H sampled at 1 Hz and at the last tick), ``planner_ticks``, ``mpc_ticks``,
-  ``plan_time_per_tick`` and ``mpc_time_per_tick`` (s). A run that raised has
-  ``status = "error"`` and ``error``.
+  ``plan_time_per_tick`` and ``mpc_time_per_tick`` (s). A run that raised, lost its worker too
+  often or went over ``--run-timeout`` has ``status = "error"`` and ``error`` saying which.
   Lines are appended by the parent process only, whole lines even across a kill (see
   :mod:`oavc.results`, which also reads the file back). Non-finite numbers are ``null``.
 - ``summary.csv``, ``report.md`` and ``plots/*.png`` (see :mod:`oavc.report`), regenerated from
-  ``results.jsonl`` at the end of every batch, also after a resume or Ctrl-C.
-- with ``--record``, ``runs/<scenario>/<planner>/<controller>/<seed>/recording.rrd``.
+  ``results.jsonl`` at the end of every batch, also after a resume or an interrupt.
+- with ``--record``, ``runs/<scenario[variant]>/<planner>/<controller>/<seed>/recording.rrd``.
 
 Running the same command again skips the finished runs (``ok``, ``collision``, ``error``; with
 ``--retry-errors`` errors are run again) and completes the rest. ``--duration S`` shortens every
 run; resuming with another duration than the finished runs had is refused (use another ``--out``).
-Bad input (a bad scenario file, an unknown planner or controller) is reported before any run
-starts: exit code 2 and one line. Otherwise the exit code is 0 when every run of the batch is
-``ok`` and 1 if any had a contact or an error (130 on Ctrl-C).
+Bad input (a bad scenario file, an unknown planner or controller, a bad ``--set`` key or value)
+is reported before any run starts: exit code 2 and one line. Otherwise the exit code is 0 when
+every run of the batch is ``ok`` and 1 if any had a contact or an error (130 interrupted).
 
-Backends: ``--workers K`` processes of a local pool (spawn start method; ``--workers 1`` runs in
-the calling process). ``--backend dask`` starts a Dask ``LocalCluster`` of K single-threaded worker
-processes on 127.0.0.1; ``--scheduler tcp://HOST:PORT`` submits to an existing cluster started
-with ``dask scheduler`` and ``dask worker tcp://HOST:PORT --nthreads 1`` (every worker needs this
-package installed and the scenario files at the same absolute paths). Each task is one run and
-carries only the scenario path and overrides. Results are identical across backends and worker
-counts, apart from the timing fields (:data:`oavc.results.TIMING_FIELDS`).
+Sweeps: ``--set KEY=V1,V2,...`` (repeatable) makes each combination of the values of all the
+``--set`` keys a variant of every scenario (the grid: ``--set agents.count=5,10 --set
+communication.loss=0,0.2`` is 4 variants). Keys are dotted scenario keys; values are TOML
+(``5``, ``0.2``, ``true``, ``"text"``, ``[1, 2]``; a bare word is a string; commas inside
+brackets or quotes do not split). Every variant is built with :func:`oavc.scenario.vary` and
+checked against the schema before any run starts; a run's worker gets the scenario path and the
+overrides (:attr:`RunSpec.overrides`) and applies them the same way. ``name``, ``seed``,
+``duration``, ``planner.name`` and ``controller.name`` have their own options and cannot be swept.
+
+Interrupts: Ctrl-C, SIGTERM and SIGHUP stop a batch at once. The runs in flight are abandoned
+(their workers killed, nothing of them written), every finished line stays, the report is
+regenerated and the exit code is 130; the same command resumes. SIGKILL leaves no process
+behind either: pool workers exit with their parent (:mod:`oavc.pool`).
+
+Backends: ``--workers K`` processes of a local pool (:mod:`oavc.pool`, spawn start method;
+``--workers 1`` runs in the calling process unless ``--run-timeout`` is given). Each worker runs
+one run at a time, so a dead worker (killed for memory, a crash in native code) costs only the
+run it held: that run is run again on a fresh worker, up to :data:`WORKER_RETRIES` times, then it
+is an ``error`` saying the worker died that often; no other run and no finished line is touched.
+``--run-timeout SECONDS`` (local backend; default: no limit, since run times range from seconds
+to hours) stops a run that takes longer than that wall-clock time (its worker is killed and
+replaced): status ``error``, ``"wall-clock limit N s exceeded"``. The clock starts when the worker
+takes the run, after the worker's imports. ``--backend dask`` starts a Dask ``LocalCluster`` of K
+single-threaded worker processes on 127.0.0.1; ``--scheduler tcp://HOST:PORT`` submits to an
+existing cluster started with ``dask scheduler`` and ``dask worker tcp://HOST:PORT --nthreads 1``
+(every worker needs this package installed and the scenario files at the same absolute paths);
+Dask re-queues the runs of a dead worker itself. Each task is one run and carries only the
+scenario path and overrides. Results are identical across backends and worker counts, apart
+from the timing fields (:data:`oavc.results.TIMING_FIELDS`).
+
+Progress goes to stderr (``--quiet``: none): a bar on a terminal, one plain line per 10 % of the
+runs otherwise (logs, pipes; :mod:`oavc.progress`).
 
 ``oavc compare SCENARIO.toml --seeds N`` is a batch of every registered planner (``oavc
 planners``, plug-ins included) on one scenario; it takes the same options (default ``--out
@@ -45,11 +73,14 @@ Plug-in planners registered under the ``oavc.planners`` entry-point group (see
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
+import re
 import time
 import traceback
-from collections.abc import Callable, Generator, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Generator, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -65,6 +96,7 @@ if TYPE_CHECKING:
     from oavc.runlog import CellSnapshot
 
 DEFAULT_CAPTURE_RADIUS = 0.5  # m
+WORKER_RETRIES = 2  # times a run lost with a dead local worker is run again
 COST_SERIES_RATE = 1.0  # Hz, sampling of the H series stored in each line
 BACKENDS = ("local", "dask")
 
@@ -89,6 +121,9 @@ class RunSpec:
         Radius for ``time_to_capture``, m.
     record_path : str or None
         Where to write the run's ``recording.rrd``; None for no recording.
+    overrides : tuple of (str, value) pairs
+        Scenario keys set by ``--set`` (dotted key, value), applied with
+        :func:`oavc.scenario.vary` after loading; empty for the file as it is.
     """
 
     scenario: str
@@ -99,11 +134,27 @@ class RunSpec:
     duration: float | None = None
     capture_radius: float = DEFAULT_CAPTURE_RADIUS
     record_path: str | None = None
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def variant(self) -> str:
+        """``"[key=value,...]"`` of the overrides (values as compact JSON); ``""`` without any."""
+        return variant_label(dict(self.overrides))
 
     @property
     def run_id(self) -> str:
-        """``"scenario/planner/controller/seed"``."""
-        return f"{self.scenario}/{self.planner}/{self.controller}/{self.seed}"
+        """``"scenario/planner/controller/seed"``, with the variant after the scenario name."""
+        return f"{self.scenario}{self.variant}/{self.planner}/{self.controller}/{self.seed}"
+
+
+def variant_label(overrides: dict[str, Any]) -> str:
+    """``"[agents.count=5,communication.loss=0.2]"`` (compact JSON values); ``""`` if empty."""
+    if not overrides:
+        return ""
+    items = (
+        f"{key}={json.dumps(value, separators=(',', ':'))}" for key, value in overrides.items()
+    )
+    return "[" + ",".join(items) + "]"
 
 
 @dataclass
@@ -150,6 +201,7 @@ def plan_batch(
     duration: float | None = None,
     capture_radius: float = DEFAULT_CAPTURE_RADIUS,
     record_dir: str | Path | None = None,
+    sweep: Mapping[str, Sequence[Any]] | None = None,
 ) -> list[RunSpec]:
     """Validate the inputs and list every run of a batch, before any run starts.
 
@@ -169,11 +221,14 @@ def plan_batch(
         Capture radius for ``time_to_capture``, m, > 0.
     record_dir : str or Path, optional
         Folder under which each run writes ``<run_id>/recording.rrd``; None for no recordings.
+    sweep : mapping of str to sequence, optional
+        Values per dotted scenario key (from :func:`parse_sweep`): every combination is a run
+        (the grid, in the keys' order), each checked with :func:`oavc.scenario.vary` here.
 
     Returns
     -------
     list of RunSpec
-        Ordered by scenario, planner, controller, seed.
+        Ordered by scenario, planner, controller, sweep combination, seed.
 
     Raises
     ------
@@ -185,6 +240,7 @@ def plan_batch(
     from oavc.scenario import load_scenario
 
     _check_counts(scenarios, seeds, seed_start, capture_radius)
+    combinations = _combinations(sweep or {})
     known = registry.names()
     for name in planners or ():
         check_name(name, known, what="planner", source="--planners", key="planners")
@@ -205,21 +261,104 @@ def plan_batch(
                 variant = load_scenario(
                     path, duration=duration, planner=planner, controller=controller
                 )
-                _check_options(variant)
-                for seed in range(seed_start, seed_start + seeds):
-                    specs.append(
-                        _spec(
-                            base.name,
-                            path,
-                            planner,
-                            controller,
-                            seed,
-                            duration,
-                            capture_radius,
-                            record_dir,
-                        )
-                    )
+                for overrides in combinations:
+                    _check_options(_varied(variant, overrides, str(path)))
+                    for seed in range(seed_start, seed_start + seeds):
+                        spec = RunSpec(
+                            base.name, str(Path(path).resolve()), planner, controller, seed,
+                            duration, float(capture_radius), None, tuple(overrides.items()),
+                        )  # fmt: skip
+                        specs.append(_with_record_path(spec, record_dir))
     return specs
+
+
+#: Keys ``--set`` cannot sweep: other options (or the run id) decide them.
+RESERVED_KEYS = {
+    "name": "the scenario name identifies the runs",
+    "seed": "use --seeds and --seed-start",
+    "duration": "use --duration",
+    "planner.name": "use --planners",
+    "controller.name": "use --controllers",
+}
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*(\.[A-Za-z_][A-Za-z0-9_-]*)*")
+
+
+def parse_sweep(texts: Sequence[str]) -> dict[str, list[Any]]:
+    """``--set KEY=V1,V2,...`` options as ``{dotted key: [values]}``, in the order given.
+
+    Each value is read as a TOML value (``5``, ``0.2``, ``true``, ``"text"``, ``[1, 2]``); a bare
+    word that is not TOML (``mocap``) is a string. Commas inside brackets or quotes do not split.
+    Whether a value suits its key is checked later, against the schema (:func:`plan_batch`).
+
+    Raises
+    ------
+    oavc.errors.InputError
+        A malformed option, a key given twice, a reserved key (:data:`RESERVED_KEYS`), an empty
+        or repeated value (the message names ``--set`` and the key).
+    """
+    sweep: dict[str, list[Any]] = {}
+    for text in texts:
+        key, sep, values = text.partition("=")
+        key = key.strip()
+        if not sep or not _KEY.fullmatch(key):
+            raise InputError("--set", text, "expected KEY=V1,V2,... with a dotted scenario key")
+        if key in RESERVED_KEYS:
+            raise InputError("--set", key, f"cannot be swept: {RESERVED_KEYS[key]}")
+        if key in sweep:
+            raise InputError("--set", key, "given twice; list all its values in one --set")
+        parsed = [_toml_value(item, key) for item in _split_values(values, key)]
+        for i, value in enumerate(parsed):
+            if value in parsed[:i]:
+                raise InputError("--set", key, f"value {value!r} given twice")
+        sweep[key] = parsed
+    return sweep
+
+
+def _split_values(text: str, key: str) -> list[str]:
+    """Split at the commas outside brackets, braces and quotes."""
+    items, depth, quote, start = [], 0, None, 0
+    for i, char in enumerate(text):
+        if quote:
+            quote = None if char == quote else quote
+        elif char in "\"'":
+            quote = char
+        elif char in "[{":
+            depth += 1
+        elif char in "]}":
+            depth -= 1
+        elif char == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+    items.append(text[start:])
+    items = [item.strip() for item in items]
+    if any(not item for item in items):
+        raise InputError("--set", key, f"empty value in {text!r}")
+    return items
+
+
+def _toml_value(text: str, key: str) -> Any:
+    import tomllib
+
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        if re.fullmatch(r"[A-Za-z0-9_.+-]+", text):  # a bare word: a string
+            return text
+        raise InputError("--set", key, f"{text!r} is not a TOML value") from None
+
+
+def _combinations(sweep: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
+    keys = list(sweep)
+    return [dict(zip(keys, values, strict=True)) for values in itertools.product(*sweep.values())]
+
+
+def _varied(scenario, overrides: dict[str, Any], path: str):
+    """The scenario with the overrides set (validated: a bad key or value names it)."""
+    if not overrides:
+        return scenario
+    from oavc.scenario import vary
+
+    return vary(scenario, overrides, source=f"{path} with --set {variant_label(overrides)[1:-1]}")
 
 
 def _check_planner(registry, name: str, source: str, key: str) -> None:
@@ -246,14 +385,18 @@ def _check_options(scenario) -> None:
         validate(model, section.options, source=scenario.source, prefix=f"{kind}.options")
 
 
-def _spec(
-    scenario, path, planner, controller, seed, duration, capture_radius, record_dir
-) -> RunSpec:
-    spec = RunSpec(scenario, str(Path(path).resolve()), planner, controller, seed, duration)
-    record = None if record_dir is None else str(Path(record_dir) / spec.run_id / "recording.rrd")
-    return RunSpec(
-        spec.scenario, spec.path, planner, controller, seed, duration, float(capture_radius), record
-    )
+def _with_record_path(spec: RunSpec, record_dir: str | Path | None) -> RunSpec:
+    """``record_dir/<scenario[variant]>/<planner>/<controller>/<seed>/recording.rrd``."""
+    if record_dir is None:
+        return spec
+    parts = [_path_part(spec.scenario + spec.variant), spec.planner, spec.controller]
+    folder = Path(record_dir).joinpath(*parts, str(spec.seed))
+    return replace(spec, record_path=str(folder / "recording.rrd"))
+
+
+def _path_part(text: str) -> str:
+    """A run id part as one folder name (a ``/`` in a swept string value would nest folders)."""
+    return re.sub(r"[^A-Za-z0-9._,=\[\]+-]", "_", text)
 
 
 def _check_counts(scenarios, seeds: int, seed_start: int, capture_radius: float) -> None:
@@ -292,21 +435,40 @@ def execute_run(spec: RunSpec) -> dict[str, Any]:
         JSON-ready result line (see the module docstring); ``status`` is ``"error"`` with an
         ``error`` message if loading or flying the scenario raised.
     """
-    ids = {"run_id": spec.run_id, "scenario_path": spec.path, "requested_duration": spec.duration}
-    ids["capture_radius"] = spec.capture_radius
     try:
         record = _fly(spec)
     except Exception as exc:  # any failure of one run is data, not the end of the batch
-        record = {
+        return error_line(
+            spec, f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc(limit=8)[-4000:]
+        )
+    return finite_json(_ids(spec) | record)
+
+
+def _ids(spec: RunSpec) -> dict[str, Any]:
+    """The fields of a result line that say which run it is."""
+    return {
+        "run_id": spec.run_id,
+        "scenario_path": spec.path,
+        "requested_duration": spec.duration,
+        "capture_radius": spec.capture_radius,
+        "set": dict(spec.overrides),
+    }
+
+
+def error_line(spec: RunSpec, message: str, **extra: Any) -> dict[str, Any]:
+    """The result line of a run that gave no summary: status ``error`` with ``message``."""
+    return finite_json(
+        _ids(spec)
+        | {
             "scenario": spec.scenario,
             "seed": spec.seed,
             "planner": spec.planner,
             "controller": spec.controller,
             "status": RunStatus.ERROR.value,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(limit=8)[-4000:],
+            "error": message,
         }
-    return finite_json(ids | record)
+        | extra
+    )
 
 
 def _fly(spec: RunSpec) -> dict[str, Any]:
@@ -320,6 +482,7 @@ def _fly(spec: RunSpec) -> dict[str, Any]:
         planner=spec.planner,
         controller=spec.controller,
     )
+    scenario = _varied(scenario, dict(spec.overrides), spec.path)
     recorder = None
     if spec.record_path is not None:
         from oavc.rerun_recorder import RerunRecorder
@@ -420,6 +583,7 @@ def run_batch(
     scheduler: str | None = None,
     progress: bool = True,
     retry_errors: bool = False,
+    run_timeout: float | None = None,
 ) -> BatchOutcome:
     """Run every spec not finished yet in ``out_dir/results.jsonl``, then write the report.
 
@@ -436,9 +600,13 @@ def run_batch(
     scheduler : str, optional
         Address of a running Dask scheduler, e.g. ``"tcp://127.0.0.1:8786"``.
     progress : bool
-        Show a tqdm bar (runs done, ETA, contacts and errors so far) on stderr.
+        Show progress on stderr: a tqdm bar (runs done, ETA, contacts and errors so far) on a
+        terminal, a line at every 10 % otherwise (:mod:`oavc.progress`).
     retry_errors : bool
         Run again the runs recorded with status ``error``.
+    run_timeout : float, optional
+        Wall-clock limit of one run, s (local backend; runs then always go to worker
+        processes, also with ``workers=1``); None for no limit.
 
     Returns
     -------
@@ -447,12 +615,13 @@ def run_batch(
     Raises
     ------
     oavc.errors.InputError
-        Before any run starts: bad ``workers``/``backend``, an ``out_dir`` that is a file, or
-        finished runs in ``results.jsonl`` made with another duration or capture radius.
+        Before any run starts: bad ``workers``/``backend``/``run_timeout``, an ``out_dir`` that
+        is a file, or finished runs in ``results.jsonl`` made with another duration or capture
+        radius.
     """
     out = Path(out_dir)
-    _check_run_options(out, workers, backend, scheduler)
     backend = "dask" if scheduler else backend
+    _check_run_options(out, workers, backend, scheduler, run_timeout)
     results_path = out / RESULTS_NAME
     wanted = {
         spec.run_id: {"requested_duration": spec.duration, "capture_radius": spec.capture_radius}
@@ -463,7 +632,7 @@ def run_batch(
     pending = [spec for spec in specs if spec.run_id not in done]
     bar = _progress(len(specs), len(done), enabled=progress)
     _update_bar(bar, outcome.records.values())
-    stream = _execute(pending, workers, backend, scheduler)
+    stream = _execute(pending, workers, backend, scheduler, run_timeout)
     try:
         with ResultsFile(results_path) as results:
             for record in stream:
@@ -473,8 +642,8 @@ def run_batch(
                 outcome.records[record["run_id"]] = record
                 outcome.ran += 1
                 if bar is not None:
-                    bar.update(1)
                     _update_bar(bar, outcome.records.values())
+                    bar.update(1)
     except KeyboardInterrupt:
         outcome.interrupted = True
     finally:
@@ -487,7 +656,18 @@ def run_batch(
     return outcome
 
 
-def _check_run_options(out: Path, workers: int, backend: str, scheduler: str | None) -> None:
+def _check_run_options(
+    out: Path, workers: int, backend: str, scheduler: str | None, run_timeout: float | None
+) -> None:
+    if run_timeout is not None:
+        if not (
+            isinstance(run_timeout, int | float) and math.isfinite(run_timeout) and run_timeout > 0
+        ):
+            raise InputError("--run-timeout", "run_timeout", f"must be > 0 s, got {run_timeout!r}")
+        if backend == "dask":
+            raise InputError(
+                "--run-timeout", "run_timeout", "works with the local backend only, not with dask"
+            )
     if not isinstance(workers, int) or workers < 1:
         raise InputError("--workers", "workers", f"must be an integer >= 1, got {workers!r}")
     if backend not in BACKENDS:
@@ -505,28 +685,43 @@ def _check_run_options(out: Path, workers: int, backend: str, scheduler: str | N
 
 
 def _execute(
-    specs: Sequence[RunSpec], workers: int, backend: str, scheduler: str | None
+    specs: Sequence[RunSpec],
+    workers: int,
+    backend: str,
+    scheduler: str | None,
+    run_timeout: float | None,
 ) -> Generator[dict, None, None]:
     """Result lines in completion order (a generator: ``close()`` shuts the workers down)."""
     if backend == "dask" and specs:
         return _dask(specs, workers, scheduler)
-    if workers == 1 or not specs:
+    if (workers == 1 and run_timeout is None) or not specs:
         return (execute_run(spec) for spec in specs)
-    return _process_pool(specs, workers)
+    return _local_pool(specs, workers, run_timeout)
 
 
-def _process_pool(specs: Sequence[RunSpec], workers: int) -> Generator[dict, None, None]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def _local_pool(
+    specs: Sequence[RunSpec], workers: int, run_timeout: float | None
+) -> Generator[dict, None, None]:
+    """The local pool (:mod:`oavc.pool`): a run lost with a dead worker is run again."""
+    from oavc.pool import run_pool
 
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context)
+    outcomes = run_pool(
+        execute_run,
+        specs,
+        workers,
+        timeout=run_timeout,
+        max_losses=WORKER_RETRIES,
+        preload=("oavc.loop", "oavc.scenario"),
+    )
     try:
-        futures = {pool.submit(execute_run, spec): spec for spec in specs}
-        for future in as_completed(futures):
-            yield _result_or_error(futures[future], future.result)
+        for outcome in outcomes:
+            yield (
+                outcome.result
+                if outcome.failure is None
+                else error_line(outcome.task, outcome.failure)
+            )
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        outcomes.close()  # kills the workers now if the batch stopped early
 
 
 def _dask(
@@ -578,28 +773,15 @@ def _result_or_error(spec: RunSpec, result: Callable[[], dict]) -> dict:
     try:
         return result()
     except Exception as exc:
-        return finite_json(
-            {
-                "run_id": spec.run_id,
-                "scenario_path": spec.path,
-                "requested_duration": spec.duration,
-                "capture_radius": spec.capture_radius,
-                "scenario": spec.scenario,
-                "seed": spec.seed,
-                "planner": spec.planner,
-                "controller": spec.controller,
-                "status": RunStatus.ERROR.value,
-                "error": f"worker failed: {type(exc).__name__}: {exc}",
-            }
-        )
+        return error_line(spec, f"worker failed: {type(exc).__name__}: {exc}")
 
 
 def _progress(total: int, initial: int, *, enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
+    from oavc.progress import progress
 
-    return tqdm(total=total, initial=initial, unit="run", desc="batch", dynamic_ncols=True)
+    return progress(total, initial=initial, unit="run", desc="batch", dynamic_ncols=True)
 
 
 def _update_bar(bar, records) -> None:

@@ -2,12 +2,22 @@
 
 Exit codes: 0 the run completed, 1 it completed with a contact, 2 bad input (one line on stderr
 naming the file and the field, nothing written), 3 the run failed inside (status ``error`` in
-``summary.json``), 130 interrupted (SIGINT/SIGTERM; the outputs cover the run up to the stop).
+``summary.json``), 130 interrupted (SIGINT/SIGTERM/SIGHUP; the outputs cover the run up to the
+stop), 141 stdout closed early (``oavc inspect x | head``; the rest of the output is dropped
+quietly, like a command killed by SIGPIPE).
+
+Signals: :func:`main` first makes SIGTERM and SIGHUP raise ``KeyboardInterrupt`` like SIGINT
+(unless they were ignored when oavc started, e.g. under ``nohup``), so the three stop a command
+the same way at any moment: during the flight the run ends with status ``interrupted`` and its
+outputs written; during set-up (imports, checks, preparing the world) the command stops with one
+line, ``oavc: interrupted``, and exit code 130, no traceback. A signal before :func:`main` runs
+(the interpreter starting) keeps its default action.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 from pathlib import Path
@@ -16,6 +26,8 @@ from oavc.errors import InputError
 from oavc.summary import RunStatus
 
 EXIT_OK, EXIT_COLLISION, EXIT_BAD_INPUT, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_BROKEN_PIPE = 128 + 13  # 128 + SIGPIPE, what a shell reports for a command cut off by `head`
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)  # handled like SIGINT (Ctrl-C)
 EXIT_CODES = {
     RunStatus.OK: EXIT_OK,
     RunStatus.COLLISION: EXIT_COLLISION,
@@ -79,7 +91,45 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the console script; returns the exit code."""
+    """Entry point of the console script; returns the exit code (see the module docstring)."""
+    previous = _stop_on_signals()  # first thing: set-up can be interrupted cleanly too
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("oavc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _drop_stdout()
+        return EXIT_BROKEN_PIPE
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _stop_on_signals() -> dict:
+    """SIGTERM and SIGHUP raise KeyboardInterrupt (unless ignored); returns the old handlers."""
+    previous = {}
+    for signum in STOP_SIGNALS:
+        if signal.getsignal(signum) is not signal.SIG_IGN:  # respect nohup
+            previous[signum] = signal.signal(signum, _raise_interrupt)
+    return previous
+
+
+def _drop_stdout() -> None:
+    """After EPIPE: point stdout at /dev/null so the flush at exit cannot fail again.
+
+    The recipe of the Python documentation (``signal``, "Note on SIGPIPE").
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no usable stdout descriptor: nothing left to protect
+        pass
+    finally:
+        os.close(devnull)
+
+
+def _main(argv: list[str] | None) -> int:
     args = _parser().parse_args(argv)
     commands = {
         "run": _cmd_run,
@@ -93,7 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         "compare": _cmd_compare,
     }
     try:
-        return commands[args.command](args)
+        code = commands[args.command](args)
+        sys.stdout.flush()  # a closed pipe shows here, inside main, not at exit
+        return code
     except InputError as exc:
         print(f"oavc: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -320,6 +372,20 @@ def _add_batch_parsers(sub) -> None:
         p.add_argument("--record", action="store_true", help="write each run's recording.rrd")
         p.add_argument("--retry-errors", action="store_true", help="run failed runs again")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="KEY=V1,V2,...",
+            help="sweep a dotted scenario key over TOML values (repeatable: the grid of all)",
+        )
+        p.add_argument(
+            "--run-timeout",
+            type=float,
+            metavar="SECONDS",
+            help="wall-clock limit of one run; over it the run is stopped, status error "
+            "(default: no limit)",
+        )
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -330,7 +396,7 @@ def _names(text: str | None) -> list[str] | None:
 
 
 def _cmd_batch(args, planners: list[str] | None = None) -> int:
-    from oavc.batch import plan_batch, run_batch
+    from oavc.batch import parse_sweep, plan_batch, run_batch
     from oavc.paths import resolve_scenario
 
     scenarios = [resolve_scenario(s) for s in getattr(args, "scenarios", None) or [args.scenario]]
@@ -346,20 +412,18 @@ def _cmd_batch(args, planners: list[str] | None = None) -> int:
         duration=args.duration,
         capture_radius=args.capture_radius,
         record_dir=(out / "runs") if args.record else None,
+        sweep=parse_sweep(args.set),
     )
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
-    try:
-        outcome = run_batch(
-            specs,
-            out,
-            workers=args.workers,
-            backend=args.backend,
-            scheduler=args.scheduler,
-            progress=not args.quiet,
-            retry_errors=args.retry_errors,
-        )
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    outcome = run_batch(
+        specs,
+        out,
+        workers=args.workers,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+        retry_errors=args.retry_errors,
+        run_timeout=args.run_timeout,
+    )
     records = outcome.records.values()
     bad = [r for r in records if r.get("status") != RunStatus.OK]
     print(
@@ -370,6 +434,8 @@ def _cmd_batch(args, planners: list[str] | None = None) -> int:
     for record in bad[:10]:
         print(f"  {record['run_id']}: {record.get('status')} {record.get('error', '')}".rstrip())
     print(f"results in {out}/ (results.jsonl, summary.csv, report.md)")
+    if outcome.interrupted:
+        print("interrupted: the finished runs are kept; run the same command again to resume")
     return outcome.exit_code
 
 

@@ -27,6 +27,7 @@ PROPERTIES_ENTITY = "/__properties/oavc"
 SUMMARY_ENTITY = "/__properties/summary"
 CONTACTS_ENTITY = "/world/contacts"
 OVERLAPS_ENTITY = "/plots/cell_overlaps"  # overlapping cell pairs at the latest planner tick
+_STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}  # what stops `oavc replay`
 
 
 def _first(batch_row: dict[str, Any], key: str, default: Any = None) -> Any:
@@ -278,6 +279,12 @@ def replay(path: str | Path, *, web: bool = False, port: int = 9090) -> int:
     data) until interrupted: open the printed address in a browser on this machine, or forward
     the two ports from a headless server (``ssh -L``).
 
+    The viewer runs in its own process group, and whatever ends this call (the viewer exiting,
+    Ctrl-C, or SIGTERM/SIGHUP, which ``oavc`` turns into KeyboardInterrupt) leaves no part of
+    it behind: the group gets SIGTERM, then SIGKILL after 10 s, so its ports and oavc's stdout
+    are released. On Linux the viewer also gets SIGTERM if oavc itself is killed (SIGKILL)
+    (``PR_SET_PDEATHSIG``).
+
     Parameters
     ----------
     path : str or Path
@@ -290,7 +297,8 @@ def replay(path: str | Path, *, web: bool = False, port: int = 9090) -> int:
     Returns
     -------
     int
-        The viewer's exit code; 2 (without launching) if there is no display or no viewer.
+        The viewer's exit code (0 when stopped by an interrupt); 2 (without launching) if there
+        is no display or no viewer.
 
     Raises
     ------
@@ -315,17 +323,7 @@ def replay(path: str | Path, *, web: bool = False, port: int = 9090) -> int:
             str(binary), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(port),
             "--port", str(data_port), str(path),
         ]  # fmt: skip
-        viewer = subprocess.Popen(command, start_new_session=True)  # its own process group
-        try:
-            return viewer.wait()
-        except KeyboardInterrupt:  # stop the viewer and whatever it started
-            os.killpg(viewer.pid, signal.SIGTERM)
-            try:
-                viewer.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(viewer.pid, signal.SIGKILL)
-                viewer.wait()
-            return 0
+        return _run_viewer(command)
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         print(
             f"no display available (DISPLAY and WAYLAND_DISPLAY are unset), so the viewer cannot "
@@ -334,4 +332,45 @@ def replay(path: str | Path, *, web: bool = False, port: int = 9090) -> int:
             file=sys.stderr,
         )
         return 2
-    return subprocess.run([str(binary), str(path)], check=False).returncode
+    return _run_viewer([str(binary), str(path)])
+
+
+def _run_viewer(command: list[str]) -> int:
+    """Run the viewer in its own process group until it exits or we are interrupted."""
+    from oavc.pool import parent_death_signal
+
+    death = parent_death_signal(signal.SIGTERM)  # the viewer gets SIGTERM if oavc dies (Linux)
+    # a stop signal arriving while the viewer starts is held until `viewer` exists to be
+    # stopped (raised inside Popen, it would leave the viewer running)
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+
+    def in_viewer() -> None:  # after fork, before exec: the viewer starts with the usual mask
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        if death is not None:
+            death()
+
+    try:
+        viewer = subprocess.Popen(command, start_new_session=True, preexec_fn=in_viewer)
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        raise
+    try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)  # a held signal is raised here
+        return viewer.wait()
+    except KeyboardInterrupt:  # Ctrl-C, SIGTERM or SIGHUP: the normal way to stop serving
+        return 0
+    finally:
+        if viewer.poll() is None:  # stop the viewer and whatever it started
+            _kill_group(viewer, signal.SIGTERM)
+            try:
+                viewer.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                _kill_group(viewer, signal.SIGKILL)
+                viewer.wait()
+
+
+def _kill_group(process: subprocess.Popen, signum: int) -> None:
+    try:
+        os.killpg(process.pid, signum)
+    except ProcessLookupError:  # already gone
+        pass

@@ -619,12 +619,13 @@ def _accel_limit(params) -> float:
 
 
 def _progress_bar(n_steps: int, dt: float, *, enabled: bool):
+    """A bar on a terminal, a few plain lines on any other stderr (see :mod:`oavc.progress`)."""
     if not enabled or n_steps * dt < 5.0:
         return None
-    from tqdm import tqdm
+    from oavc.progress import progress
 
-    return tqdm(
-        total=round(n_steps * dt, 3),
+    return progress(
+        round(n_steps * dt, 3),
         unit="sim s",
         desc="oavc run",
         leave=False,

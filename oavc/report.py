@@ -2,8 +2,10 @@
 
 :func:`write_report` reads a batch folder's ``results.jsonl`` (see :mod:`oavc.results`) and writes
 
-- ``summary.csv``: one row per run (:data:`CSV_COLUMNS`);
-- ``report.md``: per scenario, a table with one row per planner and controller;
+- ``summary.csv``: one row per run (:data:`CSV_COLUMNS`, and after ``seed`` one column per key
+  swept with ``oavc batch --set``, holding the run's value);
+- ``report.md``: per scenario, a table with one row per planner, controller and ``--set``
+  combination (a ``set`` column appears when the scenario's runs were swept);
 - ``plots/<scenario>_clearance.png`` and ``_tracking.png`` (box plots per planner) and
   ``_cost.png`` (H over time: median and interquartile band per planner), linked from the report.
 
@@ -13,6 +15,7 @@ Plots use matplotlib's object API (``Figure``), never pyplot, so no global backe
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections import defaultdict
 from collections.abc import Sequence
@@ -75,7 +78,7 @@ def write_report(out_dir: str | Path, records: Sequence[dict] | None = None) -> 
         records = read_results(out / RESULTS_NAME)
     runs = list(latest(records).values())
     rows = [summary_row(r) for r in runs]
-    write_summary_csv(rows, out / "summary.csv")
+    write_summary_csv(rows, out / "summary.csv", swept_keys(runs))
     groups = group_rows(rows)
     plots = _write_plots(runs, rows, out / "plots")
     path = out / "report.md"
@@ -90,9 +93,34 @@ def min_clearance(record: dict) -> float | None:
     return min(values) if values else None
 
 
+def swept_keys(records: Sequence[dict]) -> list[str]:
+    """The dotted keys swept with ``--set`` in any of the result lines, in first-seen order."""
+    keys: dict[str, None] = {}
+    for record in records:
+        keys.update(dict.fromkeys(record.get("set") or {}))
+    return list(keys)
+
+
+def set_label(record: dict) -> str:
+    """``"agents.count=5 communication.loss=0.2"`` of a line's ``set`` field; ``""`` if none."""
+    return " ".join(f"{k}={_set_value(v)}" for k, v in (record.get("set") or {}).items())
+
+
+def _set_value(value) -> str:
+    return (
+        json.dumps(value, separators=(",", ":")) if isinstance(value, list | dict) else str(value)
+    )
+
+
 def summary_row(record: dict) -> dict:
-    """One flat ``summary.csv`` row (:data:`CSV_COLUMNS`) of a result line; times per tick in ms."""
+    """One flat ``summary.csv`` row (:data:`CSV_COLUMNS`, plus the swept keys) of a result line.
+
+    Times per tick are in ms; ``set`` is the :func:`set_label` (used for grouping, not a column).
+    """
     row = {key: record.get(key) for key in CSV_COLUMNS}
+    for key, value in (record.get("set") or {}).items():
+        row[key] = _set_value(value)
+    row["set"] = set_label(record)
     row["min_clearance"] = min_clearance(record)
     for key, source in (
         ("plan_ms_per_tick", "plan_time_per_tick"),
@@ -103,10 +131,15 @@ def summary_row(record: dict) -> dict:
     return row
 
 
-def write_summary_csv(rows: Sequence[dict], path: str | Path) -> None:
-    """Write rows (from :func:`summary_row`) as CSV, sorted by run id; missing values are empty."""
+def write_summary_csv(rows: Sequence[dict], path: str | Path, swept: Sequence[str] = ()) -> None:
+    """Write rows (from :func:`summary_row`) as CSV, sorted; missing values are empty.
+
+    ``swept`` keys (:func:`swept_keys`) become columns after ``seed``.
+    """
+    at = CSV_COLUMNS.index("seed") + 1
+    columns = [*CSV_COLUMNS[:at], *swept, *CSV_COLUMNS[at:]]
     with open(path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
         for row in sorted(rows, key=_order):
             writer.writerow({k: "" if v is None else v for k, v in row.items()})
@@ -117,25 +150,30 @@ def _order(row: dict) -> tuple:
         str(row["scenario"]),
         str(row["planner"]),
         str(row["controller"]),
+        str(row.get("set") or ""),
         int(row["seed"] or 0),
     )
 
 
-def group_rows(rows: Sequence[dict]) -> dict[str, dict[tuple[str, str], dict]]:
-    """Statistics per scenario, then per (planner, controller).
+def group_rows(rows: Sequence[dict]) -> dict[str, dict[tuple[str, str, str], dict]]:
+    """Statistics per scenario, then per (planner, controller, ``--set`` label).
 
     Returns
     -------
     dict
-        ``{scenario: {(planner, controller): stats}}`` with stats keys ``runs``, ``errors``,
+        ``{scenario: {(planner, controller, set label): stats}}`` (the label is ``""`` for
+        runs without ``--set``) with stats keys ``runs``, ``errors``,
         ``collision_free`` (share of the completed runs without contact), ``contacts``,
         ``clearance_min``, ``clearance_median`` (m), ``cell_exits``, ``mpc_fallbacks``,
         ``tracking_error`` (mean, m), ``capture_time`` (median over captured runs, s),
         ``captured``, ``cell_area`` (mean, m^2), ``plan_ms``, ``mpc_ms`` (mean per tick).
     """
-    buckets: dict[str, dict[tuple[str, str], list[dict]]] = defaultdict(lambda: defaultdict(list))
+    buckets: dict[str, dict[tuple[str, str, str], list[dict]]] = defaultdict(
+        lambda: defaultdict(list)
+    )
     for row in rows:
-        buckets[str(row["scenario"])][(str(row["planner"]), str(row["controller"]))].append(row)
+        key = (str(row["planner"]), str(row["controller"]), str(row.get("set") or ""))
+        buckets[str(row["scenario"])][key].append(row)
     return {
         scenario: {key: _stats(group) for key, group in sorted(by_planner.items())}
         for scenario, by_planner in sorted(buckets.items())
@@ -180,10 +218,13 @@ _TABLE_HEADER = (
     "| time to capture (s) | mean cell area (m²) | planner ms/tick | MPC ms/tick |\n"
     "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
 )
+_SET_HEADER = _TABLE_HEADER.replace("| controller |", "| controller | set |", 1).replace(
+    "|---|---|", "|---|---|---|", 1
+)
 
 
 def render_report(
-    groups: dict[str, dict[tuple[str, str], dict]], plots: dict[str, dict[str, str]]
+    groups: dict[str, dict[tuple[str, str, str], dict]], plots: dict[str, dict[str, str]]
 ) -> str:
     """The Markdown of ``report.md`` from :func:`group_rows` and the plot paths per scenario."""
     parts = [
@@ -197,11 +238,13 @@ def render_report(
         "and MPC stage times divided by duration x rate. Per-run values are in `summary.csv`.\n",
     ]
     for scenario, by_planner in groups.items():
-        parts.append(f"\n## {scenario}\n\n{_TABLE_HEADER}")
-        for (planner, controller), s in by_planner.items():
+        swept = any(label for _, _, label in by_planner)
+        parts.append(f"\n## {scenario}\n\n{_SET_HEADER if swept else _TABLE_HEADER}")
+        for (planner, controller, label), s in by_planner.items():
             capture = "n/a" if s["capture_time"] is None else f"{s['capture_time']:.2f}"
             cells = [
-                planner, controller, str(s["runs"]), str(s["errors"]),
+                planner, controller, *([f"`{label}`" if label else ""] if swept else []),
+                str(s["runs"]), str(s["errors"]),
                 _percent(s["collision_free"]),
                 str(s["contacts"]), _num(s["clearance_min"]), _num(s["clearance_median"]),
                 str(s["cell_exits"]), str(s["mpc_fallbacks"]), _num(s["tracking_error"]),
@@ -254,7 +297,8 @@ def _safe(name: str) -> str:
 
 
 def _label(row: dict) -> str:
-    return f"{row['planner']}\n{row['controller']}"
+    label = f"{row['planner']}\n{row['controller']}"
+    return f"{label}\n{row['set']}" if row.get("set") else label
 
 
 def _box_plot(rows: list[dict], key: str, ylabel: str, title: str, path: Path) -> bool:
@@ -286,7 +330,9 @@ def _cost_plot(records: list[dict], title: str, path: Path) -> bool:
         if cost.get("t"):
             t = np.asarray(cost["t"], dtype=float)
             h = np.asarray([np.nan if v is None else v for v in cost["H"]], dtype=float)
-            series[f"{record['planner']} / {record['controller']}"].append((t, h))
+            label = f"{record['planner']} / {record['controller']}"
+            variant = set_label(record)
+            series[f"{label} {variant}" if variant else label].append((t, h))
     if not series:
         return False
     fig = Figure(figsize=(6.4, 3.6), layout="constrained")

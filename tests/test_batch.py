@@ -14,10 +14,12 @@ from pathlib import Path
 import pytest
 from conftest import run_oavc as oavc
 from conftest import scenario_path
+from plugin_pkg.oavc_test_planners import DIE_ONCE_MARKER, pool_task
 from plugin_pkg.plugin_site import plugin_env
 
 from oavc.batch import plan_batch, run_batch
 from oavc.errors import InputError
+from oavc.pool import run_pool
 from oavc.results import RESULTS_NAME, ResultsFile, read_results, without_timing
 
 STATIC = scenario_path("static_target")
@@ -156,6 +158,11 @@ def test_a_torn_last_line_is_ignored_and_cut_before_the_next_append(tmp_path):
         (["--planners", "oavc,nope"], "unknown planner 'nope'"),
         (["--controllers", "pid"], "controller"),
         (["--seeds", "0"], "--seeds"),
+        (["--run-timeout", "0"], "--run-timeout"),
+        (["--set", "agents.cnt=3"], "agents.cnt: unknown key"),
+        (["--set", "agents.max_speed=1,-1"], "agents.max_speed: must be > 0"),
+        (["--set", "seed=1,2"], "--set: seed: cannot be swept"),
+        (["--set", "agents.max_speed=1,,2"], "--set: agents.max_speed: empty value"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_before_any_run(tmp_path, args, message):
@@ -215,6 +222,101 @@ def test_a_run_that_raises_is_recorded_as_error_and_the_batch_goes_on(tmp_path):
         "--duration", DURATION, "--out", str(out), "--quiet", env=env,
     )  # fmt: skip
     assert again.returncode == 1 and "0 run now, 4 already done" in again.stdout
+
+
+def test_a_dead_worker_loses_only_its_run_which_runs_again(tmp_path):
+    # dies_once SIGKILLs its worker at its first tick (once: a marker file), as the kernel's
+    # out-of-memory killer would; that must cost no other run and no finished line
+    out, marker = tmp_path / "dead", tmp_path / "died"
+    env = plugin_env(tmp_path / "site") | {DIE_ONCE_MARKER: str(marker)}
+    proc = oavc(
+        "batch", str(STATIC), "--planners", "dies_once,oavc", "--seeds", "2", "--duration",
+        DURATION, "--workers", "2", "--out", str(out), "--quiet", env=env,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert marker.exists(), "a dies_once run did kill its worker"
+    lines = (out / RESULTS_NAME).read_text().splitlines()
+    records = {r["run_id"]: r for r in map(json.loads, lines)}
+    assert len(lines) == len(records) == 4  # one line per run: nothing written twice
+    ignore = {"run_id", "planner"}  # dies_once plans like oavc once its worker is replaced
+    for seed in (0, 1):
+        dead, paper = (records[f"static_target/{p}/mpc/{seed}"] for p in ("dies_once", "oavc"))
+        assert paper["status"] == "ok" and dead["status"] == "ok", (paper, dead)
+        assert {k: v for k, v in without_timing(dead).items() if k not in ignore} == {
+            k: v for k, v in without_timing(paper).items() if k not in ignore
+        }
+
+
+def test_a_run_over_the_wall_clock_limit_is_stopped_and_recorded_as_an_error(tmp_path):
+    out = tmp_path / "hung"
+    proc = oavc(
+        "batch", str(STATIC), "--planners", "hangs", "--duration", DURATION, "--run-timeout",
+        "3", "--out", str(out), "--quiet", env=plugin_env(tmp_path / "site"),
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    (record,) = read_results(out / RESULTS_NAME)
+    assert record["status"] == "error" and record["error"] == "wall-clock limit 3 s exceeded"
+    assert "static_target/hangs/mpc/0: error wall-clock limit 3 s exceeded" in proc.stdout
+    assert "| hangs | mpc | 1 | 1 |" in (out / "report.md").read_text()
+
+
+def test_the_pool_runs_a_task_lost_with_its_worker_again_a_bounded_number_of_times(tmp_path):
+    marker = str(tmp_path / "died")
+    tasks = [("ok", None, 0), ("die", None, 1), ("die_once", marker, 2), ("raise", None, 3)]
+    outcomes = {o.task[2]: o for o in run_pool(pool_task, tasks, 2, max_losses=2)}
+    assert sorted(outcomes) == [0, 1, 2, 3]
+    assert (outcomes[0].result, outcomes[0].failure) == (0, None)
+    assert (outcomes[2].result, outcomes[2].failure) == (2, None) and Path(marker).exists()
+    assert outcomes[1].result is None and "died 3 times" in outcomes[1].failure
+    assert "killed by SIGKILL" in outcomes[1].failure
+    assert "ValueError: task 3 raises on purpose" in outcomes[3].failure
+
+
+def test_the_pool_stops_a_task_over_the_wall_clock_limit_and_goes_on_with_a_fresh_worker():
+    tasks = [("hang", None, 0), ("ok", None, 1), ("ok", None, 2)]
+    outcomes = [(o.task[2], o.result, o.failure) for o in run_pool(pool_task, tasks, 1, timeout=2)]
+    assert outcomes == [(0, None, "wall-clock limit 2 s exceeded"), (1, 1, None), (2, 2, None)]
+
+
+def test_workers_that_cannot_start_fail_the_tasks_instead_of_being_restarted_forever():
+    tasks = [("ok", None, i) for i in range(3)]
+    outcomes = list(run_pool(pool_task, tasks, 2, preload=("no_such_module_for_oavc",)))
+    assert len(outcomes) == 3
+    assert all(o.failure == "workers cannot start: exit code 1" for o in outcomes)
+
+
+def test_set_sweeps_a_grid_of_scenario_keys_and_resumes(tmp_path):
+    out = tmp_path / "sweep"
+    args = [
+        "batch", str(scenario_path("paper_moving_target")), "--duration", "0.2", "--workers", "2",
+        "--set", "agents.count=3,4", "--set", "sensing.noise_std=0.05,0.2", "--out", str(out),
+    ]  # fmt: skip
+    proc = oavc(*args)  # no --quiet: stderr is a pipe, so plain progress lines, no bar
+    assert proc.returncode == 0, proc.stderr
+    assert "\r" not in proc.stderr and "batch: 100% (4/4 runs" in proc.stderr, proc.stderr
+    assert len([line for line in proc.stderr.splitlines() if line.startswith("batch: ")]) <= 11
+    records = {r["run_id"]: r for r in read_results(out / RESULTS_NAME)}
+    assert len(records) == 4
+    for count in (3, 4):
+        for noise in (0.05, 0.2):
+            record = records[
+                f"paper_moving_target[agents.count={count},sensing.noise_std={noise}]/oavc/mpc/0"
+            ]
+            assert record["set"] == {"agents.count": count, "sensing.noise_std": noise}
+            assert record["n_agents"] == count and record["status"] == "ok"  # the worker varied it
+    cost = {tuple(r["set"].values()): r["final_cost"] for r in records.values()}
+    assert cost[3, 0.05] != cost[3, 0.2] and cost[4, 0.05] != cost[4, 0.2]  # the noise did too
+    with open(out / "summary.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert list(rows[0])[5:7] == ["agents.count", "sensing.noise_std"]
+    assert sorted((r["agents.count"], r["sensing.noise_std"]) for r in rows) == [
+        ("3", "0.05"), ("3", "0.2"), ("4", "0.05"), ("4", "0.2"),
+    ]  # fmt: skip
+    report = (out / "report.md").read_text()
+    assert "| planner | controller | set | runs |" in report
+    assert "| oavc | mpc | `agents.count=4 sensing.noise_std=0.2` | 1 | 0 | 100% |" in report
+    again = oavc(*args, "--quiet")
+    assert again.returncode == 0 and "0 run now, 4 already done" in again.stdout
 
 
 def test_compare_runs_every_registered_planner_and_records_on_request(tmp_path):

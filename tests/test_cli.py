@@ -148,3 +148,33 @@ def test_an_out_that_cannot_be_created_is_bad_input_before_the_flight(tmp_path):
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert "--out" in proc.stderr and "cannot create" in proc.stderr
     assert blocker.read_text() == "not a folder"
+
+
+def test_progress_is_a_bar_on_a_terminal_and_a_few_plain_lines_anywhere_else(capsys):
+    import io
+    import os
+
+    from oavc.loop import _progress_bar
+    from oavc.progress import PlainProgress, progress
+
+    log = io.StringIO()
+    plain = progress(40.0, unit="sim s", desc="oavc run", stream=log)
+    for _ in range(800):  # a 40 s run, an update every planner tick
+        plain.update(0.05)
+        plain.set_postfix(contacts=0, refresh=False)
+    plain.close()
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 11
+    assert lines[0].startswith("oavc run: 0% (0.05/40 sim s, ")
+    assert lines[-1].startswith("oavc run: 100% (40/40 sim s, ") and lines[-1].endswith(
+        "contacts=0)"
+    )
+    assert isinstance(_progress_bar(20_000, 0.002, enabled=True), PlainProgress)  # stderr: no TTY
+    master, slave = os.openpty()
+    with os.fdopen(slave, "w") as terminal, os.fdopen(master, "rb", buffering=0) as screen:
+        bar = progress(40.0, unit="sim s", desc="oavc run", stream=terminal)
+        assert not isinstance(bar, PlainProgress)
+        bar.update(20.0)
+        bar.close()
+        terminal.flush()
+        assert b"\r" in screen.read(65536)  # the bar redraws in place
