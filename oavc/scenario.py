@@ -67,7 +67,14 @@ __all__ = [
 ]
 
 MAX_COORDINATE = 1e6  # m: bound on every coordinate, radius and vector component
-MAX_AGENTS = 10_000
+#: pursuers of one scenario: MuJoCo's set-up grows superlinearly with the drones (measured with
+#: random starts and no obstacles: 7.7 s at 1,000, 25 s and 1.6 GB at 2,000, 10,000 still
+#: compiling after 5 min at 5.2 GB)
+MAX_AGENTS = 2_000
+_TOO_MANY = (
+    f"at most {MAX_AGENTS} agents (set-up grows superlinearly in MuJoCo: 25 s and 1.6 GB at "
+    f"{MAX_AGENTS})"
+)
 MAX_RANDOM_OBSTACLES = 100_000
 MAX_DURATION = 86_400.0  # s: one day of simulated time
 #: physics steps of one run (duration / timestep): a run keeps ~8 bytes per step in memory plus its
@@ -351,8 +358,8 @@ class AgentsConfig(StrictModel):
     count: int | None = Field(
         None,
         ge=1,
-        le=MAX_AGENTS,
         description="number of random starts (with positions: filled in as their number)",
+        json_schema_extra={"maximum": MAX_AGENTS},
     )
     start_region: Box | None = Field(
         None, description="box for random starts, m; absent: the arena bounds"
@@ -366,11 +373,13 @@ class AgentsConfig(StrictModel):
         if (self.positions is None) == (self.count is None):
             raise FieldError("positions", "give exactly one of agents.positions and agents.count")
         if self.positions is None:
+            if self.count > MAX_AGENTS:
+                raise FieldError("count", f"{self.count}: {_TOO_MANY}")
             return self
         if not self.positions:
             raise FieldError("positions", "need at least one agent")
         if len(self.positions) > MAX_AGENTS:
-            raise FieldError("positions", f"more than {MAX_AGENTS} agents")
+            raise FieldError("positions", f"{len(self.positions)} positions: {_TOO_MANY}")
         return self.model_copy(update={"count": len(self.positions)})
 
 
@@ -484,7 +493,8 @@ class PhysicsConfig(StrictModel):
         0.002,
         ge=MIN_TIMESTEP,
         le=MAX_TIMESTEP,
-        description="physics step, s (longer steps let the rigid-body integration diverge)",
+        description="physics step, s; longer steps fail: the flight controller, run every step, "
+        "cannot hold the drones (they fall at 0.02 s) and MuJoCo diverges (0.1 s)",
     )
     tracking_margin: float | None = Field(
         None, ge=0.0, description="tracking part of the cell margin, m; absent: the model default"
