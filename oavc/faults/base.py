@@ -13,9 +13,12 @@ never modify their array arguments in place, they return new arrays):
     Target measurements z (m, shape (n, 2), one per agent) and which of them arrived
     (bool, shape (n,)). Called at the sensing rate, before the Kalman update.
 ``own_state``: ``hook(t, estimate) -> estimate``
-    An agent's estimate of its own state (issue 10's on-board estimator; not called yet).
+    Every drone's on-board estimate of its own state (:mod:`oavc.onboard`; an ``OwnState``, or
+    the plant's true state with perfect localization), every physics step; the loop checks the
+    result for finite position and velocity before anything uses it.
 ``message``: ``hook(t, messages) -> messages``
-    What neighbours receive of each other (issue 10's link; not called yet).
+    Each batch of broadcast copies about to be delivered (:class:`oavc.link.Messages`), at the
+    planner ticks; only with a non-ideal ``[communication]`` link (the ideal one has none).
 ``command``: ``hook(t, thrust) -> thrust``
     Rotor thrusts, N, shape (n, 4): the thrusts the motors produce (after their lag) in, the
     thrusts that act on the bodies out. Called by the plant every physics step.
