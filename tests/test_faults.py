@@ -1037,3 +1037,15 @@ def test_random_loss_bursts_beyond_max_lost_are_held_through_and_nothing_touches
     assert simulation.hooks.names == ["loss_burst"]
     assert summary["status"] == "ok" and summary["contacts"] == 0
     assert summary["stale_holds"] > quiet["stale_holds"] + 10
+
+
+def test_estimate_nan_corrupts_only_its_drone_from_its_time_on():
+    from oavc.faults.estimate_nan import EstimateNanOptions
+
+    hooks = _hooks({"estimate_nan": EstimateNanOptions(agent=1, at=0.5)}, n=3)
+    state = _hover_plant(3).state()
+    assert hooks.own_state(0.49, state) is state
+    bad = hooks.own_state(0.5, state)
+    assert np.isnan(bad.position[1]).all() and np.isnan(bad.velocity[1]).all()
+    np.testing.assert_array_equal(np.delete(bad.position, 1, 0), np.delete(state.position, 1, 0))
+    assert np.isfinite(state.position).all()  # never in place
