@@ -277,10 +277,10 @@ def _worker_main(conn, parent_pid: int, function, preload: tuple[str, ...]) -> N
         if task is None:
             return
         try:
-            message = ("result", function(task))
-        except Exception:
-            message = ("failed", traceback.format_exc(limit=8)[-4000:])
-        conn.send(message)
+            result = function(task)
+            conn.send(("result", result))
+        except Exception:  # the function raised, or its result does not pickle
+            conn.send(("failed", traceback.format_exc(limit=8)[-4000:]))
 
 
 def parent_death_signal(signum: int) -> Callable[[], None] | None:
