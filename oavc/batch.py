@@ -307,9 +307,10 @@ def parse_sweep(texts: Sequence[str]) -> dict[str, list[Any]]:
         if key in sweep:
             raise InputError("--set", key, "given twice; list all its values in one --set")
         parsed = [_toml_value(item, key) for item in _split_values(values, key)]
-        for i, value in enumerate(parsed):
-            if value in parsed[:i]:
-                raise InputError("--set", key, f"value {value!r} given twice")
+        texts = [json.dumps(value) for value in parsed]  # as in the run id (1 and true differ)
+        for i, text in enumerate(texts):
+            if text in texts[:i]:
+                raise InputError("--set", key, f"value {text} given twice")
         sweep[key] = parsed
     return sweep
 

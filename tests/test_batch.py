@@ -17,7 +17,7 @@ from conftest import scenario_path
 from plugin_pkg.oavc_test_planners import DIE_ONCE_MARKER, pool_task
 from plugin_pkg.plugin_site import plugin_env
 
-from oavc.batch import plan_batch, run_batch
+from oavc.batch import parse_sweep, plan_batch, run_batch
 from oavc.errors import InputError
 from oavc.pool import run_pool
 from oavc.results import RESULTS_NAME, ResultsFile, read_results, without_timing
@@ -283,6 +283,21 @@ def test_workers_that_cannot_start_fail_the_tasks_instead_of_being_restarted_for
     outcomes = list(run_pool(pool_task, tasks, 2, preload=("no_such_module_for_oavc",)))
     assert len(outcomes) == 3
     assert all(o.failure == "workers cannot start: exit code 1" for o in outcomes)
+
+
+def test_set_values_are_toml_split_at_top_level_commas():
+    assert parse_sweep(
+        ["localization.model=mocap,lighthouse", "target.position=[5, 5],[3,3]", 'a.b="x,y",true,1']
+    ) == {
+        "localization.model": ["mocap", "lighthouse"],  # bare words are strings
+        "target.position": [[5, 5], [3, 3]],
+        "a.b": ["x,y", True, 1],  # 1 and true are two values
+    }
+    for bad, message in [("a.b=[1,", "not a TOML value"), ("a.b=2,2", "value 2 given twice")]:
+        with pytest.raises(InputError, match=message):
+            parse_sweep([bad])
+    with pytest.raises(InputError, match="given twice"):
+        parse_sweep(["a.b=1", "a.b=2"])
 
 
 def test_set_sweeps_a_grid_of_scenario_keys_and_resumes(tmp_path):
