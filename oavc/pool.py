@@ -23,6 +23,8 @@ time, so the parent always knows which task a worker was running:
 
 ``PR_SET_PDEATHSIG`` fires when the *thread* that started a worker ends, so consume the
 generator in a thread that lives as long as the pool (the main thread, in the command line).
+Workers are daemonic processes (multiprocessing then ends them at the parent's exit too), so a
+task cannot start multiprocessing children of its own; no oavc run does.
 """
 
 from __future__ import annotations
