@@ -272,7 +272,7 @@ def _cmd_run(args) -> int:
     )
     out = args.out if args.out is not None else Path("out") / scenario.name
     from oavc.loop import prepare
-    from oavc.outputs import RUN_FIGURES, RunFolder
+    from oavc.outputs import RUN_FIGURES, RunFolder, signals_deferred
     from oavc.recording import NullRecorder
 
     folder = RunFolder(out)  # the run owns it (see oavc.outputs)
@@ -301,16 +301,17 @@ def _cmd_run(args) -> int:
         return EXIT_ERROR
     finally:
         signal.signal(signal.SIGTERM, previous)
-    folder.write_npz("trajectory.npz", result.trajectory)
     summary = result.summary.to_json()
-    folder.write_json("summary.json", summary)
+    with signals_deferred():  # a flown run's evidence is written whole; an interrupt then stops
+        folder.write_npz("trajectory.npz", result.trajectory)
+        folder.write_json("summary.json", summary)
+        folder.finish(summary["status"])
     if args.plots and len(result.trajectory["t"]):
         from oavc.plots import write_run_figures
 
         for name in RUN_FIGURES:
             folder.reserve(name)
         write_run_figures(result, out)
-    folder.finish(summary["status"])
     _print_summary(summary, out, folder.files)
     status = result.summary.status
     if status is RunStatus.ERROR:

@@ -20,15 +20,21 @@ The one exception is a folder written before manifests existed, recognised by it
 What a stopped run leaves: interrupted (SIGINT/SIGTERM) or failed, every output is written and
 the manifest's ``status`` is the run's (``interrupted``, ``error``, ...); killed without warning
 (SIGKILL, power loss), the manifest says ``running``, ``recording.rrd`` holds the run up to its
-last flush and ``summary.json``/``trajectory.npz`` are absent (never the previous run's).
+last flush and ``summary.json``/``trajectory.npz`` are absent (never the previous run's). Once
+the flight is over, ``trajectory.npz``, ``summary.json`` and the manifest are written with
+SIGINT/SIGTERM/SIGHUP held back (:func:`signals_deferred`): an interrupt then waits for them
+(milliseconds) instead of leaving a trajectory without its summary.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -44,6 +50,40 @@ RUN_FIGURES = ("fig4_trajectories.png", "fig5_cost.png", "fig3_cells.png")
 #: Every name ``oavc run`` may write in its folder.
 RUN_OUTPUTS = ("summary.json", "trajectory.npz", "recording.rrd", *RUN_FIGURES)
 _OAVC_SUMMARY_KEYS = {"scenario", "seed", "planner", "status"}
+
+
+#: Signals held back while outputs are written (:func:`signals_deferred`).
+DEFERRED_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
+)
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGINT, SIGTERM and SIGHUP back for the block, then deliver them (once each).
+
+    Only in the main thread (the only one Python runs signal handlers in, so other threads are
+    never interrupted anyway); a signal that is ignored or has a handler not set from Python is
+    left alone. On leaving, the previous handlers are restored and each signal that arrived is
+    raised again, so its handler (KeyboardInterrupt, the CLI's, the default action) runs then.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = {}
+    try:
+        for signum in DEFERRED_SIGNALS:
+            handler = signal.getsignal(signum)
+            if handler is signal.SIG_IGN or handler is None:
+                continue
+            previous[signum] = signal.signal(signum, lambda s, _: arrived.append(s))
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        for signum in dict.fromkeys(arrived):
+            signal.raise_signal(signum)
 
 
 def umask() -> int:
@@ -126,6 +166,7 @@ class RunFolder:
         self.source = source
         self.files: list[str] = []  # this run's outputs, in the order they were reserved
         self._identity: dict[str, Any] = {}
+        self._status = "running"
         self._claimed = False
 
     # ------------------------------------------------------------------ before the run
@@ -187,7 +228,7 @@ class RunFolder:
                 leftover.unlink(missing_ok=True)
         self._identity = dict(identity)
         self._claimed = True
-        self._write_manifest("running")
+        self._write_manifest()
 
     # ------------------------------------------------------------------ during and after
     def reserve(self, name: str) -> Path:
@@ -198,7 +239,7 @@ class RunFolder:
             raise ValueError(f"{name!r} is not a run output ({', '.join(RUN_OUTPUTS)})")
         if name not in self.files:
             self.files.append(name)
-            self._write_manifest("running")
+            self._write_manifest()
         return self.path / name
 
     def write_json(self, name: str, data: dict[str, Any]) -> Path:
@@ -212,15 +253,17 @@ class RunFolder:
         return self.path / name
 
     def finish(self, status: str) -> None:
-        """Record how the run ended (its ``summary.json`` status) in the manifest."""
-        self._write_manifest(str(status))
+        """Record how the run ended (its ``summary.json`` status) in the manifest; files
+        reserved later (the figures, drawn from the finished run) keep it."""
+        self._status = str(status)
+        self._write_manifest()
 
     # ------------------------------------------------------------------ internals
     def _error(self, message: str) -> InputError:
         return InputError(self.source, "out", message)
 
-    def _write_manifest(self, status: str) -> None:
-        manifest = {"oavc_run": MANIFEST_FORMAT, **self._identity, "status": status}
+    def _write_manifest(self) -> None:
+        manifest = {"oavc_run": MANIFEST_FORMAT, **self._identity, "status": self._status}
         write_json(self.path / MANIFEST, manifest | {"files": list(self.files)})
 
     def _listed(self) -> list[str] | None:

@@ -42,12 +42,9 @@ Entity layout (all temporal data on the ``sim_time`` timeline, a duration in sec
 from __future__ import annotations
 
 import atexit
-import contextlib
 import functools
 import json
 import math
-import signal
-import threading
 import uuid
 from pathlib import Path
 from typing import Any
@@ -57,7 +54,7 @@ import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 
-from oavc.outputs import finite_json
+from oavc.outputs import finite_json, signals_deferred
 from oavc.overlap import intersection_polygon
 from oavc.recording import Frame
 from oavc.summary import RunStatus
@@ -101,42 +98,10 @@ WORLD_CHILDREN = (
     "target",
     "contacts",
 )
-#: Signals held back while the recorder writes (module docstring, "Interrupts").
-DEFERRED_SIGNALS = tuple(
-    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name)
-)
-
-
-@contextlib.contextmanager
-def signals_deferred():
-    """Hold SIGINT, SIGTERM and SIGHUP back for the block, then deliver them (once each).
-
-    Only in the main thread (the only one Python runs signal handlers in, so other threads are
-    never interrupted anyway); a signal that is ignored or has a handler not set from Python is
-    left alone. On leaving, the previous handlers are restored and each signal that arrived is
-    raised again, so its handler (KeyboardInterrupt, the CLI's, the default action) runs then.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    arrived: list[int] = []
-    previous = {}
-    try:
-        for signum in DEFERRED_SIGNALS:
-            handler = signal.getsignal(signum)
-            if handler is signal.SIG_IGN or handler is None:
-                continue
-            previous[signum] = signal.signal(signum, lambda s, _: arrived.append(s))
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-        for signum in dict.fromkeys(arrived):
-            signal.raise_signal(signum)
 
 
 def _uninterrupted(method):
-    """Run ``method`` inside :func:`signals_deferred`."""
+    """Run ``method`` inside :func:`oavc.outputs.signals_deferred`."""
 
     @functools.wraps(method)
     def wrapper(*args, **kwargs):

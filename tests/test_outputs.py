@@ -12,7 +12,7 @@ import pytest
 from conftest import run_oavc, scenario_path
 
 from oavc.errors import InputError
-from oavc.outputs import MANIFEST, RunFolder, write_json, write_npz
+from oavc.outputs import MANIFEST, RunFolder, signals_deferred, write_json, write_npz
 
 IDENTITY = {"scenario": "s", "seed": 1, "planner": "oavc", "controller": "mpc"}
 
@@ -139,6 +139,8 @@ def test_reusing_an_out_folder_never_mixes_two_runs_and_keeps_user_files(tmp_pat
     first = _run(out, "--plots")
     assert first.returncode == 0, first.stderr
     assert {"recording.rrd", "fig3_cells.png", "summary.json"} <= {p.name for p in out.iterdir()}
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["status"] == "ok" and "fig5_cost.png" in manifest["files"]
     (out / "notes.txt").write_text("my notes")
     second = _run(out, "--no-record", "--planner", "bvc")
     assert second.returncode == 0, second.stderr
@@ -171,3 +173,26 @@ def _current_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_an_interrupt_waits_for_the_outputs_being_written(tmp_path):
+    """A real SIGINT inside the block: the block completes, then KeyboardInterrupt."""
+    import signal
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with signals_deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            write_json(tmp_path / "summary.json", {"status": "ok"})
+            done.append(True)
+    assert done and json.loads((tmp_path / "summary.json").read_text()) == {"status": "ok"}
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_files_reserved_after_finish_keep_the_run_s_status(tmp_path):
+    folder = RunFolder(tmp_path)
+    folder.claim(IDENTITY)
+    folder.finish("interrupted")
+    folder.reserve("fig3_cells.png")
+    manifest = json.loads((tmp_path / MANIFEST).read_text())
+    assert manifest["status"] == "interrupted" and manifest["files"] == ["fig3_cells.png"]
