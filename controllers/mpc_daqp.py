@@ -29,9 +29,10 @@ without CasADi in the loop:
   controller's state, so a run stays deterministic (same inputs in the same order give the same
   answers).
 
-Leaving out the rows that provably cannot bind (reach of p_k under the acceleration and speed
-limits) was measured too: it removed a third of the rows but gathering the rest cost more than
-daqp saved, so every row of the problem is handed over.
+Leaving out, per agent and tick, the rows that provably cannot bind (reach of p_k and v_k under the
+acceleration and speed limits and the rest at N) was measured too, twice: it left 184 of 229 rows
+per solve on paper_moving_target's calls, the same plans, but gathering the kept rows cost more
+than daqp saved (0.124 against 0.091 ms per agent-solve, CPU, same run), so it was dropped.
 
 A solver exit flag below 1 gives NaN inputs, so the plan fails verification
 (`oavc.controllers.mpc_verify.verify_plans`, unchanged); the CasADi path left that to verification
