@@ -130,7 +130,7 @@ def real_loop(duration: float) -> None:
     flown = sim.controller
     shadow = CellMPC(replace(flown.config, solver="casadi-daqp"), flown.n_agents)
     timings: dict[str, list[tuple[float, float, int]]] = {"daqp": [], "casadi-daqp": []}
-    worst = [0.0, 0.0]  # plan difference where both are fresh; agents whose verdicts differ
+    worst = [0.0, 0]  # plan difference where both are fresh; agents whose verdicts differ
     solve = flown.solve
 
     def timed(name, controller, args, kwargs):
