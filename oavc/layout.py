@@ -174,10 +174,19 @@ def _sample_starts(scenario: Scenario, obstacles: np.ndarray, c: float) -> np.nd
     """Rejection-sample ``agents.count`` starts obeying the clearance rules at ``c`` (greedy,
     seeded)."""
     agents = scenario.agents
+    raised = c > agents.clearance
+    why = (
+        f" (the run's safety margin r_s, above agents.clearance = {agents.clearance:g} m: a "
+        "smaller margin needs slower agents or better localization or communication)"
+        if raised
+        else ""
+    )
     box = start_box(agents.start_region, scenario.arena.bounds, c)
     if box is None:
         raise ScenarioError(
-            scenario.source, "agents.start_region", f"no point of it is {c:g} m inside the arena"
+            scenario.source,
+            "agents.start_region",
+            f"no point of it is {c:g} m inside the arena{why}",
         )
     lo, hi = box
     rng = scenario_rng(scenario.seed, "agents")
@@ -200,18 +209,13 @@ def _sample_starts(scenario: Scenario, obstacles: np.ndarray, c: float) -> np.nd
             if placed == agents.count:
                 break
     if placed < agents.count:
-        remedy = (
-            "a smaller clearance"
-            if c <= agents.clearance
-            else f"fewer obstacles (the clearance is the run's safety margin, above "
-            f"agents.clearance = {agents.clearance:g} m)"
-        )
+        remedy = "fewer obstacles" if raised else "a smaller clearance"
         raise ScenarioError(
             scenario.source,
             "agents.count",
             f"could place only {placed} of {agents.count} agents {c:g} m clear of obstacles and "
             f"the arena edge and {2 * c:g} m apart in {list(agents.start_region)} after {drawn} "
-            f"random candidates: use fewer agents, a larger start_region or {remedy}",
+            f"random candidates: use fewer agents, a larger start_region or {remedy}{why}",
         )
     return accepted
 

@@ -16,6 +16,7 @@ options model when the run is prepared (:func:`oavc.loop.prepare`).
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from collections.abc import Mapping
@@ -616,7 +617,8 @@ def _check_rates(scenario: Scenario) -> None:
     if scenario.communication.rate is not None:
         rates[("communication", "rate")] = scenario.communication.rate
     for key, rate in rates.items():
-        steps = 1.0 / (rate * timestep)  # inf for a denormal product (rate 1e-310 Hz)
+        period = rate * timestep  # 0 or denormal for a rate such as 5e-324 or 1e-310 Hz
+        steps = 1.0 / period if period > 0.0 else math.inf
         if not steps <= MAX_STEPS:
             raise FieldError(
                 key, f"{rate:g} Hz is slower than one tick in {MAX_STEPS:g} physics steps"

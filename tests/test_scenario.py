@@ -405,6 +405,7 @@ TIMING_CASES = [
     ("duration = 10.0", "duration = 0.001", "duration", "shorter than one physics step"),
     ("duration = 10.0", "duration = 1e300", "duration", "<= 86400"),
     ("[target]", "[sensing]\nrate = 1e-310\n[target]", "sensing.rate", "slower than one tick"),
+    ("[target]", "[sensing]\nrate = 5e-324\n[target]", "sensing.rate", "slower than one tick"),
     ("[target]", "[planner]\nrate = 1e-300\n[target]", "planner.rate", "slower than one tick"),
     ("[target]", "[physics]\ntimestep = 1e-9\n[target]", "physics.timestep", ">= 1e-05"),
     ("[target]", "[physics]\ntimestep = 0.05\n[target]", "physics.timestep", "<= 0.01"),
@@ -480,3 +481,15 @@ def test_a_clearance_above_the_margin_leaves_the_file_layout():
     assert scenario.layout(clearance=0.1) is scenario.layout()
     explicit = parse_scenario(EXPLICIT)
     assert explicit.layout(clearance=0.4) is explicit.layout()  # explicit starts: _check_starts
+
+
+def test_starts_impossible_at_the_safety_margin_are_bad_input_naming_it():
+    from oavc.loop import prepare
+
+    scenario = parse_scenario(CROWDED.format(seed=0).replace("count = 12\n", "count = 150\n"))
+    assert scenario.layout().agents.shape == (150, 2)  # fine at the file's 0.05 m
+    with pytest.raises(ScenarioError) as info:
+        prepare(scenario)
+    assert info.value.field == "agents.count"
+    assert "could place only" in info.value.message
+    assert "the run's safety margin r_s, above agents.clearance = 0.05 m" in info.value.message
