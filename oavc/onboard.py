@@ -32,8 +32,8 @@ isotropic 2-D Gaussian exceeds k sigma with probability exp(-k^2 / 2): k = 3.72 
 
 Pure numerical code: no mujoco import (the true IMU readings come from
 :meth:`oavc.plant.Plant.imu`). One physics step of the estimator is one compiled call
-(:func:`_imu_step`, numba, cached on disk), fed with the step's normal draws taken in one numpy
-call (the same values, in the same order, as one call per noise term); the numpy formulation of
+(:func:`_imu_step`, numba, cached on disk), fed with normal draws taken in one numpy call per fix
+period (the same values, in the same order, as one call per noise term); the numpy formulation of
 the same step (:meth:`OnboardEstimator.step_imu_numpy`) is kept as the reference the tests compare
 it with (agreement to rounding, ~1e-15 relative).
 """
@@ -310,6 +310,7 @@ class OnboardEstimator:
         self._phi_fix = math.exp(-self.dt / fix.correlation_time) if fix.correlation_time else 0.0
         self._phi_att = math.exp(-self.dt / fix.attitude_time)
         self._no_fix_noise = np.zeros((2, n, 3))
+        self._pending, self._pending_next = None, 0  # draws of the steps to the next fix
         phi = self._phi_fix**self.filter.every  # the fix error's decay over one fix period
         self._kernel_scalars = np.array(
             [
@@ -348,15 +349,21 @@ class OnboardEstimator:
     def step_imu(self, truth: Any, gyro: np.ndarray, accel: np.ndarray) -> OwnState:
         """:meth:`step` with the true IMU readings given (body frame, rad/s, m/s^2, (n, 3)).
 
-        One compiled call (:func:`_imu_step`); the normal draws of the step come in one
-        ``standard_normal`` call each for the IMU part (4 terms) and the fix (2 terms), which
-        gives the values of one call per term, in the same order.
+        One compiled call (:func:`_imu_step`); the normal draws of all steps up to the next fix
+        come in one ``standard_normal`` call (:meth:`_draw_period`), which gives the values of
+        one call per term, in the same order. (Do not mix with :meth:`step_imu_numpy` on one
+        estimator: that draws per step.)
         """
         n, flt = self.n, self.filter
-        noise = self.rng.standard_normal((4, n, 3))
+        if self._pending is None or self._pending_next == len(self._pending[0]):
+            self._draw_period()
+        imu_noise, fix_noise = self._pending
+        noise = imu_noise[self._pending_next]
+        self._pending_next += 1
         self.step_count += 1
         due = self.step_count % flt.every == 0
-        fix_noise = self.rng.standard_normal((2, n, 3)) if due else self._no_fix_noise
+        if not due:
+            fix_noise = self._no_fix_noise
         if not isinstance(flt.P, np.ndarray) or not flt.P.flags.c_contiguous:
             flt.P = np.ascontiguousarray(flt.P, dtype=float)
         kinematics = np.empty((3, n, 3))  # position, velocity, angular velocity (the gyro)
@@ -386,6 +393,20 @@ class OnboardEstimator:
         position, velocity, w_meas = kinematics
         self.state = OwnState(position, velocity, rotation, quaternion, w_meas)
         return self.state
+
+    def _draw_period(self) -> None:
+        """The normal draws of every step up to and including the next fix, in one call.
+
+        Per step 4 (n, 3) IMU terms, at the fix 2 more (n, 3): one ``standard_normal`` call of
+        all of them gives the values one call per term gives, in the same order (the stream is
+        the estimator's own).
+        """
+        n, every = self.n, self.filter.every
+        steps = every - self.step_count % every
+        flat = self.rng.standard_normal(steps * 12 * n + 6 * n)
+        imu = flat[: steps * 12 * n].reshape(steps, 4, n, 3)
+        self._pending = (imu, flat[steps * 12 * n :].reshape(2, n, 3))
+        self._pending_next = 0
 
     def step_imu_numpy(self, truth: Any, gyro: np.ndarray, accel: np.ndarray) -> OwnState:
         """The numpy formulation of :meth:`step_imu` (the reference its tests compare with)."""

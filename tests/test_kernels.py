@@ -86,7 +86,7 @@ def test_onboard_kernel_matches_the_numpy_step(model):
     config = LocalizationConfig(model=model)
     compiled = OnboardEstimator(config, n, 0.002, np.random.default_rng(9))
     reference = OnboardEstimator(config, n, 0.002, np.random.default_rng(9))
-    states = list(random_states(rng, n, 120))
+    states = list(random_states(rng, n, 121))  # 120 steps: both fix rates end on a fix
     compiled.reset(states[0])
     reference.reset(states[0])
     for truth in states[1:]:
