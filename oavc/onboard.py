@@ -364,8 +364,6 @@ class OnboardEstimator:
         due = self.step_count % flt.every == 0
         if not due:
             fix_noise = self._no_fix_noise
-        if not isinstance(flt.P, np.ndarray) or not flt.P.flags.c_contiguous:
-            flt.P = np.ascontiguousarray(flt.P, dtype=float)
         kinematics = np.empty((3, n, 3))  # position, velocity, angular velocity (the gyro)
         rotation, quaternion = np.empty((n, 3, 3)), np.empty((n, 4))
         _imu_step(
@@ -381,7 +379,7 @@ class OnboardEstimator:
             self.attitude_error,
             self.fix_error,
             self.x,
-            flt.P,
+            flt.P,  # C-contiguous: reset copies P0, PositionFilter.update assigns fresh arrays
             flt.F,
             flt.B,
             flt.Q,
