@@ -317,6 +317,7 @@ class Simulation:
         self.b = np.ones((n, MAX_HALFPLANES))
         self.reference_plan = None  # what the flight controller tracks (MPC plans)
         self.outside = np.zeros(n, dtype=bool)  # agents outside their cell (for exit onsets)
+        self._allowance = float(self.margins.allowance)
         self._everyone = np.arange(n)
         self._reset_link()
         self.fresh: dict = {}  # what changed since the last recorded frame
@@ -512,10 +513,11 @@ class Simulation:
         log = self.log
         # the true position against the cell the controller was given (self.A, self.b); an agent
         # given no cell (empty, or overflowing) is outside it; an exit counts at its onset
-        figures = self.metrics(self.truth.position[:, :2], self.target_xy, self.A, self.b)
-        now_outside = (figures.excursions > self.margins.allowance) | figures.empty
-        log.cell_exits += int(np.count_nonzero(now_outside & ~self.outside))
-        self.outside = now_outside
+        # (self.outside, which agents are outside, is updated in place by the same call)
+        figures = self.metrics(
+            self.truth.position, self.target_xy, self.A, self.b, self._allowance, self.outside
+        )
+        log.cell_exits += figures.exit_onsets
         log.step(step, figures)
         if step % self.every_plan == 0:  # the cells handed out at this planner tick
             pairs = overlapping_pairs(self.plan_out.cells.vertices)

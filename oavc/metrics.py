@@ -50,6 +50,12 @@ class StepFigures:
         Shape (n,), bool: the drone was given no cell (no row with a non-zero normal, or a row
         ``0 . p <= b`` with ``b < 0``, the padding of an overflowing cell). Such a drone is
         outside its cell wherever it is.
+    max_excursion : float
+        ``excursions.max()``, m.
+    exit_onsets : int
+        Drones outside their cell now (excursion above the ``allowance`` given to
+        :meth:`StepMetrics.__call__`, or ``empty``) that were not outside at the previous call
+        (its ``outside`` array); 0 when no ``outside`` was given.
     """
 
     obstacle_clearance: float
@@ -57,6 +63,8 @@ class StepFigures:
     tracking_error: float
     excursions: np.ndarray
     empty: np.ndarray
+    max_excursion: float = 0.0
+    exit_onsets: int = 0
 
 
 class StepMetrics:
@@ -89,27 +97,46 @@ class StepMetrics:
         self._anchor_xy = np.zeros((n_agents, 2))
 
     def __call__(
-        self, positions: np.ndarray, target: np.ndarray, A: np.ndarray, b: np.ndarray
+        self,
+        positions: np.ndarray,
+        target: np.ndarray,
+        A: np.ndarray,
+        b: np.ndarray,
+        allowance: float = math.inf,
+        outside: np.ndarray | None = None,
     ) -> StepFigures:
         """Figures for drone ``positions`` (n, 2), true ``target`` (2,) and padded cells.
 
         ``A`` (n, K, 2) holds unit-normal half-plane rows, ``b`` (n, K) their offsets (m): the
         cells as handed to the controller (:func:`oavc.validation.pad_halfplanes`). Padded rows
         are ``0 . p <= 1``; an empty cell is all padding; an overflowing one is ``0 . p <= -1``.
+
+        With ``outside`` (bool, shape (n,), C-contiguous: which drones were outside their cell
+        at the previous call), the cell-exit onsets against ``allowance`` (m) are counted into
+        ``exit_onsets`` and ``outside`` is updated in place, in the same compiled call (the
+        loop's per-step exit count).
         """
         xy = np.ascontiguousarray(positions[:, :2], dtype=np.float64)
         n = len(xy)
         excursions, empty = np.empty(n), np.empty(n, dtype=np.bool_)
-        out = np.empty(3)
+        out = np.empty(5)
         A = np.ascontiguousarray(A, dtype=np.float64)
         b = np.ascontiguousarray(b, dtype=np.float64)
         tx, ty = float(target[0]), float(target[1])
+        counting = outside is not None
+        if not counting:
+            outside = np.zeros(n, dtype=np.bool_)
+        elif outside.shape != (n,) or outside.dtype != np.bool_ or not outside.flags.c_contiguous:
+            raise ValueError(f"outside must be a C-contiguous bool array of shape ({n},)")
         for _ in range(2):  # a second pass after renewing the candidate pairs
             if self._anchor is not None and _figures(
-                xy, tx, ty, A, b, self._anchor_xy, self._slack, self._kernel_pairs, out,
-                excursions, empty,
+                xy, tx, ty, A, b, self._anchor_xy, self._slack, self._kernel_pairs,
+                float(allowance), outside, out, excursions, empty,
             ):  # fmt: skip
-                return StepFigures(float(out[0]), float(out[1]), float(out[2]), excursions, empty)
+                return StepFigures(
+                    float(out[0]), float(out[1]), float(out[2]), excursions, empty,
+                    float(out[3]), int(out[4]) if counting else 0,
+                )  # fmt: skip
             self._refresh(xy[:, 0] + 1j * xy[:, 1])
         raise RuntimeError("the candidate pairs were renewed at these positions")  # unreachable
 
@@ -141,7 +168,7 @@ class StepMetrics:
         # a padded row's violation is -b: below 0 for 0 . p <= 1, so it never sets the maximum
         excursions = np.maximum(np.where(padding, 0.0, violation).max(axis=1), 0.0)
         empty = padding.all(axis=1) | (padding & (b < 0.0)).any(axis=1)
-        return StepFigures(obstacle, agent, tracking, excursions, empty)
+        return StepFigures(obstacle, agent, tracking, excursions, empty, float(excursions.max()))
 
     def _refresh(self, z: np.ndarray) -> None:
         """Anchor at ``z`` and keep the pairs that can hold a minimum until the next refresh."""
@@ -179,11 +206,12 @@ class StepMetrics:
 
 @njit(cache=True)
 def _figures(
-    xy, tx, ty, A, b, anchor, slack, pairs, out, excursions, empty
+    xy, tx, ty, A, b, anchor, slack, pairs, allowance, outside, out, excursions, empty
 ):  # pragma: no cover - compiled; tested against StepMetrics.figures_numpy
     """The figures of :meth:`StepMetrics.__call__` into ``out`` (obstacle, agent, tracking
-    clearance), ``excursions`` and ``empty``; False (nothing written) when a drone is farther
-    than ``slack`` from its anchor, so that the candidate pairs must be renewed first."""
+    clearance, largest excursion, exit onsets against ``allowance``, ``outside`` updated),
+    ``excursions`` and ``empty``; False (nothing written) when a drone is farther than ``slack``
+    from its anchor, so that the candidate pairs must be renewed first."""
     agent_of, cx, cy, reach, first, second, diameter = pairs
     n = xy.shape[0]
     for i in range(n):
@@ -204,6 +232,7 @@ def _figures(
     for i in range(n):
         tracking = min(tracking, math.hypot(xy[i, 0] - tx, xy[i, 1] - ty))
     rows = A.shape[1]
+    largest, onsets = -np.inf, 0
     for i in range(n):
         worst, all_padding, overflow = -np.inf, True, False
         x, y = xy[i, 0], xy[i, 1]
@@ -216,7 +245,13 @@ def _figures(
                 value = a0 * x + a1 * y - b[i, k]
                 all_padding = False
             worst = max(worst, value)
-        excursions[i] = max(worst, 0.0)
+        excursion = max(worst, 0.0)
+        excursions[i] = excursion
         empty[i] = all_padding or overflow
-    out[0], out[1], out[2] = obstacle, agent, tracking
+        largest = max(largest, excursion)
+        now = excursion > allowance or empty[i]
+        if now and not outside[i]:
+            onsets += 1
+        outside[i] = now
+    out[0], out[1], out[2], out[3], out[4] = obstacle, agent, tracking, largest, onsets
     return True

@@ -85,7 +85,7 @@ class RunLog:
         self.n_logged = k + 1
         self.min_obstacle_clearance = min(self.min_obstacle_clearance, figures.obstacle_clearance)
         self.min_agent_clearance = min(self.min_agent_clearance, figures.agent_clearance)
-        self.max_excursion = max(self.max_excursion, float(figures.excursions.max()))
+        self.max_excursion = max(self.max_excursion, figures.max_excursion)
 
     def contacts(self, contacts) -> list[ContactEvent]:
         """Count contact events and return this step's new ones.

@@ -87,6 +87,28 @@ def test_empty_and_overflowing_cells_are_flagged_and_measure_no_excursion():
     np.testing.assert_allclose(figures.excursions, [0.5, 0.0, 0.0])
 
 
+def test_exit_onsets_count_each_drone_once_until_it_is_back_inside():
+    """The loop's exit count: a drone counts when it goes outside (beyond the allowance, or
+    given no cell), not again while it stays out, and again after it came back in."""
+    from oavc.validation import pad_halfplanes
+
+    square = (np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.ones(4))
+    A, b, _ = pad_halfplanes([square[0]] * 2, [square[1]] * 2, 16)
+    metrics, outside = StepMetrics(np.zeros((0, 3)), 0.07, 2), np.zeros(2, dtype=bool)
+    onsets, largest = [], []
+    for x0 in (0.0, 1.05, 1.2, 1.3, 0.5, 1.2):  # drone 0 within, at, out, out, in, out again
+        xy = np.array([[x0, 0.0], [0.0, -0.5]])
+        figures = metrics(xy, np.zeros(2), A, b, 0.1, outside)
+        onsets.append(figures.exit_onsets)
+        largest.append(figures.max_excursion)
+    assert onsets == [0, 0, 1, 0, 0, 1]
+    assert outside.tolist() == [True, False]
+    np.testing.assert_allclose(largest, [0.0, 0.05, 0.2, 0.3, 0.0, 0.2])
+    A[1] = 0.0  # drone 1 given no cell: outside wherever it is
+    assert metrics(xy, np.zeros(2), A, b, 0.1, outside).exit_onsets == 1
+    assert metrics(xy, np.zeros(2), A, b).exit_onsets == 0  # without outside: not counted
+
+
 class _Emptying:
     """A planner plug-in: the bundled planner's cells, but agent 0's is empty at some ticks."""
 
