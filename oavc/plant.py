@@ -210,6 +210,20 @@ class Plant:
             model.jnt_pos[model.body_jntadr[bodies]], 0.0
         )
         self._joint_fast_path = contiguous and consecutive and joints_at_com
+        self._rotor_path = self.actuation == "xfrc" and self._joint_fast_path
+        # views into MjData, made once (its arrays never move; mj_resetData zeroes in place):
+        # the per-step reads and writes then cost no attribute lookups or index copies
+        data = self.data
+        if consecutive:
+            self._qpos_view, self._qvel_view = (
+                data.qpos[self._qpos_rows],
+                data.qvel[self._qvel_rows],
+            )
+        if self._joint_fast_path:
+            self._xmat_view = data.xmat[self._bodies]  # (n, 9), live
+            self._applied_view = data.qfrc_applied[self._qvel_rows].reshape(n, 6)
+            self._position_view = self._qpos_view.reshape(n, 7)[:, :3]
+            self._velocity_view = self._qvel_view.reshape(n, 6)[:, :3]
         self._gyro_idx = self._sensor_columns(mujoco.mjtSensor.mjSENS_GYRO)
         self._accel_idx = self._sensor_columns(mujoco.mjtSensor.mjSENS_ACCELEROMETER)
 
@@ -251,20 +265,22 @@ class Plant:
 
     def state(self) -> DroneState:
         """Current state of all drones (fresh arrays)."""
-        qpos = self.data.qpos[self._qpos_rows] if self._qpos_rows is not None else None
-        qvel = self.data.qvel[self._qvel_rows] if self._qvel_rows is not None else None
-        if qpos is not None:  # drones' free joints are consecutive: one compiled copy
+        if self._qpos_rows is not None:  # drones' free joints are consecutive: one compiled copy
             n = self.n_drones
             position, velocity, angular_velocity = np.empty((3, n, 3))
             quaternion, rotation = np.empty((n, 4)), np.empty((n, 3, 3))
-            _read_state(qpos, qvel, position, velocity, quaternion, angular_velocity, rotation)
+            _read_state(
+                self._qpos_view, self._qvel_view, position, velocity, quaternion,
+                angular_velocity, rotation,
+            )  # fmt: skip
+            thrust = self._thrust if self.actuation == "xfrc" else self.data.act[self._act_idx]
             return DroneState(
                 position=position,
                 velocity=velocity,
                 rotation=rotation,
                 quaternion=quaternion,
                 angular_velocity=angular_velocity,
-                thrust=self._produced_thrust().copy(),
+                thrust=thrust.copy(),
             )
         else:
             position, quaternion = self.data.qpos[self._pos_idx], self.data.qpos[self._quat_idx]
@@ -365,14 +381,18 @@ class Plant:
             then resets the state to the model's default and goes on (a run would fly on from
             there as if nothing happened, its drones piled up at the origin); the plant stops.
         """
-        if isinstance(nstep, bool) or not isinstance(nstep, int | np.integer) or nstep < 1:
+        if type(nstep) is not int and (  # the common call: a plain int
+            isinstance(nstep, bool) or not isinstance(nstep, int | np.integer)
+        ):
+            raise ValueError(f"nstep must be an integer >= 1, got {nstep!r}")
+        if nstep < 1:
             raise ValueError(f"nstep must be an integer >= 1, got {nstep!r}")
         model, data = self.model, self.data
-        perturbed, start = self.perturbed, data.time
-        if self.actuation == "actuators" and not perturbed:
-            mujoco.mj_step(model, data, int(nstep))
-        elif self.actuation == "xfrc" and self._joint_fast_path:
+        start = data.time
+        if self._rotor_path:
             self._step_rotors(int(nstep))
+        elif self.actuation == "actuators" and not self.perturbed:
+            mujoco.mj_step(model, data, int(nstep))
         else:
             for _ in range(int(nstep)):
                 mujoco.mj_step1(model, data)
@@ -397,20 +417,18 @@ class Plant:
         translational dofs (what ``xfrc_applied`` gives there, without the Jacobian; equal to the
         ``xfrc_applied`` path to rounding).
         """
-        model, data, n = self.model, self.data, self.n_drones
-        rotations = data.xmat[self._bodies]  # (n, 9) view into MjData, live
-        applied = data.qfrc_applied[self._qvel_rows].reshape(n, 6)
+        model, data = self.model, self.data
+        rotations, applied = self._xmat_view, self._applied_view  # views into MjData, live
         thrust, command, lag = self._thrust, self._command, self._lag_factor
         moment_map = self._moment_map
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         thrust_hook, force_hook = self._thrust_hook, self._force_hook
-        no_force = np.zeros((0, 3))
         for _ in range(nstep):
             step1(model, data)
             acting = thrust if thrust_hook is None else thrust_hook(float(data.time), thrust)
-            force = no_force
-            if force_hook is not None:
-                position, velocity = data.qpos[self._pos_idx], data.qvel[self._vel_idx]
+            force = _NO_FORCE
+            if force_hook is not None:  # fresh copies: a hook may keep what it is given
+                position, velocity = self._position_view.copy(), self._velocity_view.copy()
                 force = np.asarray(force_hook(float(data.time), position, velocity), dtype=float)
             _joint_wrench(rotations, np.asarray(acting, dtype=float), moment_map, force, applied)
             step2(model, data)
@@ -550,6 +568,9 @@ def _quaternion_products_to_rotation() -> np.ndarray:
 
 
 _QUATERNION_PRODUCTS_TO_ROTATION = _quaternion_products_to_rotation()
+
+
+_NO_FORCE = np.zeros((0, 3))  # no force hook: the rotor wrench alone (_joint_wrench)
 
 
 @njit(cache=True)
