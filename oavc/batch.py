@@ -15,7 +15,9 @@ below) and seeds (``--seeds N`` seeds from ``--seed-start S``, default 0) and wr
   ``capture_radius``, ``time_to_capture`` (s, first time a pursuer is within the capture radius of
   the target; null if never), ``mean_cell_area`` (m^2, over the run's cell snapshots),
   ``cost_series`` (H sampled at 1 Hz and at the last tick), ``planner_ticks``, ``mpc_ticks``,
-  ``plan_time_per_tick`` and ``mpc_time_per_tick`` (s). A run that raised, lost its worker too
+  ``plan_time_per_tick`` and ``mpc_time_per_tick`` (s), ``trajectory_sha256`` (the digest of the
+  arrays ``oavc run`` would write to ``trajectory.npz``, :func:`oavc.outputs.trajectory_digest`:
+  equal digests, byte-identical trajectories). A run that raised, lost its worker too
   often or went over ``--run-timeout`` has ``status = "error"`` and ``error`` saying which.
   Lines are appended by the parent process only, whole lines even across a kill (see
   :mod:`oavc.results`, which also reads the file back). Non-finite numbers are ``null``.
@@ -474,6 +476,7 @@ def error_line(spec: RunSpec, message: str, **extra: Any) -> dict[str, Any]:
 
 def _fly(spec: RunSpec) -> dict[str, Any]:
     from oavc.loop import run
+    from oavc.outputs import trajectory_digest
     from oavc.scenario import load_scenario
 
     scenario = load_scenario(
@@ -506,6 +509,7 @@ def _fly(spec: RunSpec) -> dict[str, Any]:
         mpc_ticks=mpc_ticks,
         plan_time_per_tick=stages.get("plan", 0.0) / plan_ticks,
         mpc_time_per_tick=stages.get("mpc", 0.0) / mpc_ticks,
+        trajectory_sha256=trajectory_digest(traj),
     )
     if spec.record_path is not None:
         summary["recording"] = spec.record_path

@@ -29,6 +29,7 @@ SIGINT/SIGTERM/SIGHUP held back (:func:`signals_deferred`): an interrupt then wa
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import math
 import os
@@ -124,6 +125,21 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Write ``arrays`` as an uncompressed ``.npz`` (NaN stays NaN: it is valid there)."""
     _atomic_write(Path(path), lambda handle: np.savez(handle, **arrays))
+
+
+def trajectory_digest(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 (hex) of ``arrays`` as :func:`write_npz` stores them: names, dtypes, shapes, bytes.
+
+    Two runs with the same digest wrote byte-identical arrays to ``trajectory.npz``; batches put it
+    in every ``results.jsonl`` line (``trajectory_sha256``) so runs can be compared across worker
+    counts and backends without keeping their trajectories.
+    """
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}:{array.dtype.str}:{array.shape};".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 def write_bytes(path: Path, data: bytes) -> None:

@@ -22,7 +22,10 @@ from oavc.errors import InputError
 from oavc.pool import run_pool
 from oavc.results import RESULTS_NAME, ResultsFile, read_results, without_timing
 
-STATIC = scenario_path("static_target")
+# static_target with every random fault and disturbance on: the reference batch below is compared
+# across worker counts and backends down to the trajectory digest (issue 11: determinism with
+# faults and realistic knowledge on)
+STATIC = Path(__file__).parent / "data" / "static_with_faults.toml"
 DURATION = "1"
 PLANNERS = "oavc,bvc"
 REFERENCE_SEEDS = 4  # the reference batch: static_target x {oavc, bvc} x seeds 0..3, 1 s each
@@ -51,6 +54,24 @@ def reference(tmp_path_factory) -> dict[str, dict]:
 
 def subset(reference: dict[str, dict], seeds: int) -> dict[str, dict]:
     return {k: v for k, v in reference.items() if v["seed"] < seeds}
+
+
+def test_the_trajectory_digest_is_that_of_the_run_commands_trajectory_npz(tmp_path, reference):
+    import numpy as np
+
+    from oavc.outputs import trajectory_digest
+
+    out = tmp_path / "run"
+    proc = oavc("run", str(STATIC), "--seed", "1", "--planner", "bvc", "--duration", DURATION,
+                "--no-record", "--out", str(out))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    with np.load(out / "trajectory.npz") as npz:
+        written = trajectory_digest({name: npz[name] for name in npz.files})
+    assert reference["static_target/bvc/mpc/1"]["trajectory_sha256"] == written
+    digests = {r["trajectory_sha256"] for r in reference.values()}
+    assert len(digests) == len(
+        reference
+    )  # every run its own trajectory: the digest tells them apart
 
 
 def test_a_batch_writes_one_line_per_run_a_report_and_resumes(tmp_path, reference):
