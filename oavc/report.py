@@ -4,8 +4,11 @@
 
 - ``summary.csv``: one row per run (:data:`CSV_COLUMNS`, and after ``seed`` one column per key
   swept with ``oavc batch --set``, holding the run's value);
-- ``report.md``: per scenario, a table with one row per planner, controller and ``--set``
-  combination (a ``set`` column appears when the scenario's runs were swept);
+- ``report.md``: first the safety distributions (:func:`safety_rows`: per scenario and over the
+  whole batch, the share of collision-free runs, quantiles of the minimum clearances, how many
+  runs had cell exits, cell overlaps or MPC fallbacks and how many), then per scenario a table
+  with one row per planner, controller and ``--set`` combination (a ``set`` column appears when
+  the scenario's runs were swept);
 - ``plots/<scenario>_clearance.png`` and ``_tracking.png`` (box plots per planner) and
   ``_cost.png`` (H over time: median and interquartile band per planner), linked from the report.
 
@@ -41,6 +44,8 @@ CSV_COLUMNS = (
     "min_clearance",
     "cell_exits",
     "max_cell_excursion",
+    "cell_overlaps",
+    "stale_holds",
     "mpc_fallbacks",
     "mpc_solves",
     "mean_tracking_error",
@@ -82,8 +87,58 @@ def write_report(out_dir: str | Path, records: Sequence[dict] | None = None) -> 
     groups = group_rows(rows)
     plots = _write_plots(runs, rows, out / "plots")
     path = out / "report.md"
-    path.write_text(render_report(groups, plots), encoding="utf-8")
+    path.write_text(render_report(groups, plots, safety_rows(rows)), encoding="utf-8")
     return path
+
+
+def safety_rows(rows: Sequence[dict]) -> dict[tuple[str, str, str], dict]:
+    """The batch's safety distributions per (scenario, planner, controller), and per (planner,
+    controller) over all scenarios (scenario ``"all"``) when there are several.
+
+    Each value has ``runs``, ``errors``, ``collision_free`` (share of the completed runs),
+    ``obstacle`` and ``agent`` (the minimum, 5th percentile and median over the runs of each
+    run's minimum obstacle / agent clearance, m), and for ``cell_exits``, ``cell_overlaps`` and
+    ``mpc_fallbacks`` a pair (runs with at least one, total); ``solves`` (MPC solves).
+    """
+    groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
+    for row in rows:
+        method = (str(row["planner"]), str(row["controller"]))
+        groups[(str(row["scenario"]), *method)].append(row)
+        groups[("all", *method)].append(row)
+    scenarios = {key[0] for key in groups} - {"all"}
+    return {
+        key: _safety(group)
+        for key, group in sorted(groups.items(), key=lambda item: (item[0][0] == "all", item[0]))
+        if key[0] != "all" or len(scenarios) > 1
+    }
+
+
+def _safety(rows: list[dict]) -> dict:
+    done = [r for r in rows if r["status"] != RunStatus.ERROR]
+
+    def quantiles(key: str) -> tuple[float, float, float] | None:
+        values = [float(r[key]) for r in done if r.get(key) is not None]
+        if not values:
+            return None
+        return (min(values), float(np.percentile(values, 5)), float(np.median(values)))
+
+    def counted(key: str) -> tuple[int, int]:
+        values = [int(r.get(key) or 0) for r in done]
+        return sum(v > 0 for v in values), sum(values)
+
+    return {
+        "runs": len(rows),
+        "errors": len(rows) - len(done),
+        "collision_free": sum(int(r["contacts"] or 0) == 0 for r in done) / len(done)
+        if done
+        else None,
+        "obstacle": quantiles("min_obstacle_clearance"),
+        "agent": quantiles("min_agent_clearance"),
+        "cell_exits": counted("cell_exits"),
+        "cell_overlaps": counted("cell_overlaps"),
+        "mpc_fallbacks": counted("mpc_fallbacks"),
+        "solves": sum(int(r.get("mpc_solves") or 0) for r in done),
+    }
 
 
 def min_clearance(record: dict) -> float | None:
@@ -224,9 +279,12 @@ _SET_HEADER = _TABLE_HEADER.replace("| controller |", "| controller | set |", 1)
 
 
 def render_report(
-    groups: dict[str, dict[tuple[str, str, str], dict]], plots: dict[str, dict[str, str]]
+    groups: dict[str, dict[tuple[str, str, str], dict]],
+    plots: dict[str, dict[str, str]],
+    safety: dict[tuple[str, str, str], dict] | None = None,
 ) -> str:
-    """The Markdown of ``report.md`` from :func:`group_rows` and the plot paths per scenario."""
+    """The Markdown of ``report.md`` from :func:`group_rows`, the plot paths per scenario and
+    :func:`safety_rows`."""
     parts = [
         "# Batch report\n\n",
         "Generated from `results.jsonl` (one line per run). Clearances are surface distances "
@@ -237,6 +295,8 @@ def render_report(
         "cells of each run's four cell snapshots (start to end); times per tick are the planner "
         "and MPC stage times divided by duration x rate. Per-run values are in `summary.csv`.\n",
     ]
+    if safety:
+        parts.append(render_safety(safety))
     for scenario, by_planner in groups.items():
         swept = any(label for _, _, label in by_planner)
         parts.append(f"\n## {scenario}\n\n{_SET_HEADER if swept else _TABLE_HEADER}")
@@ -255,6 +315,42 @@ def render_report(
         for title, link in plots.get(scenario, {}).items():
             parts.append(f"\n![{title}]({link})\n")
     return "".join(parts)
+
+
+_SAFETY_HEADER = (
+    "\n## Safety\n\nPer run: its minimum obstacle and agent clearance (m, surface distances) "
+    "and its counts; the table gives the minimum, 5th percentile and median of the clearances "
+    "over the completed runs, and for exits, overlaps and fallbacks the runs with any / the "
+    "total.\n\n"
+    "| scenario | planner | controller | runs | errors | collision-free "
+    "| obstacle clearance min / p5 / median "
+    "| agent clearance min / p5 / median | runs with cell exits / exits "
+    "| runs with cell overlaps / overlaps | runs with fallbacks / fallbacks / solves |\n"
+    "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+)
+
+
+def render_safety(safety: dict[tuple[str, str, str], dict]) -> str:
+    """The report's safety section from :func:`safety_rows`."""
+    lines = [_SAFETY_HEADER]
+    for (name, planner, controller), s in safety.items():
+        cells = [
+            f"**{name}**" if name == "all" else name,
+            planner,
+            controller,
+            str(s["runs"]),
+            str(s["errors"]),
+            _percent(s["collision_free"]),
+            *(_triple(s[key]) for key in ("obstacle", "agent")),
+            *(f"{a} / {b}" for a, b in (s["cell_exits"], s["cell_overlaps"])),
+            f"{s['mpc_fallbacks'][0]} / {s['mpc_fallbacks'][1]} / {s['solves']}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |\n")
+    return "".join(lines)
+
+
+def _triple(values: tuple[float, float, float] | None) -> str:
+    return "n/a" if values is None else " / ".join(_num(v) for v in values)
 
 
 def _num(value: float | None, digits: int = 3) -> str:
