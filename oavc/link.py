@@ -1,6 +1,6 @@
 """Neighbours over a link: stamped broadcasts, latency, jitter, loss, and each agent's view.
 
-Pure numpy. Every agent broadcasts its own on-board position estimate at ``rate``; each copy to
+Numpy, and one compiled pass (numba) applying a delivered batch. Every agent broadcasts its own on-board position estimate at ``rate``; each copy to
 each other agent is lost with probability ``loss`` and otherwise arrives ``latency + U(0, jitter)``
 seconds after it was sent. Agent i's view of agent j is the newest (by send stamp) copy i has
 received; the fault stage ``message`` sees every batch before it is delivered.
@@ -13,10 +13,12 @@ previous plan (the loop counts it as ``stale_holds``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = ["RADIO", "Link", "LinkModel", "Messages"]
 
@@ -147,11 +149,10 @@ class Link:
         self.stamps = np.zeros((n, n))  # send time of views[i, j], s
         others = ~np.eye(n, dtype=bool)
         self._receiver, self._sender = np.nonzero(others)
-        self._pending = Messages(
-            np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((0, 2)), np.zeros((0, 2)),
-            np.zeros(0),
-        )  # fmt: skip
-        self._arrival = np.zeros(0)
+        # the copies in flight, one (Messages, arrival times) chunk per broadcast, oldest first:
+        # a broadcast appends its chunk instead of re-concatenating everything pending, and the
+        # due copies are taken in the same order as from one concatenated queue
+        self._chunks: list[tuple[Messages, np.ndarray]] = []
         self.sent = 0
         self.lost = 0
         self.delivered = 0
@@ -169,29 +170,70 @@ class Link:
         self.sent += k
         self.lost += int(k - kept.sum())
         sender, receiver = self._sender[kept], self._receiver[kept]
-        pending = self._pending
-        self._pending = Messages(
-            np.concatenate([pending.sender, sender]),
-            np.concatenate([pending.receiver, receiver]),
-            np.concatenate([pending.position, np.asarray(positions, float)[sender]]),
-            np.concatenate([pending.velocity, velocities[sender]]),
-            np.concatenate([pending.sent, np.full(len(sender), float(t))]),
-        )
-        self._arrival = np.concatenate([self._arrival, t + delay[kept]])
+        if sender.size:
+            copies = Messages(
+                sender,
+                receiver,
+                np.asarray(positions, float)[sender],
+                velocities[sender],
+                np.full(len(sender), float(t)),
+            )
+            self._chunks.append((copies, t + delay[kept]))
+
+    @property
+    def _arrival(self) -> np.ndarray:
+        """Arrival times of the copies in flight, s, in queue order, shape (k,)."""
+        if not self._chunks:
+            return np.zeros(0)
+        return np.concatenate([arrival for _, arrival in self._chunks])
 
     def deliver(self, t: float) -> None:
         """Hand over every copy due by time t (after the fault stage); newest stamp wins."""
-        due = self._arrival <= t + 1e-9
-        if not due.any():
+        limit = t + 1e-9
+        parts, rest = [], []
+        for copies, arrival in self._chunks:
+            due = arrival <= limit
+            if due.all():
+                parts.append(copies)
+            elif due.any():
+                parts.append(copies.select(due))
+                rest.append((copies.select(~due), arrival[~due]))
+            else:
+                rest.append((copies, arrival))
+        if not parts:
             return
-        batch = self._pending.select(due)
-        self._pending = self._pending.select(~due)
-        self._arrival = self._arrival[~due]
+        self._chunks = rest
+        batch = parts[0] if len(parts) == 1 else _concatenated(parts)
         if self.on_delivery is not None:
             batch = self.on_delivery(t, batch)
         if not len(batch):
             return
         self.delivered += len(batch)
+        if not self._apply_compiled(batch):
+            self._apply(batch)
+
+    def _apply_compiled(self, batch: Messages) -> bool:
+        """:meth:`_apply` in one compiled pass over the batch in its order (a copy replaces the
+        view when its stamp is at least the view's: per pair the last copy of the newest stamp
+        wins, as after the sort); False (nothing applied) for a batch it does not take: indices
+        that are not int64 within 0..n-1, non-float64 arrays, a NaN stamp."""
+        receiver, sender = batch.receiver, batch.sender
+        position, velocity, sent = batch.position, batch.velocity, batch.sent
+        k = len(sent)
+        arrays = (receiver, sender, position, velocity, sent)
+        if not all(isinstance(a, np.ndarray) for a in arrays) or not (
+            receiver.dtype == sender.dtype == np.int64
+            and position.dtype == velocity.dtype == sent.dtype == np.float64
+            and receiver.shape == sender.shape == (k,)
+            and position.shape == velocity.shape == (k, 2)
+        ):
+            return False
+        return _apply_newest(
+            *(np.ascontiguousarray(a) for a in arrays), self.views, self.velocities, self.stamps
+        )
+
+    def _apply(self, batch: Messages) -> None:
+        """Apply a delivered batch (numpy; the reference of :meth:`_apply_compiled`)."""
         key = batch.receiver * self.n + batch.sender
         order = np.lexsort((batch.sent, key))
         key = key[order]
@@ -225,3 +267,33 @@ class Link:
         ages = t - self.stamps[agents]
         ages[np.arange(agents.size), agents] = 0.0  # an agent's own entry is not information
         return ages.max(axis=1, initial=0.0) > self.model.age_bound + 1e-9
+
+
+def _concatenated(parts: list[Messages]) -> Messages:
+    """The batches ``parts`` as one, in order."""
+    return Messages(
+        np.concatenate([p.sender for p in parts]),
+        np.concatenate([p.receiver for p in parts]),
+        np.concatenate([p.position for p in parts]),
+        np.concatenate([p.velocity for p in parts]),
+        np.concatenate([p.sent for p in parts]),
+    )
+
+
+@njit(cache=True)
+def _apply_newest(
+    receiver, sender, position, velocity, sent, views, velocities, stamps
+):  # pragma: no cover - compiled; tested against Link._apply
+    """:meth:`Link._apply_compiled`: False, nothing written, for a NaN stamp or an index out of
+    range; else every copy in order replaces the view whose stamp it reaches."""
+    n = stamps.shape[0]
+    for k in range(sent.size):
+        if math.isnan(sent[k]) or not (0 <= receiver[k] < n and 0 <= sender[k] < n):
+            return False
+    for k in range(sent.size):
+        i, j = receiver[k], sender[k]
+        if sent[k] >= stamps[i, j]:
+            views[i, j, 0], views[i, j, 1] = position[k, 0], position[k, 1]
+            velocities[i, j, 0], velocities[i, j, 1] = velocity[k, 0], velocity[k, 1]
+            stamps[i, j] = sent[k]
+    return True

@@ -230,3 +230,34 @@ def test_into_free_space_kernel_gives_the_numpy_numbers():
     moved = into_free_space(many, crowd, wide, 0.25)
     np.testing.assert_array_equal(moved, _into_free_space_numpy(many, crowd, wide, 0.25))
     assert np.any(moved != np.clip(many, 0.25, 29.75))  # points were moved out of pillars
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_link_delivery_kernel_matches_the_sorted_numpy_delivery(seed):
+    """A delivered batch with several copies per pair, equal stamps and copies older than the
+    view: the compiled pass leaves the views, velocities and stamps of the lexsort path."""
+    from oavc.link import Link, LinkModel, Messages
+
+    rng = np.random.default_rng(seed)
+    n, k = 6, 400
+    model = LinkModel(model="custom", latency=0.01, jitter=0.0, loss=0.0, rate=50.0, max_lost=3)
+    compiled, reference = (Link(model, rng.normal(size=(n, 2)), rng) for _ in range(2))
+    reference.views[...] = compiled.views
+    for link in (compiled, reference):
+        link.stamps[...] = 0.5  # some copies below are older than the views
+    receiver = rng.integers(0, n, k)
+    sender = (receiver + rng.integers(1, n, k)) % n
+    batch = Messages(
+        receiver=receiver,
+        sender=sender,
+        position=rng.normal(size=(k, 2)),
+        velocity=rng.normal(size=(k, 2)),
+        sent=rng.integers(0, 8, k) * 0.1,  # many ties
+    )
+    assert compiled._apply_compiled(batch)
+    reference._apply(batch)
+    for name in ("views", "velocities", "stamps"):
+        assert np.array_equal(getattr(compiled, name), getattr(reference, name)), name
+    odd = Messages(receiver, sender, batch.position, batch.velocity, np.full(k, np.nan))
+    assert not compiled._apply_compiled(odd)  # a NaN stamp: the numpy path decides
+    assert np.array_equal(compiled.stamps, reference.stamps)
