@@ -165,6 +165,27 @@ class Link:
         m = self.model
         k = len(self._sender)
         velocities = np.zeros((self.n, 2)) if velocities is None else np.asarray(velocities, float)
+        lottery, spread = self.rng.random(k), self.rng.random(k)  # loss, then delay draws
+        positions = np.ascontiguousarray(positions, dtype=float)
+        velocities = np.ascontiguousarray(velocities, dtype=float)
+        if positions.shape != (self.n, 2) or velocities.shape != (self.n, 2):
+            raise ValueError(f"positions and velocities must have shape ({self.n}, 2)")
+        chunk = _kept_copies(
+            self._sender, self._receiver, positions, velocities, lottery, spread,
+            float(m.loss), float(m.latency), float(m.jitter), float(t),
+        )  # fmt: skip
+        self.sent += k
+        self.lost += k - len(chunk[0])
+        if len(chunk[0]):
+            self._chunks.append((Messages(*chunk[:5]), chunk[5]))
+
+    def broadcast_numpy(
+        self, t: float, positions: np.ndarray, velocities: np.ndarray | None = None
+    ) -> None:
+        """The numpy formulation of :meth:`broadcast` (the reference its tests compare with)."""
+        m = self.model
+        k = len(self._sender)
+        velocities = np.zeros((self.n, 2)) if velocities is None else np.asarray(velocities, float)
         kept = self.rng.random(k) >= m.loss
         delay = m.latency + m.jitter * self.rng.random(k)
         self.sent += k
@@ -203,9 +224,15 @@ class Link:
         if not parts:
             return
         self._chunks = rest
+        if self.on_delivery is None:  # part after part in queue order: as one batch
+            for batch in parts:
+                self._take(batch)
+            return
         batch = parts[0] if len(parts) == 1 else _concatenated(parts)
-        if self.on_delivery is not None:
-            batch = self.on_delivery(t, batch)
+        self._take(self.on_delivery(t, batch))
+
+    def _take(self, batch: Messages) -> None:
+        """Count and apply one delivered batch."""
         if not len(batch):
             return
         self.delivered += len(batch)
@@ -297,3 +324,30 @@ def _apply_newest(
             velocities[i, j, 0], velocities[i, j, 1] = velocity[k, 0], velocity[k, 1]
             stamps[i, j] = sent[k]
     return True
+
+
+@njit(cache=True)
+def _kept_copies(
+    sender, receiver, positions, velocities, lottery, spread, loss, latency, jitter, t
+):  # pragma: no cover - compiled; tested against Link.broadcast_numpy
+    """The copies of one broadcast that are not lost (``lottery >= loss``), in pair order:
+    sender, receiver, position, velocity, send stamp and arrival ``t + latency + jitter *
+    spread`` of each (:meth:`Link.broadcast`)."""
+    count = 0
+    for k in range(lottery.size):
+        if lottery[k] >= loss:
+            count += 1
+    senders, receivers = np.empty(count, np.int64), np.empty(count, np.int64)
+    position, velocity = np.empty((count, 2)), np.empty((count, 2))
+    sent, arrival = np.full(count, t), np.empty(count)
+    c = 0
+    for k in range(lottery.size):
+        if lottery[k] >= loss:
+            j = sender[k]
+            senders[c], receivers[c] = j, receiver[k]
+            position[c, 0], position[c, 1] = positions[j, 0], positions[j, 1]
+            velocity[c, 0], velocity[c, 1] = velocities[j, 0], velocities[j, 1]
+            delay = latency + jitter * spread[k]
+            arrival[c] = t + delay
+            c += 1
+    return senders, receivers, position, velocity, sent, arrival

@@ -261,3 +261,36 @@ def test_link_delivery_kernel_matches_the_sorted_numpy_delivery(seed):
     odd = Messages(receiver, sender, batch.position, batch.velocity, np.full(k, np.nan))
     assert not compiled._apply_compiled(odd)  # a NaN stamp: the numpy path decides
     assert np.array_equal(compiled.stamps, reference.stamps)
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_link_broadcast_kernel_matches_the_numpy_broadcast(loss):
+    """Same draws, same kept copies in the same order, same stamps and arrival times (bits),
+    hence the same views after delivery."""
+    from oavc.link import Link, LinkModel
+
+    n = 7
+    model = LinkModel(model="custom", latency=0.013, jitter=0.0171, loss=loss, rate=50.0)
+    rng = np.random.default_rng(5)
+    start = rng.normal(size=(n, 2))
+    compiled, reference = (
+        Link(model, start, np.random.default_rng(9)),
+        Link(model, start, np.random.default_rng(9)),
+    )
+    for k in range(12):
+        t = k * 0.02 + 1e-3 / 3.0
+        positions, velocities = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+        compiled.broadcast(t, positions, velocities)
+        reference.broadcast_numpy(t, positions, velocities)
+        if k % 3 == 2:
+            compiled.deliver(t)
+            reference.deliver(t)
+    assert (compiled.sent, compiled.lost) == (reference.sent, reference.lost)
+    assert np.array_equal(compiled._arrival, reference._arrival)
+    for (a, arrival_a), (b, arrival_b) in zip(compiled._chunks, reference._chunks, strict=True):
+        assert np.array_equal(arrival_a, arrival_b)
+        for name in ("sender", "receiver", "position", "velocity", "sent"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.dtype == y.dtype and np.array_equal(x, y), name
+    for name in ("views", "velocities", "stamps"):
+        assert np.array_equal(getattr(compiled, name), getattr(reference, name)), name
