@@ -25,13 +25,14 @@ ENTRY_POINT_GROUP = "oavc.planners"
 
 
 def _builtin() -> dict[str, Callable]:
-    from oavc.planners import bvc, oavc, voronoi, voronoi_obstacles
+    from oavc.planners import bvc, oavc, oavc_geodesic, voronoi, voronoi_obstacles
 
     return {
         "oavc": oavc.make_planner,
         "voronoi": voronoi.make_planner,
         "voronoi_obstacles": voronoi_obstacles.make_planner,
         "bvc": bvc.make_planner,
+        "oavc_geodesic": oavc_geodesic.make_planner,
     }
 
 
