@@ -668,13 +668,26 @@ class _Table(NamedTuple):
         return _Table(self.h[index], self.dist[index], ids, self.outside[index])
 
 
-def _candidate_table(world, agents, site_ids=None, outside=None):
+def _candidate_table(world, agents, site_ids=None, outside=None, compiled: bool = True):
     """Candidate half-planes of ``agents``: every site, or ``site_ids (b, M)`` per agent.
 
-    Raises ValueError for two coincident agents when every site is a candidate.
+    With ``site_ids`` (the per-agent views and the k-d tree rows) the table is one compiled
+    pass (:func:`_site_table`, the same operations per entry as the numpy formulation, which
+    ``compiled=False`` runs: its tests' reference). Raises ValueError for two coincident agents
+    when every site is a candidate.
     """
     p = world.p if len(agents) == len(world.p) else world.p[agents]  # agents ascend
     m = len(world.obs)
+    if outside is None:
+        outside = _infinities(len(agents))
+    if site_ids is not None and compiled:
+        h, dist = _site_table(
+            world.sites, world.alpha, world.beta, world.gamma,
+            np.ascontiguousarray(site_ids, dtype=np.intp), np.ascontiguousarray(p, dtype=float),
+            m + np.asarray(agents, dtype=np.intp), -1.0 if world.s is None else float(world.s),
+            world.kind == "voronoi",
+        )  # fmt: skip
+        return _Table(h, dist, site_ids, outside)
     if site_ids is None:
         xy, alpha, beta, gamma = world.sites, world.alpha, world.beta, world.gamma
         dx, dy = xy[:, 0] - p[:, 0, None], xy[:, 1] - p[:, 1, None]
@@ -690,9 +703,34 @@ def _candidate_table(world, agents, site_ids=None, outside=None):
         np.copyto(h, np.inf, where=dist - gamma > world.s)
     if world.s is not None or world.kind == "voronoi":  # else h is inf only where dist is
         np.copyto(dist, np.inf, where=h == np.inf)
-    if outside is None:
-        outside = _infinities(len(agents))
     return _Table(h, dist, site_ids, outside)
+
+
+@njit(cache=True)
+def _site_table(
+    sites, alpha, beta, gamma, site_ids, p, own, s, voronoi
+):  # pragma: no cover - compiled; tested against _candidate_table(compiled=False)
+    """``h`` and ``dist`` (b, M) of :func:`_candidate_table` with ``site_ids``: entry (i, c) is
+    site ``j = site_ids[i, c]`` seen from ``p[i]``; ``own[i]`` is agent i's own site (marked
+    unusable); ``s < 0`` for no sensing range."""
+    rows, width = site_ids.shape
+    h, dist = np.empty((rows, width)), np.empty((rows, width))
+    for i in range(rows):
+        px, py = p[i, 0], p[i, 1]
+        for c in range(width):
+            j = site_ids[i, c]
+            dx, dy = sites[j, 0] - px, sites[j, 1] - py
+            d = math.sqrt(dx * dx + dy * dy)
+            if j == own[i]:
+                d = np.inf
+            value = d * alpha[j]
+            value -= beta[j]
+            if s >= 0.0 and d - gamma[j] > s:
+                value = np.inf
+            if (s >= 0.0 or voronoi) and value == np.inf:
+                d = np.inf
+            h[i, c], dist[i, c] = value, d
+    return h, dist
 
 
 def _mark_self(dist, p, agents, m, site_ids):

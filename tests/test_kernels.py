@@ -294,3 +294,25 @@ def test_link_broadcast_kernel_matches_the_numpy_broadcast(loss):
             assert x.dtype == y.dtype and np.array_equal(x, y), name
     for name in ("views", "velocities", "stamps"):
         assert np.array_equal(getattr(compiled, name), getattr(reference, name)), name
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "oavc", "bvc"])
+@pytest.mark.parametrize("sensing", [None, 1.5])
+def test_candidate_table_kernel_matches_the_numpy_table(kind, sensing):
+    """The per-agent candidate rows (views, k-d tree): same h and distances, bit for bit,
+    with each agent's own site, sites out of sensing range and repeated ids in the rows."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(11)
+    n, m = 9, 6
+    p = rng.uniform(0, 6, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.1, 0.4, m)])
+    p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, sensing)
+    world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.15)
+    agents = np.array([0, 2, 3, 7])
+    site_ids = rng.integers(0, m + n, (agents.size, 12))
+    site_ids[:, 0] = m + agents  # each row holds its own site
+    compiled = g._candidate_table(world, agents, site_ids)
+    reference = g._candidate_table(world, agents, site_ids, compiled=False)
+    assert np.array_equal(compiled.h, reference.h) and np.array_equal(compiled.dist, reference.dist)
+    assert np.isinf(compiled.h[:, 0]).all()
