@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["RADIO", "Link", "LinkModel", "Messages"]
+__all__ = ["RADIO", "Link", "LinkModel", "Messages", "view_conflicts"]
 
 #: The "radio" preset (Crazyflie-class 2.4 GHz P2P broadcast; values and sources:
 #: scenarios/README.md "Communication presets").
@@ -351,3 +351,36 @@ def _kept_copies(
             arrival[c] = t + delay
             c += 1
     return senders, receivers, position, velocity, sent, arrival
+
+
+def view_conflicts(views: np.ndarray, agents: np.ndarray, limit: float) -> int:
+    """How many of ``agents`` see a neighbour nearer than ``limit`` (m) in their own view.
+
+    ``views`` (n, n, 2): ``views[i, k]`` where agent i places agent k, ``views[i, i]`` itself
+    (m); ``agents`` indices (k,). One compiled pass; the distances are ``math.hypot``, as
+    ``np.hypot`` (a NaN distance is never a conflict, as with ``np.min``).
+    """
+    return int(
+        _count_conflicts(
+            np.ascontiguousarray(views, dtype=float),
+            np.ascontiguousarray(agents, dtype=np.intp),
+            float(limit),
+        )
+    )
+
+
+@njit(cache=True)
+def _count_conflicts(views, agents, limit):  # pragma: no cover - compiled; tested vs numpy
+    count = 0
+    for r in range(agents.size):
+        i = agents[r]
+        ox, oy = views[i, i, 0], views[i, i, 1]
+        nearest = np.inf
+        for k in range(views.shape[1]):
+            if k != i:
+                gap = math.hypot(views[i, k, 0] - ox, views[i, k, 1] - oy)
+                if gap < nearest or gap != gap:  # a NaN stays (np.min propagates it)
+                    nearest = gap
+        if nearest < limit:
+            count += 1
+    return count

@@ -23,9 +23,9 @@ from oavc.faults.hooks import Hooks
 from oavc.faults.wind import DRAG_COEFFICIENTS
 from oavc.geometry import compute_cells, into_free_space
 from oavc.layout import START_TOLERANCE, Layout
-from oavc.link import Link, LinkModel
+from oavc.link import Link, LinkModel, view_conflicts
 from oavc.margin import derived_terms, wind_term
-from oavc.metrics import StepMetrics
+from oavc.metrics import StepMetrics, time_to_capture
 from oavc.onboard import OnboardEstimator, finite_estimate
 from oavc.overlap import overlapping_pairs
 from oavc.planners import registry as planner_registry
@@ -245,7 +245,9 @@ class Simulation:
                 self.link_model,
                 self.state.position[:, :2],
                 scenario_rng(self.scenario.seed, "link"),
-                on_delivery=self.hooks.message,
+                # no message hooks: no stage to pass (the link then applies the due copies
+                # chunk by chunk, without joining them into one batch first)
+                on_delivery=self.hooks.message if self.hooks._message else None,
             )
 
     def _planning(self, step: int) -> np.ndarray | None:
@@ -416,10 +418,7 @@ class Simulation:
 
     def _conflicts(self, views: np.ndarray, agents: np.ndarray) -> int:
         """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin."""
-        own = views[agents, agents][:, None, :]
-        gaps = np.hypot(*(views[agents] - own).transpose(2, 0, 1))
-        gaps[np.arange(agents.size), agents] = np.inf
-        return int(np.count_nonzero(gaps.min(axis=1) < 2.0 * self.margins.total))
+        return view_conflicts(views, agents, 2.0 * self.margins.total)
 
     def _plan_agents(self, agents: np.ndarray, xy: np.ndarray, views: np.ndarray | None) -> None:
         """The planner for ``agents``; their rows of the cells handed to the controller."""
@@ -606,6 +605,10 @@ class Simulation:
             cell_overlaps=log.cell_overlaps,
             stale_holds=self.stale_holds,
             view_conflicts=self.view_conflicts,
+            capture_radius=sc.target.capture_radius,
+            time_to_capture=time_to_capture(
+                log.track[: log.n_logged], self.dt, sc.target.capture_radius
+            ),
         )
 
 

@@ -316,3 +316,21 @@ def test_candidate_table_kernel_matches_the_numpy_table(kind, sensing):
     reference = g._candidate_table(world, agents, site_ids, compiled=False)
     assert np.array_equal(compiled.h, reference.h) and np.array_equal(compiled.dist, reference.dist)
     assert np.isinf(compiled.h[:, 0]).all()
+
+
+def test_view_conflicts_kernel_matches_the_numpy_count():
+    """Agents whose own view puts a neighbour nearer than the limit (loop._conflicts)."""
+    from oavc.link import view_conflicts
+
+    rng = np.random.default_rng(3)
+    n = 30
+    views = rng.uniform(0, 5, (n, n, 2))
+    agents = np.array([0, 3, 4, 9, 17, 29])
+    for limit in (0.05, 0.2, 0.5, 1.0):
+        own = views[agents, agents][:, None, :]
+        gaps = np.hypot(*(views[agents] - own).transpose(2, 0, 1))
+        gaps[np.arange(agents.size), agents] = np.inf
+        expected = int(np.count_nonzero(gaps.min(axis=1) < limit))
+        assert view_conflicts(views, agents, limit) == expected
+    views[3, 5] = np.nan  # a NaN distance is no conflict, as with np.min
+    assert view_conflicts(views, np.array([3]), 10.0) == 0
