@@ -385,8 +385,10 @@ class FlightController:
         n = self.n_drones
         if state.position.shape != (n, 3) or state.velocity.shape != (n, 3):
             raise ValueError(f"state must describe {n} drones (position and velocity (n, 3))")
+        shape = (n, 2)
         for name, ref in zip(("p_ref", "v_ref", "a_ref"), references, strict=True):
-            if np.shape(ref) != (n, 2):
+            # an array's own shape first (np.shape costs a dispatch per call, every step)
+            if getattr(ref, "shape", None) != shape and np.shape(ref) != shape:
                 raise ValueError(f"{name} must have shape ({n}, 2), got {np.shape(ref)}")
 
     def position_loop(
