@@ -12,8 +12,9 @@ below) and seeds (``--seeds N`` seeds from ``--seed-start S``, default 0) and wr
   ``run_id`` (``"scenario/planner/controller/seed"``; with ``--set``
   ``"scenario[key=value,...]/planner/controller/seed"``), ``set`` (``{dotted key: value}``, empty
   without ``--set``), ``scenario_path``, ``requested_duration``,
-  ``capture_radius``, ``time_to_capture`` (s, first time a pursuer is within the capture radius of
-  the target; null if never), ``mean_cell_area`` (m^2, over the run's cell snapshots),
+  ``capture_radius`` (``--capture-radius``, else the scenario's ``[target] capture_radius``) and
+  ``time_to_capture`` (s, first time a pursuer is within it of the target; null if never: the
+  run summary's, computed with that radius), ``mean_cell_area`` (m^2, over the run's cell snapshots),
   ``cost_series`` (H sampled at 1 Hz and at the last tick), ``planner_ticks``, ``mpc_ticks``,
   ``plan_time_per_tick`` and ``mpc_time_per_tick`` (s), ``trajectory_sha256`` (the digest of the
   arrays ``oavc run`` would write to ``trajectory.npz``, :func:`oavc.outputs.trajectory_digest`:
@@ -120,7 +121,8 @@ class RunSpec:
     duration : float or None
         Duration override, s; None keeps the file's.
     capture_radius : float
-        Radius for ``time_to_capture``, m.
+        Radius for ``time_to_capture``, m: the run's ``[target] capture_radius`` (set to it
+        when the scenario has another).
     record_path : str or None
         Where to write the run's ``recording.rrd``; None for no recording.
     overrides : tuple of (str, value) pairs
@@ -201,7 +203,7 @@ def plan_batch(
     planners: Sequence[str] | None = None,
     controllers: Sequence[str] | None = None,
     duration: float | None = None,
-    capture_radius: float = DEFAULT_CAPTURE_RADIUS,
+    capture_radius: float | None = None,
     record_dir: str | Path | None = None,
     sweep: Mapping[str, Sequence[Any]] | None = None,
 ) -> list[RunSpec]:
@@ -219,8 +221,9 @@ def plan_batch(
         Names to combine; None uses each scenario's own.
     duration : float, optional
         Duration override, s, > 0.
-    capture_radius : float
-        Capture radius for ``time_to_capture``, m, > 0.
+    capture_radius : float, optional
+        Capture radius for ``time_to_capture``, m, > 0; None: each scenario's (variant's)
+        ``[target] capture_radius``.
     record_dir : str or Path, optional
         Folder under which each run writes ``<run_id>/recording.rrd``; None for no recordings.
     sweep : mapping of str to sequence, optional
@@ -264,11 +267,15 @@ def plan_batch(
                     path, duration=duration, planner=planner, controller=controller
                 )
                 for overrides in combinations:
-                    _check_options(_varied(variant, overrides, str(path)))
+                    varied = _varied(variant, overrides, str(path))
+                    _check_options(varied)
+                    radius = float(
+                        varied.target.capture_radius if capture_radius is None else capture_radius
+                    )
                     for seed in range(seed_start, seed_start + seeds):
                         spec = RunSpec(
                             base.name, str(Path(path).resolve()), planner, controller, seed,
-                            duration, float(capture_radius), None, tuple(overrides.items()),
+                            duration, radius, None, tuple(overrides.items()),
                         )  # fmt: skip
                         specs.append(_with_record_path(spec, record_dir))
     return specs
@@ -411,7 +418,7 @@ def _check_counts(scenarios, seeds: int, seed_start: int, capture_radius: float)
         raise InputError(
             "--seed-start", "seed_start", f"must be an integer >= 0, got {seed_start!r}"
         )
-    if not (
+    if capture_radius is not None and not (
         isinstance(capture_radius, int | float)
         and math.isfinite(capture_radius)
         and capture_radius > 0
@@ -477,7 +484,7 @@ def error_line(spec: RunSpec, message: str, **extra: Any) -> dict[str, Any]:
 def _fly(spec: RunSpec) -> dict[str, Any]:
     from oavc.loop import run
     from oavc.outputs import trajectory_digest
-    from oavc.scenario import load_scenario
+    from oavc.scenario import load_scenario, vary
 
     scenario = load_scenario(
         spec.path,
@@ -487,6 +494,8 @@ def _fly(spec: RunSpec) -> dict[str, Any]:
         controller=spec.controller,
     )
     scenario = _varied(scenario, dict(spec.overrides), spec.path)
+    if scenario.target.capture_radius != spec.capture_radius:  # --capture-radius
+        scenario = vary(scenario, {"target.capture_radius": spec.capture_radius})
     recorder = None
     if spec.record_path is not None:
         from oavc.rerun_recorder import RerunRecorder
@@ -500,9 +509,6 @@ def _fly(spec: RunSpec) -> dict[str, Any]:
     mpc_ticks = max(1, round(duration * scenario.controller.rate))
     stages = result.summary.time_per_stage
     summary.update(
-        time_to_capture=time_to_capture(
-            traj["tracking_error"], scenario.physics.timestep, spec.capture_radius
-        ),
         mean_cell_area=mean_cell_area(result.snapshots),
         cost_series=downsample_cost(traj["cost_t"], traj["cost"], COST_SERIES_RATE),
         planner_ticks=plan_ticks,
@@ -514,23 +520,6 @@ def _fly(spec: RunSpec) -> dict[str, Any]:
     if spec.record_path is not None:
         summary["recording"] = spec.record_path
     return summary
-
-
-def time_to_capture(tracking_error: np.ndarray, dt: float, radius: float) -> float | None:
-    """First time the nearest pursuer is within ``radius`` of the target, s; None if never.
-
-    Parameters
-    ----------
-    tracking_error : np.ndarray
-        Distance from the target to the nearest pursuer after each physics step, m, shape (T,).
-    dt : float
-        Physics step, s (sample k is at time (k + 1) dt).
-    radius : float
-        Capture radius, m.
-    """
-    error = np.asarray(tracking_error, dtype=float).reshape(-1)
-    hits = np.flatnonzero(error <= radius)
-    return float((hits[0] + 1) * dt) if hits.size else None
 
 
 def mean_cell_area(snapshots: Sequence[CellSnapshot]) -> float | None:

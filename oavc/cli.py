@@ -369,7 +369,11 @@ def _add_batch_parsers(sub) -> None:
         p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
         p.add_argument("--backend", choices=["local", "dask"], default="local", help="executor")
         p.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://HOST:PORT)")
-        p.add_argument("--capture-radius", type=float, default=0.5, help="for time to capture, m")
+        p.add_argument(
+            "--capture-radius",
+            type=float,
+            help="for time to capture, m (default: each scenario's [target] capture_radius)",
+        )
         p.add_argument("--record", action="store_true", help="write each run's recording.rrd")
         p.add_argument("--retry-errors", action="store_true", help="run failed runs again")
         p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -25,7 +25,7 @@ from oavc.geometry import compute_cells, into_free_space
 from oavc.layout import START_TOLERANCE, Layout
 from oavc.link import Link, LinkModel, view_conflicts
 from oavc.margin import derived_terms, wind_term
-from oavc.metrics import StepMetrics
+from oavc.metrics import StepMetrics, time_to_capture
 from oavc.onboard import OnboardEstimator, finite_estimate
 from oavc.overlap import overlapping_pairs
 from oavc.planners import registry as planner_registry
@@ -605,6 +605,10 @@ class Simulation:
             cell_overlaps=log.cell_overlaps,
             stale_holds=self.stale_holds,
             view_conflicts=self.view_conflicts,
+            capture_radius=sc.target.capture_radius,
+            time_to_capture=time_to_capture(
+                log.track[: log.n_logged], self.dt, sc.target.capture_radius
+            ),
         )
 
 

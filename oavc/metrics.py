@@ -255,3 +255,23 @@ def _figures(
         outside[i] = now
     out[0], out[1], out[2], out[3], out[4] = obstacle, agent, tracking, largest, onsets
     return True
+
+
+def time_to_capture(tracking_error: np.ndarray, dt: float, radius: float) -> float | None:
+    """First time the nearest pursuer is within ``radius`` of the target, s; None if never.
+
+    ``summary.json`` ``time_to_capture`` (with the scenario's ``[target] capture_radius``); the
+    batch's result lines carry the summary's value.
+
+    Parameters
+    ----------
+    tracking_error : np.ndarray
+        Distance from the target to the nearest pursuer after each physics step, m, shape (T,).
+    dt : float
+        Physics step, s (sample k is at time (k + 1) dt).
+    radius : float
+        Capture radius, m.
+    """
+    error = np.asarray(tracking_error, dtype=float).reshape(-1)
+    hits = np.flatnonzero(error <= radius)
+    return float((hits[0] + 1) * dt) if hits.size else None

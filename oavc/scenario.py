@@ -413,6 +413,13 @@ class TargetConfig(StrictModel):
     repulsion_range: float = Field(
         3.0, gt=0.0, description='"evade": range of pursuer and wall repulsion, m'
     )
+    capture_radius: float = Field(
+        0.5,
+        gt=0.0,
+        le=1e6,
+        description="a pursuer whose centre comes this near the target (horizontal distance) "
+        "has caught it: summary.json time_to_capture is the first such time, m",
+    )
 
     @model_validator(mode="after")
     def _route(self) -> TargetConfig:

@@ -193,6 +193,11 @@ class RunSummary:
         bisector margin: the derived margin's premise broke, and the agent yielded (its cell
         lets it only move away from that neighbour; README "Safety argument under imperfect
         knowledge"). 0 with the ideal link, where the views are one.
+    capture_radius : float or None
+        The scenario's ``[target] capture_radius``, m (None: not measured).
+    time_to_capture : float or None
+        First time the nearest pursuer was within ``capture_radius`` of the target, s
+        (:func:`oavc.metrics.time_to_capture`); None if it never was.
     """
 
     scenario: str
@@ -224,6 +229,8 @@ class RunSummary:
     cell_overlaps: int = 0
     stale_holds: int = 0
     view_conflicts: int = 0
+    capture_radius: float | None = None
+    time_to_capture: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``summary.json`` mapping: every field in order, ``error`` last and only when set."""
