@@ -67,11 +67,7 @@ def test_inflation_blocks_nodes_near_obstacles_and_the_arena_sides():
     xs = np.arange(21) * 0.1
     x, y = np.meshgrid(xs, xs, indexing="ij")
     expected = (
-        (np.hypot(x - 1.0, y - 1.0) >= 0.35)
-        & (x >= 0.15)
-        & (x <= 1.85)
-        & (y >= 0.15)
-        & (y <= 1.85)
+        (np.hypot(x - 1.0, y - 1.0) >= 0.35) & (x >= 0.15) & (x <= 1.85) & (y >= 0.15) & (y <= 1.85)
     )
     np.testing.assert_array_equal(grid.free, expected)
 
@@ -98,12 +94,10 @@ def test_cell_quadrature_integrates_area_and_linear_moments_exactly():
     hexagon = np.array([[math.cos(a), math.sin(a)] for a in np.arange(6) * math.pi / 3]) + 5.0
     points, weights, owner = cell_quadrature([square, np.zeros((2, 2)), hexagon], 3)
     assert set(owner.tolist()) == {0, 2}
-    for k, polygon, area, centroid in [(0, square, 2.0, [1.0, 0.5]), (2, hexagon, 0, [5, 5])]:
+    hexagon_area = 1.5 * math.sqrt(3.0)
+    for k, area, centroid in [(0, 2.0, [1.0, 0.5]), (2, hexagon_area, [5.0, 5.0])]:
         mine = owner == k
-        if area:
-            assert weights[mine].sum() == pytest.approx(area)
-        else:
-            assert weights[mine].sum() == pytest.approx(1.5 * math.sqrt(3.0))
+        assert weights[mine].sum() == pytest.approx(area)
         c = (weights[mine, None] * points[mine]).sum(axis=0) / weights[mine].sum()
         np.testing.assert_allclose(c, centroid, atol=1e-12)
 
@@ -200,6 +194,8 @@ def test_a_batch_takes_the_capture_radius_from_the_scenario_unless_given(tmp_pat
 
     path = tmp_path / "u.toml"
     text = (scenarios_dir() / "u_trap.toml").read_text()
-    path.write_text(text.replace("repulsion_range = 1.0", "repulsion_range = 1.0\ncapture_radius = 0.3"))
+    path.write_text(
+        text.replace("repulsion_range = 1.0", "repulsion_range = 1.0\ncapture_radius = 0.3")
+    )
     assert {s.capture_radius for s in plan_batch([path])} == {0.3}
     assert {s.capture_radius for s in plan_batch([path], capture_radius=0.8)} == {0.8}
