@@ -1,13 +1,14 @@
 """Geodesic distance to a point through free space: an 8-connected grid and Dijkstra.
 
-Pure numpy/scipy; no MuJoCo. :class:`FreeGrid` lays a square grid of nodes over the arena and
-marks a node free when it lies in the arena shrunk by the inflation and outside every obstacle
-inflated by it (the same configuration space the obstacle-aware cells live in: a drone's centre
-at a free node clears every obstacle by the inflation). Free neighbours are joined by edges of
-their Euclidean length, the 4 axis neighbours and the 4 diagonals, a diagonal only where both
-axis neighbours it passes are free (no cutting of blocked corners). :meth:`FreeGrid.field` runs
-one Dijkstra (:func:`scipy.sparse.csgraph.dijkstra`) from the free node nearest a source point and
-returns a :class:`GeodesicField`, which gives the distance at any point of the arena.
+numpy and scipy (one numba kernel: the straight-line test); no MuJoCo. :class:`FreeGrid` lays
+a square grid of nodes over the arena and marks a node free when it lies in the arena shrunk by
+the inflation and outside every obstacle inflated by it (the same configuration space the
+obstacle-aware cells live in: a drone's centre at a free node clears every obstacle by the
+inflation). Free neighbours are joined by edges of their Euclidean length, the 4 axis neighbours
+and the 4 diagonals, a diagonal only where both axis neighbours it passes are free (no cutting of
+blocked corners). :meth:`FreeGrid.field` runs one Dijkstra (:func:`scipy.sparse.csgraph.dijkstra`)
+from the free node nearest a source point and returns a :class:`GeodesicField`, which gives the
+distance at any point of the arena.
 
 Accuracy: grid paths bend only at multiples of 45 degrees, so an unobstructed grid distance is the
 octile distance, at most 8.2 % longer than the straight line (plus the node spacing h from the
@@ -24,6 +25,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -43,8 +45,8 @@ def segments_clear(points: np.ndarray, target, obstacles: np.ndarray, inflation:
     ----------
     points : np.ndarray
         Start points, m, shape (k, 2).
-    target : array_like of 2 float
-        Common end point, m.
+    target : array_like
+        End point, m: one for all, shape (2,), or one per point, shape (k, 2).
     obstacles : np.ndarray
         Rows ``x, y, R``, m, shape (m, 3).
     inflation : float
@@ -56,19 +58,29 @@ def segments_clear(points: np.ndarray, target, obstacles: np.ndarray, inflation:
         Boolean, shape (k,): True where the segment keeps a distance >= ``R + inflation`` from
         every obstacle centre.
     """
-    points = np.asarray(points, dtype=float).reshape(-1, 2)
-    if len(obstacles) == 0:
-        return np.ones(len(points), dtype=bool)
-    t = np.asarray(target, dtype=float)
-    d = t - points  # (k, 2) segment directions
-    length2 = np.einsum("ij,ij->i", d, d)[:, None]
-    w = obstacles[None, :, :2] - points[:, None, :]  # (k, m, 2)
-    along = np.einsum("kmj,kj->km", w, d) / np.where(length2 > 0.0, length2, 1.0)
-    along = np.clip(along, 0.0, 1.0)
-    nearest = points[:, None, :] + along[..., None] * d[:, None, :]
-    gap2 = np.sum((obstacles[None, :, :2] - nearest) ** 2, axis=2)
-    reach = (obstacles[:, 2] + inflation) ** 2
-    return np.all(gap2 >= reach[None, :], axis=1)
+    points = np.ascontiguousarray(points, dtype=float).reshape(-1, 2)
+    ends = np.ascontiguousarray(np.broadcast_to(np.asarray(target, dtype=float), points.shape))
+    discs = np.ascontiguousarray(obstacles, dtype=float).reshape(-1, 3)
+    return _segments_clear(points, ends, discs, float(inflation))
+
+
+@njit(cache=True, nogil=True)
+def _segments_clear(points, ends, discs, inflation):  # pragma: no cover - compiled
+    clear = np.ones(points.shape[0], dtype=np.bool_)
+    for k in range(points.shape[0]):
+        px, py = points[k, 0], points[k, 1]
+        dx, dy = ends[k, 0] - px, ends[k, 1] - py
+        length2 = dx * dx + dy * dy
+        for j in range(discs.shape[0]):
+            wx, wy = discs[j, 0] - px, discs[j, 1] - py
+            t = (wx * dx + wy * dy) / length2 if length2 > 0.0 else 0.0
+            t = min(max(t, 0.0), 1.0)
+            gx, gy = wx - t * dx, wy - t * dy
+            reach = discs[j, 2] + inflation
+            if gx * gx + gy * gy < reach * reach:
+                clear[k] = False
+                break
+    return clear
 
 
 class FreeGrid:
@@ -238,8 +250,9 @@ class GeodesicField:
             Rows ``x, y, R``, m, for the straight-line test.
         inflation : float
             Margin of the straight-line test, m.
-        target : array_like of 2 float, optional
-            End of the straight segments, m (default the source).
+        target : array_like, optional
+            End of the straight segments, m, shape (2,) or one per point (k, 2) (default the
+            source).
         """
         grid = self.grid
         points = np.asarray(points, dtype=float).reshape(-1, 2)
@@ -263,7 +276,7 @@ class GeodesicField:
             best[lost] = self.nodes[fi, fj] + step
         if obstacles is not None:
             end = self.source if target is None else np.asarray(target, dtype=float)
-            straight = np.hypot(*(points - end).T)
+            straight = np.hypot(*(points - end).T)  # end broadcasts: (2,) or (k, 2)
             clear = segments_clear(points, end, np.asarray(obstacles), inflation)
             best = np.where(clear, straight, best)
         return best

@@ -171,32 +171,38 @@ class GeodesicPlanner:
         cells = base.cells
         centroids, masses = base.centroids.copy(), base.masses.copy()
         # an agent whose Euclidean centroid sees its target estimate keeps it (docstring)
-        seen = [
-            bool(segments_clear(base.centroids[k], means[k], obstacles, inflation)[0])
-            for k in range(len(order))
-        ]
-        pending = [k for k in range(len(order)) if not cells.empty[k] and not seen[k]]
-        if not pending:
+        seen = segments_clear(base.centroids, means, obstacles, inflation)
+        pending = np.flatnonzero(~seen & ~np.asarray(cells.empty, dtype=bool))
+        if pending.size == 0:
             return base
         grid = self._free_grid(snapshot.bounds, obstacles, inflation)
-        points, weights, owner = cell_quadrature([cells.vertices[k] for k in pending], self._s)
-        for slot, k in enumerate(pending):
-            mine = owner == slot
-            if not mine.any():
-                continue
-            fld = self._field(grid, means[k])
-            d = fld.distances(points[mine], obstacles, inflation, target=means[k])
-            reachable = np.isfinite(d)
-            if not reachable.any():
+        points, weights, slot = cell_quadrature([cells.vertices[k] for k in pending], self._s)
+        agent = pending[slot]  # the agent (row of this tick's output) of each node
+        d = np.full(len(points), np.inf)
+        fields = [self._field(grid, means[k]) for k in pending]
+        for fld in {id(f): f for f in fields}.values():  # one pass per distinct field
+            mine = np.isin(slot, [s for s, f in enumerate(fields) if f is fld])
+            d[mine] = fld.distances(points[mine], obstacles, inflation, target=means[agent[mine]])
+        var = np.maximum(0.5 * np.trace(covs, axis1=1, axis2=2), _VARIANCE_FLOOR)[agent]
+        log_w = np.where(np.isfinite(d), -0.5 * d * d / var, -np.inf)
+        top = np.full(len(order), -np.inf)
+        np.maximum.at(top, agent, log_w)
+        w = weights * np.exp(log_w - top[agent])  # 0 where unreachable
+        total = np.bincount(agent, w, minlength=len(order))
+        moment = np.stack(
+            [np.bincount(agent, w * points[:, axis], minlength=len(order)) for axis in (0, 1)],
+            axis=1,
+        )
+        for k in pending:
+            if not np.isfinite(top[k]):
                 continue  # no free path from this cell: the oavc centroid stands
-            var = max(0.5 * float(np.trace(covs[k])), _VARIANCE_FLOOR)
-            log_w = np.where(reachable, -0.5 * d * d / var, -np.inf)
-            top = float(log_w.max())
-            w = weights[mine] * np.exp(log_w - top)
-            c = (w[:, None] * points[mine]).sum(axis=0) / w.sum()
             A, b = cells.halfplanes[k]
-            centroids[k] = _into_cell(c, np.asarray(cells.vertices[k]), A, b)
-            masses[k] = float(w.sum() * np.exp(top) / (2.0 * np.pi * var))
+            centroid = moment[k] / total[k]
+            centroids[k] = _into_cell(centroid, np.asarray(cells.vertices[k]), A, b)
+            variance = 0.5 * float(np.trace(covs[k]))
+            masses[k] = float(
+                total[k] * np.exp(top[k]) / (2.0 * np.pi * max(variance, _VARIANCE_FLOOR))
+            )
         return PlannerOutput(cells=cells, masses=masses, centroids=centroids, waypoints=centroids)
 
     @property
