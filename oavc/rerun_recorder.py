@@ -5,14 +5,23 @@ buffered in memory and sent in columns (``send_columns``) every ``flush_every`` 
 simulated time and at :meth:`RerunRecorder.end`, so a killed run loses at most that much.
 
 Precision. Rerun stores positions as float32, whose steps are 6 cm at 1e6 m (coordinates may
-reach 1e6). So everything under ``world/`` and ``top/map/`` is stored relative to the recording's
-**origin**, the arena centre rounded to float32 (exactly representable, hence exact as a float32
-translation too): positions keep float32's relative precision over the arena's extent (1e-6 m
-over a 10 m arena, wherever it is). Static ``Transform3D`` translations by the origin on the
-children of ``world`` (and in the ``top/map`` transform) make the viewer show world coordinates;
-the origin itself is stored in float64 in the ``oavc`` property (``origin_x``, ``origin_y``;
-absent in older recordings: 0), and :func:`oavc.inspect_rrd.inspect` adds it back, so a reader
-of the raw columns gets world coordinates as ``stored + origin``. Heights are not shifted.
+reach 1e6), and its viewer draws each view in float32 in the frame of the view's origin. Drawn
+in world coordinates (as a translation by the arena centre on ``world``'s children would have
+it), the paper scenario shifted to 1e4 m already has blurred, faded lines in the top-down view
+and at 1e6 m lines vanish or jag in 6 cm steps and hovering picks the wrong drone; at 1e3 m it
+looks as at 0 (Rerun 0.41 web viewer, whole arena in view). So an arena reaching farther than
+``WORLD_FRAME_LIMIT`` (100 m: a margin for zooming onto a 5 cm drone) from 0 is recorded
+relative to its **origin**, the arena centre rounded to float32: everything under ``world/``
+and ``top/map/`` is stored minus the origin (float32's relative precision over the arena's
+extent: 1e-6 m over a 10 m arena, wherever it is), and the views (origins ``/world``, ``/top``)
+draw, hover and show these coordinates relative to the arena centre. The first event line says
+so and gives the centre; the origin is stored in float64 in the ``oavc`` property
+(``origin_x``, ``origin_y``), and a static ``Transform3D`` translation by it on ``world``
+itself keeps the shift in the transform hierarchy (the 3D view's own frame: not applied there,
+checked in the viewer). A nearer arena has origin 0: stored, hovered and shown
+coordinates are world coordinates (float32 steps <= 8e-6 m within 100 m).
+:func:`oavc.inspect_rrd.inspect` adds the origin back (absent in older recordings: 0), so a
+reader of the raw columns gets world coordinates as ``stored + origin``. Heights are not shifted.
 
 Interrupts. A flush sends one batch of frames entity by entity; a KeyboardInterrupt in the middle
 would leave some entities up to 2 s (``flush_every``) shorter than others while the summary
@@ -85,19 +94,8 @@ _MEASUREMENT_COLOR = (150, 150, 150)
 _CONTACT_COLOR = (255, 0, 255)
 _OBSTACLE_COLOR = (110, 110, 120)
 _OVERLAP_COLOR = (255, 0, 0)
-#: The direct children of ``world`` that hold data: each gets the origin's translation.
-WORLD_CHILDREN = (
-    "bounds",
-    "obstacles",
-    "drones",
-    "cells",
-    "centroids",
-    "waypoints",
-    "mpc_paths",
-    "cell_overlaps",
-    "target",
-    "contacts",
-)
+#: Arenas within this distance of 0 (every bound), m, are recorded in world coordinates (origin 0).
+WORLD_FRAME_LIMIT = 100.0
 
 
 def _uninterrupted(method):
@@ -112,11 +110,14 @@ def _uninterrupted(method):
 
 
 def recording_origin(bounds: tuple) -> np.ndarray:
-    """The origin of a recording's coordinates: the arena centre rounded to float32, m, (2,).
+    """The origin of a recording's coordinates, m, (2,) (module docstring, "Precision").
 
-    Exactly representable in float32, so the viewer's float32 translation by it is exact.
+    0 if every bound is within ``WORLD_FRAME_LIMIT`` of 0, else the arena centre rounded to
+    float32 (exactly representable, so the float32 translation by it is exact).
     """
     xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    if max(abs(xmin), abs(ymin), abs(xmax), abs(ymax)) <= WORLD_FRAME_LIMIT:
+        return np.zeros(2)
     centre = np.array([0.5 * (xmin + xmax), 0.5 * (ymin + ymax)])
     return centre.astype(np.float32).astype(float)
 
@@ -459,6 +460,11 @@ class RerunRecorder:
             f"run: scenario {properties['scenario']}, seed {properties['seed']}, planner "
             f"{properties['planner']}, controller {properties['controller']}"
         )
+        if self._origin.any():  # the views show coordinates relative to it ("Precision")
+            text += (
+                f"; positions relative to the arena centre x = {self._origin[0]:.9g} m,"
+                f" y = {self._origin[1]:.9g} m (origin_x, origin_y)"
+            )
         stream.set_time(TIMELINE, duration=0.0)
         stream.log("log/events", rr.TextLog(text, level=rr.TextLogLevel.INFO))
         stream.log("scenario", rr.TextDocument(properties["scenario_text"]), static=True)
@@ -471,12 +477,11 @@ class RerunRecorder:
         obstacles = np.column_stack([obstacles[:, :2] - self._origin, obstacles[:, 2]])
         ground = np.column_stack([corners, np.zeros(5)])
         stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        for child in WORLD_CHILDREN:  # stored relative to the origin, shown in world coordinates
-            stream.log(f"world/{child}", rr.Transform3D(translation=[ox, oy, 0.0]), static=True)
+        if ox or oy:  # on the 3D view's own frame: the view draws relative to the origin
+            stream.log("world", rr.Transform3D(translation=[ox, oy, 0.0]), static=True)
         stream.log("world/bounds", rr.LineStrips3D([ground, ground + [0, 0, z]]), static=True)
-        # y up in the 2D view (its default is y down, image style), then the origin's shift
-        flip = np.diag([1.0, -1.0, 1.0])
-        stream.log("top/map", rr.Transform3D(translation=[ox, -oy, 0.0], mat3x3=flip), static=True)
+        # y up in the 2D view (its default is y down, image style)
+        stream.log("top/map", rr.Transform3D(mat3x3=np.diag([1.0, -1.0, 1.0])), static=True)
         stream.log(
             "top/map/bounds", rr.LineStrips2D([corners], colors=[(200, 200, 200)]), static=True
         )

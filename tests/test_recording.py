@@ -11,13 +11,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
 from oavc.errors import InputError
-from oavc.inspect_rrd import format_report, inspect, replay
+from oavc.inspect_rrd import PROPERTIES_ENTITY, format_report, inspect, replay
 from oavc.recording import Frame
 from oavc.rerun_recorder import (
+    WORLD_FRAME_LIMIT,
     RerunRecorder,
     covariance_ellipses,
     recording_origin,
@@ -35,7 +37,7 @@ INFO = {
 }
 OBSTACLES = np.array([[2.0, 2.0, 0.5], [6.0, 3.0, 0.8], [4.0, 7.0, 0.3]])
 BOUNDS = (0.0, 0.0, 10.0, 10.0)
-ORIGIN = recording_origin(BOUNDS)  # the arena centre: what stored coordinates are relative to
+ORIGIN = recording_origin(BOUNDS)  # what stored coordinates are relative to: 0 near 0
 ORIGIN3 = np.array([*ORIGIN, 0.0])
 CONTACTS = [
     {
@@ -511,6 +513,97 @@ def test_contacts_far_from_the_origin_are_inspected_in_world_coordinates(tmp_pat
     recorder.end({"status": "collision"})
     (contact,) = inspect(path)["contacts"]
     np.testing.assert_allclose(contact["position"], where, atol=1e-6, rtol=0)
+
+
+def drawn_coordinates(path: Path, root: str) -> np.ndarray:
+    """Every coordinate a view rooted at ``root`` draws (positions, centres, strips and
+    translations of the entities below it, x, y and z alike, static and temporal), flattened.
+
+    ``root``'s own transform is left out: the view draws in ``root``'s frame.
+    """
+    values = []
+    for static in (True, False):
+        for chunk in chunks_of(path, f"{root}/**", static=static):
+            if chunk.entity_path == root:
+                continue
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name.endswith((":positions", ":centers", ":strips", ":translation")):
+                    column = batch.column(name)
+                    while pa.types.is_list(column.type) or pa.types.is_fixed_size_list(column.type):
+                        column = column.flatten()
+                    values.append(column.to_numpy(zero_copy_only=False))
+    return np.concatenate(values)
+
+
+def stored_origin(path: Path) -> list[float]:
+    """(origin_x, origin_y) of the recording's ``oavc`` property."""
+    (row,) = [r for c in chunks_of(path, PROPERTIES_ENTITY, static=True)
+              for r in c.to_record_batch().to_pylist()]  # fmt: skip
+    return [row["origin_x"][0], row["origin_y"][0]]
+
+
+def translations_of(path: Path, entity: str) -> list:
+    """The static Transform3D translations logged on ``entity`` itself."""
+    return [
+        row["Transform3D:translation"]
+        for chunk in chunks_of(path, entity, static=True)
+        for row in chunk.to_record_batch().to_pylist()
+        if row.get("Transform3D:translation")
+    ]
+
+
+def test_an_arena_near_0_is_recorded_and_shown_in_world_coordinates(recorded):
+    """No shift at all: what the viewer shows, hovers and draws are the world coordinates."""
+    path, frames = recorded
+    assert max(map(abs, BOUNDS)) <= WORLD_FRAME_LIMIT and not ORIGIN.any()
+    assert stored_origin(path) == [0.0, 0.0]
+    assert translations_of(path, "/world") == translations_of(path, "/top/map") == []
+    stored = np.array([row["Points3D:positions"] for row in rows_of(path, "/world/drones")])
+    np.testing.assert_allclose(stored, [f.positions for f in frames], atol=1e-5)
+
+
+def test_a_far_arena_is_drawn_relative_to_its_centre(tmp_path):
+    """The viewer draws in float32 in the frame of the view's origin (/world, /top): in world
+    coordinates an arena at 1e6 m renders broken (lines gone or jagged in 6 cm steps, wrong
+    picks; seen in the web viewer). Every coordinate below the views' origins stays within the
+    arena's extent, the centre is on /world itself (not applied by a view rooted there), in
+    the properties and in the first event line, and stored + centre gives world coordinates."""
+    shift = np.array([999_990.0, 999_990.0])
+    bounds = (999_990.0, 999_990.0, 1_000_000.0, 1_000_000.0)
+    path = tmp_path / "far.rrd"
+    handed_over = []
+    recorder = RerunRecorder(path, flush_every=0.5)
+    obstacles = np.column_stack([OBSTACLES[:, :2] + shift, OBSTACLES[:, 2]])
+    recorder.begin(INFO, obstacles, bounds, 1.0)
+    for frame in synthetic_frames(np.random.default_rng(5), 30):
+        far = {
+            "positions": frame.positions + [*shift, 0.0],
+            "target": frame.target + shift,
+            "estimate_mean": frame.estimate_mean + shift,
+        }
+        for key in ("measurements", "centroids", "waypoints", "predicted_paths"):
+            if getattr(frame, key) is not None:
+                far[key] = getattr(frame, key) + shift
+        if frame.cells is not None:
+            far["cells"] = [c + shift if len(c) else c for c in frame.cells]
+        handed_over.append(Frame(**{**frame.__dict__, **far}))
+        recorder.frame(handed_over[-1])
+    recorder.contact({**CONTACTS[0], "position": [999_991.2345678, 999_998.7654321, 1.0]})
+    recorder.end({"status": "collision"})
+
+    centre = [999_995.0, 999_995.0]
+    assert stored_origin(path) == centre
+    assert translations_of(path, "/world") == [[[*centre, 0.0]]]
+    assert translations_of(path, "/top/map") == []
+    for root in ("/world", "/top"):
+        drawn = drawn_coordinates(path, root)
+        assert drawn.size > 1000 and np.abs(drawn).max() < 10.0, root
+    first_event = rows_of(path, "/log/events")[0]["TextLog:text"][0]
+    assert "relative to the arena centre x = 999995 m, y = 999995 m" in first_event
+    stored = np.array([row["Points3D:positions"] for row in rows_of(path, "/world/drones")])
+    truth = np.array([f.positions for f in handed_over])
+    np.testing.assert_allclose(stored + [*centre, 0.0], truth, atol=2e-6, rtol=0)
 
 
 def test_non_finite_values_never_stop_the_recording(tmp_path):

@@ -173,8 +173,9 @@ def test_an_interrupt_during_a_flush_loses_no_entity_s_frames(tmp_path):
 
 
 def test_coordinates_near_1e6_are_recorded_to_the_micrometre(tmp_path):
-    """float32 has 6 cm steps at 1e6 m: the recording is relative to the arena centre, the
-    viewer's transforms and inspect give world coordinates back."""
+    """float32 has 6 cm steps at 1e6 m: the recording is relative to the arena centre (on
+    /world itself, the 3D view's frame, so the viewer draws the scene near 0, crisply);
+    stored + centre gives the world coordinates back."""
     import numpy as np
     from rerun.chunk import RrdReader
 
@@ -192,20 +193,20 @@ def test_coordinates_near_1e6_are_recorded_to_the_micrometre(tmp_path):
     assert proc.returncode == 0, proc.stderr
     truth = np.load(out / "trajectory.npz")["agents"]  # float64, world coordinates
 
-    def chunks(static: bool):
+    def chunks(entity: str, static: bool):
         stream = RrdReader(out / "recording.rrd").stream()
-        return stream.filter(content="/world/drones", is_static=static).to_chunks()
+        return stream.filter(content=entity, is_static=static).to_chunks()
 
     (shift,) = [
         row["Transform3D:translation"][0]
-        for chunk in chunks(static=True)
+        for chunk in chunks("/world", static=True)
         for row in chunk.to_record_batch().to_pylist()
         if row.get("Transform3D:translation")
     ]
-    assert shift == [999996.0, 999996.0, 0.0]  # the arena centre: what the viewer adds
+    assert shift == [999996.0, 999996.0, 0.0]  # the arena centre
     points = [
         row["Points3D:positions"]
-        for chunk in chunks(static=False)
+        for chunk in chunks("/world/drones", static=False)
         for row in chunk.to_record_batch().drop_columns(["sim_time"]).to_pylist()
     ]
     stored = np.array(points)
