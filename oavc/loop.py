@@ -40,7 +40,12 @@ from oavc.target import make_target
 from oavc.validation import pad_halfplanes
 from oavc.world import build_world
 
-MAX_HALFPLANES = 16  # rows of the MPC's cell constraint; cells have ~5 edges, at most 8 seen
+# Rows of the MPC's cell constraint. A cell with more edges is not given to the MPC (the agent
+# keeps its previous plan; summary.json halfplane_overflows): open cells have ~5 edges, but one
+# beside a wall of overlapping cylinders has one per cylinder it sees (16 rows overflowed in 3,816
+# agent-ticks of the campaign's walls and 2,469 of its rings, each a fallback and a cell exit; 32:
+# none). The MPC hands the solver only each cell's own rows, so unused rows cost nothing.
+MAX_HALFPLANES = 32
 N_SNAPSHOTS = 4  # cells kept for Fig. 3
 
 
