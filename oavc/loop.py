@@ -42,10 +42,12 @@ from oavc.world import build_world
 
 # Rows of the MPC's cell constraint. A cell with more edges is not given to the MPC (the agent
 # keeps its previous plan; summary.json halfplane_overflows): open cells have ~5 edges, but one
-# beside a wall of overlapping cylinders has one per cylinder it sees (16 rows overflowed in 3,816
-# agent-ticks of the campaign's walls and 2,469 of its rings, each a fallback and a cell exit; 32:
-# none). The MPC hands the solver only each cell's own rows, so unused rows cost nothing.
-MAX_HALFPLANES = 32
+# beside a wall of overlapping cylinders has one per cylinder it sees, and one inside a ring of
+# them more (16 rows overflowed in 3,816 agent-ticks of the campaign's walls and 2,469 of its
+# rings, each a fallback and a cell exit; 32 still 1,389 in rings; 48 and 64: none). The MPC hands
+# the solver only each cell's own rows, so unused rows cost nothing there (padding rows, 0 x <= 1,
+# never bind: a run without an overflowing cell is byte-identical with 16 or 64 rows).
+MAX_HALFPLANES = 64
 N_SNAPSHOTS = 4  # cells kept for Fig. 3
 
 
