@@ -137,7 +137,9 @@ class FreeGrid:
             gx, gy = xs[i0:i1, None] - x, ys[None, j0:j1] - y
             free[i0:i1, j0:j1] &= gx * gx + gy * gy >= reach * reach
         self.free = free
-        self._graph = self._edges()
+        self._obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+        self._inflation = float(inflation)
+        self._coo = self._edges()  # both directions of every edge: rows, columns, lengths
         # index of the nearest free node of every node (itself when free), for sources and queries
         if free.any():
             _, nearest = ndimage.distance_transform_edt(~free, return_indices=True)
@@ -145,7 +147,7 @@ class FreeGrid:
         else:
             self._nearest = None
 
-    def _edges(self) -> csr_matrix:
+    def _edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         nx, ny = self.shape
         index = np.arange(nx * ny).reshape(nx, ny)
         free = self.free
@@ -165,11 +167,7 @@ class FreeGrid:
         link((s, s), (d, d), square, diagonal)
         link((s, d), (d, s), square, diagonal)
         r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
-        n = nx * ny
-        return csr_matrix(
-            (np.concatenate([w, w]), (np.concatenate([r, c]), np.concatenate([c, r]))),
-            shape=(n, n),
-        )
+        return np.concatenate([r, c]), np.concatenate([c, r]), np.concatenate([w, w])
 
     def node(self, point) -> tuple[int, int]:
         """The grid node nearest ``point`` (clipped to the grid)."""
@@ -191,21 +189,52 @@ class FreeGrid:
         return self.origin + self.h * np.array([i, j], dtype=float)
 
     def field(self, source) -> GeodesicField:
-        """Shortest grid path lengths from ``source`` to every node, through free nodes.
+        """Shortest path lengths from ``source`` to every node, through free nodes.
 
-        The path starts with the straight step from ``source`` to its nearest free node; every
-        node not connected to that node (blocked nodes included) is at infinity in
-        :attr:`GeodesicField.nodes`.
+        The target flies over obstacles, so ``source`` may lie inside an inflated obstacle
+        (or in the arena's margin); a pursuer can then come no nearer than the rim. Paths
+        therefore start with a straight leg from ``source`` to any free node within ``rho``
+        of it (one virtual source node joined to each, by its Euclidean distance), ``rho`` the
+        farthest point of the inflated discs holding ``source`` (none: the nearest free node)
+        plus one node spacing. Every node not connected to those (blocked nodes included) is
+        at infinity in :attr:`GeodesicField.nodes`; the discs holding ``source`` are left out
+        of the field's straight-line test (:attr:`GeodesicField.sight_obstacles`).
         """
         source = np.asarray(source, dtype=float).reshape(2)
-        start = self.nearest_free(source)
         nx, ny = self.shape
+        start = self.nearest_free(source)
+        obstacles, inflation = self._obstacles, self._inflation
+        gaps = np.hypot(*(obstacles[:, :2] - source).T)
+        under = gaps < obstacles[:, 2] + inflation
         if start is None:
-            return GeodesicField(self, source, np.full((nx, ny), np.inf))
-        i, j = start
-        lengths = dijkstra(self._graph, directed=False, indices=i * ny + j)
-        offset = float(np.hypot(*(self.position(i, j) - source)))
-        return GeodesicField(self, source, lengths.reshape(nx, ny) + offset)
+            return GeodesicField(self, source, np.full((nx, ny), np.inf), obstacles[~under])
+        rho = float(np.hypot(*(self.position(*start) - source)))
+        if under.any():
+            rho = max(rho, float(np.max(gaps[under] + obstacles[under, 2] + inflation)))
+        rho += self.h
+        lo = np.floor((source - rho - self.origin) / self.h).astype(int)
+        hi = np.ceil((source + rho - self.origin) / self.h).astype(int) + 1
+        i0, j0 = max(lo[0], 0), max(lo[1], 0)
+        i1, j1 = min(hi[0], nx), min(hi[1], ny)
+        ii, jj = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
+        legs = np.hypot(
+            self.origin[0] + self.h * ii - source[0], self.origin[1] + self.h * jj - source[1]
+        )
+        seeds = self.free[i0:i1, j0:j1] & (legs <= rho)
+        n = nx * ny
+        rows, cols, weights = self._coo
+        graph = csr_matrix(
+            (
+                np.concatenate([weights, legs[seeds]]),
+                (
+                    np.concatenate([rows, np.full(int(seeds.sum()), n)]),
+                    np.concatenate([cols, (ii * ny + jj)[seeds]]),
+                ),
+            ),
+            shape=(n + 1, n + 1),
+        )
+        lengths = dijkstra(graph, directed=True, indices=n)[:n]
+        return GeodesicField(self, source, lengths.reshape(nx, ny), obstacles[~under])
 
 
 class GeodesicField:
@@ -220,22 +249,29 @@ class GeodesicField:
     nodes : np.ndarray
         Path length from the source to every node, m, shape ``grid.shape`` (inf: unreachable or
         blocked).
+    sight_obstacles : np.ndarray
+        The obstacles a straight segment to the source must clear (rows ``x, y, R``): all but
+        those whose inflated disc holds the source.
     """
 
-    def __init__(self, grid: FreeGrid, source: np.ndarray, nodes: np.ndarray):
+    def __init__(
+        self, grid: FreeGrid, source: np.ndarray, nodes: np.ndarray, sight_obstacles: np.ndarray
+    ):
         self.grid = grid
         self.source = source
         self.nodes = nodes
+        self.sight_obstacles = sight_obstacles
 
-    def distances(self, points, obstacles=None, inflation: float = 0.0, target=None) -> np.ndarray:
+    def distances(self, points, sight: bool = False, target=None) -> np.ndarray:
         """Geodesic distance from the source to each point, m (inf where none is known).
 
         A point's grid distance is the least, over the 4 nodes of the grid square holding it
         (nodes off the grid excluded), of the node's path length plus the straight step to the
         point; a point whose square has no reachable node takes the nearest free node's length
-        plus the straight step to it (infinite when that node is unreachable). With ``obstacles``, a
-        point whose straight segment to the source clears every obstacle inflated by
-        ``inflation`` (:func:`segments_clear`) gets the Euclidean distance instead.
+        plus the straight step to it (infinite when that node is unreachable). With ``sight``,
+        a point whose straight segment to the source clears every one of
+        :attr:`sight_obstacles` inflated by the grid's inflation (:func:`segments_clear`) gets
+        the Euclidean distance instead.
 
         ``target`` (default the source) is where the straight segments end: a field reused for a
         target that moved a little since it was computed (the planner's ``refresh_distance``)
@@ -246,10 +282,8 @@ class GeodesicField:
         ----------
         points : np.ndarray
             Query points, m, shape (k, 2).
-        obstacles : np.ndarray, optional
-            Rows ``x, y, R``, m, for the straight-line test.
-        inflation : float
-            Margin of the straight-line test, m.
+        sight : bool
+            Apply the straight-line test.
         target : array_like, optional
             End of the straight segments, m, shape (2,) or one per point (k, 2) (default the
             source).
@@ -274,9 +308,9 @@ class GeodesicField:
             fi, fj = grid._nearest[0, ij[:, 0], ij[:, 1]], grid._nearest[1, ij[:, 0], ij[:, 1]]
             step = grid.h * np.hypot(local[lost, 0] - fi, local[lost, 1] - fj)
             best[lost] = self.nodes[fi, fj] + step
-        if obstacles is not None:
+        if sight:
             end = self.source if target is None else np.asarray(target, dtype=float)
             straight = np.hypot(*(points - end).T)  # end broadcasts: (2,) or (k, 2)
-            clear = segments_clear(points, end, np.asarray(obstacles), inflation)
+            clear = segments_clear(points, end, self.sight_obstacles, grid._inflation)
             best = np.where(clear, straight, best)
         return best

@@ -79,12 +79,12 @@ def test_distances_are_euclidean_in_sight_and_longer_behind_a_wall():
     field = grid.field(source)
     seen = np.array([[4.5, 3.0], [2.0, 4.0], [0.2, 4.9]])
     np.testing.assert_allclose(
-        field.distances(seen, wall, 0.1), np.hypot(*(seen - source).T), rtol=1e-12
+        field.distances(seen, sight=True), np.hypot(*(seen - source).T), rtol=1e-12
     )
     hidden = np.array([[1.0, 0.5]])
     # the way round the wall's east end at (3, 2) (inflated radius 0.3)
     way_round = math.hypot(3.3 - 1.0, 2.0 - 3.5) + math.hypot(3.3 - 1.0, 2.0 - 0.5)
-    d = field.distances(hidden, wall, 0.1)[0]
+    d = field.distances(hidden, sight=True)[0]
     assert not segments_clear(hidden, source, wall, 0.1)[0]
     assert way_round - 0.05 < d < way_round * 1.09 + 0.1  # octile paths: at most 8.2 % longer
 

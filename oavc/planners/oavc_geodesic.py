@@ -23,10 +23,25 @@ sight of the target it is the Euclidean density again, so the tracking the paper
 The centroid is a convex combination of points of the convex cell, so it lies in the cell;
 rounding is removed by pulling it towards the vertices' mean until every half-plane holds.
 
-Two cases fall back to the ``oavc`` centroid (the closed-form Euclidean one) unchanged: an agent
-whose Euclidean centroid sees the target (the straight segment clears every obstacle inflated by
-the margin: no obstacle stands between them, d_geo = Euclidean distance along it), and an agent
-whose cell no free path connects to the target (the paper's barricade: nothing better exists).
+The paper's law is kept wherever it works, and the ``oavc`` centroid (the closed-form Euclidean
+one) stands unchanged for an agent
+
+* whose Euclidean centroid sees the target estimate (the straight segment clears every obstacle
+  inflated by the margin: nothing stands between them),
+* whom the Euclidean centroid brings at least one grid spacing nearer the target along the
+  geodesic (it is on its way), or whose detour (geodesic minus straight distance) is below
+  ``min_detour`` (default 0: no such exemption),
+* whose geodesic centroid is not at least one grid spacing nearer along the geodesic than the
+  Euclidean one, or whose cell no free path connects to the target (the paper's barricade:
+  nothing better exists).
+
+So the geodesic centroid acts only on an agent that obstacles hold: pressed against a wall or
+into a pocket. A first version that used the geodesic centroid wherever the target was out of
+sight tracked worse on ``paper_moving_target`` (mean distance 1.90 m against 1.79 m, 20 seeds x
+30 s): its evader sits over pillars most of the time, and the pull then drew agents to the
+nearest free grid node, often on the far side. The target flies over obstacles, so a pursuer can
+reach only the rim of the inflated discs under it: the field starts from every free node within
+that rim (:meth:`oavc.geodesic.FreeGrid.field`), and those discs do not block the line of sight.
 
 The free-space grid is built once per obstacle set, margin and arena; the distance field (one
 Dijkstra over the grid) is computed for a target estimate and reused while the estimate stays
@@ -67,6 +82,14 @@ class GeodesicOptions(StrictModel):
         le=5.0,
         description="the distance field is computed again once the target estimate is farther "
         "than this from the point it was computed for, m (0: at every planner tick)",
+    )
+    min_detour: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e3,
+        description="the geodesic pull acts only for an agent whose shortest way to the target is "
+        "at least this much longer than the straight line (and whom the paper's centroid brings "
+        "no nearer along it), m: single pillars are left to the paper's law",
     )
     quadrature: int = Field(
         4,
@@ -170,19 +193,34 @@ class GeodesicPlanner:
         inflation = float(snapshot.agent_radius)
         cells = base.cells
         centroids, masses = base.centroids.copy(), base.masses.copy()
-        # an agent whose Euclidean centroid sees its target estimate keeps it (docstring)
-        seen = segments_clear(base.centroids, means, obstacles, inflation)
-        pending = np.flatnonzero(~seen & ~np.asarray(cells.empty, dtype=bool))
-        if pending.size == 0:
+        live = np.flatnonzero(~np.asarray(cells.empty, dtype=bool))
+        if live.size == 0:
             return base
         grid = self._free_grid(snapshot.bounds, obstacles, inflation)
+        field_of = {k: self._field(grid, means[k]) for k in live}
+        positions = np.asarray(snapshot.positions, dtype=float)[order]
+        # an agent whose Euclidean centroid sees its target estimate keeps it, and so does one
+        # that obstacles do not hold (docstring)
+        pending = np.array(
+            [
+                k
+                for k in live
+                if not segments_clear(
+                    base.centroids[k], means[k], field_of[k].sight_obstacles, inflation
+                )[0]
+                and self._trapped(field_of[k], positions[k], base.centroids[k], means[k])
+            ],
+            dtype=np.intp,
+        )
+        if pending.size == 0:
+            return base
         points, weights, slot = cell_quadrature([cells.vertices[k] for k in pending], self._s)
         agent = pending[slot]  # the agent (row of this tick's output) of each node
         d = np.full(len(points), np.inf)
-        fields = [self._field(grid, means[k]) for k in pending]
+        fields = [field_of[k] for k in pending]
         for fld in {id(f): f for f in fields}.values():  # one pass per distinct field
             mine = np.isin(slot, [s for s, f in enumerate(fields) if f is fld])
-            d[mine] = fld.distances(points[mine], obstacles, inflation, target=means[agent[mine]])
+            d[mine] = fld.distances(points[mine], sight=True, target=means[agent[mine]])
         var = np.maximum(0.5 * np.trace(covs, axis1=1, axis2=2), _VARIANCE_FLOOR)[agent]
         log_w = np.where(np.isfinite(d), -0.5 * d * d / var, -np.inf)
         top = np.full(len(order), -np.inf)
@@ -197,13 +235,31 @@ class GeodesicPlanner:
             if not np.isfinite(top[k]):
                 continue  # no free path from this cell: the oavc centroid stands
             A, b = cells.halfplanes[k]
-            centroid = moment[k] / total[k]
-            centroids[k] = _into_cell(centroid, np.asarray(cells.vertices[k]), A, b)
+            centroid = _into_cell(moment[k] / total[k], np.asarray(cells.vertices[k]), A, b)
+            if not self._progresses(field_of[k], centroids[k], centroid, means[k]):
+                continue  # no clearly shorter way than the paper's centroid: it stands
+            centroids[k] = centroid
             variance = 0.5 * float(np.trace(covs[k]))
             masses[k] = float(
                 total[k] * np.exp(top[k]) / (2.0 * np.pi * max(variance, _VARIANCE_FLOOR))
             )
         return PlannerOutput(cells=cells, masses=masses, centroids=centroids, waypoints=centroids)
+
+    def _trapped(self, fld: GeodesicField, position, centroid, target) -> bool:
+        """Whether obstacles hold an agent: its way to ``target`` is at least ``min_detour``
+        longer than the straight line and the paper's ``centroid`` does not bring it one grid
+        spacing nearer along that way."""
+        here = float(fld.distances(np.array([position]), sight=True, target=target)[0])
+        detour = here - float(np.hypot(*(position - target)))
+        return detour >= self.options.min_detour and not self._progresses(
+            fld, position, centroid, target
+        )
+
+    def _progresses(self, fld: GeodesicField, position, centroid, target) -> bool:
+        """Whether ``centroid`` is at least one grid spacing nearer ``target`` than
+        ``position`` along the geodesic."""
+        here, there = fld.distances(np.array([position, centroid]), sight=True, target=target)
+        return bool(there < here - self.options.resolution)
 
     @property
     def _s(self) -> int:
