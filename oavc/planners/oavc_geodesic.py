@@ -225,7 +225,8 @@ class GeodesicPlanner:
         log_w = np.where(np.isfinite(d), -0.5 * d * d / var, -np.inf)
         top = np.full(len(order), -np.inf)
         np.maximum.at(top, agent, log_w)
-        w = weights * np.exp(log_w - top[agent])  # 0 where unreachable
+        shift = np.where(np.isfinite(top), top, 0.0)  # an agent with no reachable node: 0
+        w = weights * np.exp(log_w - shift[agent])  # 0 where unreachable
         total = np.bincount(agent, w, minlength=len(order))
         moment = np.stack(
             [np.bincount(agent, w * points[:, axis], minlength=len(order)) for axis in (0, 1)],
