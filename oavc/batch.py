@@ -385,14 +385,21 @@ def _check_planner(registry, name: str, source: str, key: str) -> None:
 
 
 def _check_options(scenario) -> None:
-    """The planner's and controller's ``[*.options]`` of one variant, checked before any run."""
+    """What only a run's set-up would reject, checked for one variant before any run: the
+    planner's and controller's ``[*.options]`` and the effects' options against the run (an agent
+    index it does not have, a message fault with the ideal link)."""
     from oavc.controllers import registry as controllers
+    from oavc.faults.base import Context
+    from oavc.faults.hooks import Hooks
     from oavc.planners import registry as planners
 
     for kind, registry in (("planner", planners), ("controller", controllers)):
         section = getattr(scenario, kind)
         model = registry.options_model(section.name, source=scenario.source)
         validate(model, section.options, source=scenario.source, prefix=f"{kind}.options")
+    Hooks.from_scenario(
+        scenario, Context(n_drones=scenario.n_agents, timestep=scenario.physics.timestep)
+    )
 
 
 def _with_record_path(spec: RunSpec, record_dir: str | Path | None) -> RunSpec:

@@ -184,6 +184,8 @@ def test_a_torn_last_line_is_ignored_and_cut_before_the_next_append(tmp_path):
         (["--set", "agents.max_speed=1,-1"], "agents.max_speed: must be > 0"),
         (["--set", "seed=1,2"], "--set: seed: cannot be swept"),
         (["--set", "agents.max_speed=1,,2"], "--set: agents.max_speed: empty value"),
+        # the effects' options against the run: found before any run, not as a run's error
+        (["--set", "faults.rotor_loss.agent=1,6"], "faults.rotor_loss.agent: agent 6 does not"),
     ],
 )
 def test_bad_input_is_one_line_exit_2_before_any_run(tmp_path, args, message):
