@@ -273,22 +273,30 @@ def _cmd_run(args) -> int:
     out = args.out if args.out is not None else Path("out") / scenario.name
     from oavc.loop import prepare
     from oavc.outputs import RUN_FIGURES, RunFolder, signals_deferred
-    from oavc.recording import NullRecorder
+    from oavc.recording import NullRecorder, Recorder
 
     folder = RunFolder(out)  # the run owns it (see oavc.outputs)
+    recorder: Recorder = NullRecorder()
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         simulation = prepare(scenario)  # every input check, before any output is opened
         # created, the previous run's outputs removed; not a folder, not writable or holding
         # files oavc may not replace: bad input found before flying, nothing changed
         folder.claim(_identity(scenario))
-        recorder = NullRecorder()
         if not args.no_record:
-            from oavc.rerun_recorder import RerunRecorder
+            from oavc.rerun_recorder import RerunRecorder, partial_path
 
-            recorder = RerunRecorder(folder.reserve("recording.rrd"))
+            path = folder.reserve("recording.rrd")
+            folder.reserve(partial_path(path).name)  # listed before the recorder creates it
+            recorder = RerunRecorder(path)
         result = simulation.fly(recorder, progress=not args.quiet)
     except InputError:
+        raise
+    except KeyboardInterrupt:  # before the flight began: the manifest says so, not "running"
+        if folder.claimed:
+            with signals_deferred():
+                recorder.end(None)  # idempotent; the recording (if any) under its real name
+                folder.finish(RunStatus.INTERRUPTED.value)
         raise
     except Exception as exc:  # the world could not be set up: say so in summary.json too
         error = f"{type(exc).__name__}: {exc}"
@@ -312,7 +320,7 @@ def _cmd_run(args) -> int:
         for name in RUN_FIGURES:
             folder.reserve(name)
         write_run_figures(result, out)
-    _print_summary(summary, out, folder.files)
+    _print_summary(summary, out, [name for name in folder.files if (out / name).exists()])
     status = result.summary.status
     if status is RunStatus.ERROR:
         print(f"oavc: run failed: {result.summary.error}", file=sys.stderr)

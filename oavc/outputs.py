@@ -19,8 +19,11 @@ The one exception is a folder written before manifests existed, recognised by it
 
 What a stopped run leaves: interrupted (SIGINT/SIGTERM) or failed, every output is written and
 the manifest's ``status`` is the run's (``interrupted``, ``error``, ...); killed without warning
-(SIGKILL, power loss), the manifest says ``running``, ``recording.rrd`` holds the run up to its
-last flush and ``summary.json``/``trajectory.npz`` are absent (never the previous run's). Once
+(SIGKILL, power loss), the manifest says ``running``, ``recording.partial.rrd`` holds the run up
+to its last flush (``recording.rrd`` is only ever a complete recording: the recorder renames the
+partial file when the run ends) and ``summary.json``/``trajectory.npz`` are absent (never the
+previous run's). Interrupted before the flight began (after the folder was claimed), the
+manifest says ``interrupted`` and lists what exists. Once
 the flight is over, ``trajectory.npz``, ``summary.json`` and the manifest are written with
 SIGINT/SIGTERM/SIGHUP held back (:func:`signals_deferred`): an interrupt then waits for them
 (milliseconds) instead of leaving a trajectory without its summary.
@@ -49,7 +52,13 @@ MANIFEST_FORMAT = 1
 #: The paper's figures of a run (:func:`oavc.plots.write_run_figures`), in the order written.
 RUN_FIGURES = ("fig4_trajectories.png", "fig5_cost.png", "fig3_cells.png")
 #: Every name ``oavc run`` may write in its folder.
-RUN_OUTPUTS = ("summary.json", "trajectory.npz", "recording.rrd", *RUN_FIGURES)
+RUN_OUTPUTS = (
+    "summary.json",
+    "trajectory.npz",
+    "recording.rrd",
+    "recording.partial.rrd",  # a recording being written (the name a killed run leaves)
+    *RUN_FIGURES,
+)
 _OAVC_SUMMARY_KEYS = {"scenario", "seed", "planner", "status"}
 
 
@@ -245,6 +254,11 @@ class RunFolder:
         self._identity = dict(identity)
         self._claimed = True
         self._write_manifest()
+
+    @property
+    def claimed(self) -> bool:
+        """Whether :meth:`claim` made the folder this run's."""
+        return self._claimed
 
     # ------------------------------------------------------------------ during and after
     def reserve(self, name: str) -> Path:

@@ -2,7 +2,10 @@
 
 :class:`RerunRecorder` implements the :class:`oavc.recording.Recorder` protocol. Frames are
 buffered in memory and sent in columns (``send_columns``) every ``flush_every`` seconds of
-simulated time and at :meth:`RerunRecorder.end`, so a killed run loses at most that much.
+simulated time and at :meth:`RerunRecorder.end`, so a killed run loses at most that much. The
+file is written as ``NAME.partial.rrd`` and renamed to its real name by ``end`` (which also runs
+on an interrupt, an error and at interpreter exit): a run killed without warning leaves only the
+``.partial.rrd`` file, readable up to its last flush.
 
 Precision. Rerun stores positions as float32, whose steps are 6 cm at 1e6 m (coordinates may
 reach 1e6), and its viewer draws each view in float32 in the frame of the view's origin. Drawn
@@ -54,6 +57,7 @@ import atexit
 import functools
 import json
 import math
+import os
 import uuid
 from pathlib import Path
 from typing import Any
@@ -287,13 +291,24 @@ def _strips_arrow(points: np.ndarray, strip_lengths: np.ndarray, batch_type: typ
     return pa.ListArray.from_arrays(pa.array(offsets), inner, type=data_type)
 
 
+def partial_path(path: Path) -> Path:
+    """Where :class:`RerunRecorder` writes ``path`` until the recording is complete:
+    ``recording.rrd`` -> ``recording.partial.rrd`` (still an ``.rrd`` any viewer opens)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.partial{path.suffix}")
+
+
 class RerunRecorder:
     """Write a run to a Rerun ``.rrd`` file (implements :class:`oavc.recording.Recorder`).
 
     Parameters
     ----------
     path : Path
-        Output file, created (with its folder) at construction; an existing file is replaced.
+        Output file. Until :meth:`end` the recording is written beside it as
+        :func:`partial_path` (``NAME.partial.rrd``, created with its folder at construction) and
+        renamed over ``path`` when it is complete, so a run killed without warning (SIGKILL, power
+        loss) leaves ``NAME.partial.rrd``, readable up to its last flush, and never a file under
+        the final name that is not the whole run; an existing ``path`` stays until then.
     application_id : str
         Rerun application id (viewer layouts are remembered per application id).
     flush_every : float
@@ -320,10 +335,11 @@ class RerunRecorder:
         if path.is_dir():
             raise ValueError(f"cannot record to {path}: it is a directory")
         self.path = path
+        self.partial = partial_path(path)
         self.flush_every = float(flush_every)
         self.recording_id = uuid.uuid4().hex
         self._stream = rr.RecordingStream(application_id, recording_id=self.recording_id)
-        self._stream.save(path, default_blueprint=default_blueprint())
+        self._stream.save(self.partial, default_blueprint=default_blueprint())
         self._frames: list[Frame] = []
         self._contacts: list[dict[str, Any]] = []
         self._n_agents: int | None = None
@@ -437,6 +453,7 @@ class RerunRecorder:
             self._stream.flush()
         finally:
             self._stream.disconnect()
+            os.replace(self.partial, self.path)  # complete: under its real name
 
     # ------------------------------------------------------------------ static data
     def _log_identity(self, info: dict[str, Any]) -> None:

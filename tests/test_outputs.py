@@ -196,3 +196,54 @@ def test_files_reserved_after_finish_keep_the_run_s_status(tmp_path):
     folder.reserve("fig3_cells.png")
     manifest = json.loads((tmp_path / MANIFEST).read_text())
     assert manifest["status"] == "interrupted" and manifest["files"] == ["fig3_cells.png"]
+
+
+def test_an_interrupt_before_the_flight_leaves_the_manifest_interrupted(tmp_path, monkeypatch):
+    """A real SIGINT as the recording begins (after the folder was claimed, before any tick)."""
+    import signal
+
+    from oavc.cli import EXIT_INTERRUPTED, main
+    from oavc.rerun_recorder import RerunRecorder
+
+    begin = RerunRecorder.begin
+
+    def begin_then_interrupt(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # held back by begin, delivered when it returns
+        return begin(self, *args, **kwargs)
+
+    monkeypatch.setattr(RerunRecorder, "begin", begin_then_interrupt)
+    out = tmp_path / "out"
+    code = main(["run", str(scenario_path("static_target")), "--out", str(out), "--quiet"])
+    assert code == EXIT_INTERRUPTED
+    manifest = json.loads((out / MANIFEST).read_text())
+    assert manifest["status"] == "interrupted"
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [MANIFEST, "recording.rrd"], names  # ended: under its real name
+
+
+def test_a_killed_run_leaves_only_a_partial_recording_which_the_next_run_removes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+    import time
+
+    out = tmp_path / "out"
+    env = dict(os.environ, HOME=tempfile.mkdtemp(prefix="oavc-home-"))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "oavc", "run", str(scenario_path("static_target")),
+         "--duration", "60", "--out", str(out), "--quiet"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    partial = out / "recording.partial.rrd"
+    deadline = time.monotonic() + 120
+    while not (partial.exists() and partial.stat().st_size > 50_000):  # a flush or two
+        assert proc.poll() is None and time.monotonic() < deadline, "no flushed recording"
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not (out / "recording.rrd").exists() and not (out / "summary.json").exists()
+    assert json.loads((out / MANIFEST).read_text())["status"] == "running"
+    again = _run(out, "--no-record")
+    assert again.returncode == 0, again.stderr
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "summary.json", "trajectory.npz"]

@@ -22,6 +22,7 @@ from oavc.rerun_recorder import (
     WORLD_FRAME_LIMIT,
     RerunRecorder,
     covariance_ellipses,
+    partial_path,
     recording_origin,
     wxyz_to_xyzw,
 )
@@ -337,7 +338,8 @@ def test_killed_run_keeps_frames_up_to_last_flush(tmp_path):
     child = run_child_until_ready(tmp_path, path)
     child.kill()
     child.communicate(timeout=30)
-    report = inspect(path)
+    assert not path.exists()  # the real name is only ever a complete recording
+    report = inspect(partial_path(path))
     assert not report["complete"]
     assert report["entities"]["/world/drones"]["frames"] >= 50  # flushes every 0.2 s = 5 frames
     assert report["scenario"] == "unit_square"

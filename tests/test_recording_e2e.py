@@ -79,7 +79,7 @@ def test_a_run_interrupted_mid_way_leaves_a_recording_that_reads_back(tmp_path, 
     deadline = time.monotonic() + 300
     # wait until the run has flushed some frames (the recorder flushes every 2 s of sim time)
     while time.monotonic() < deadline:
-        rrd = out / "recording.rrd"
+        rrd = out / "recording.partial.rrd"  # renamed to recording.rrd when the run ends
         if rrd.exists() and rrd.stat().st_size > 200_000:
             break
         time.sleep(0.2)
@@ -89,6 +89,7 @@ def test_a_run_interrupted_mid_way_leaves_a_recording_that_reads_back(tmp_path, 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted"
     assert 0 < summary["duration"] < 60
+    assert not (out / "recording.partial.rrd").exists()
     report = inspect(out / "recording.rrd")
     assert report["complete"] and report["summary"]["status"] == "interrupted"
     first, last = report["time_range"]
