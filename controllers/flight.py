@@ -791,3 +791,85 @@ def random_reference(
         ]
     )
     return p, v, a
+
+
+class _Subset:
+    """The rows ``index`` of a drone state (what :class:`FlightController` reads)."""
+
+    __slots__ = ("position", "velocity", "rotation", "angular_velocity")
+
+    def __init__(self, state: DroneStateLike, index: np.ndarray):
+        self.position = state.position[index]
+        self.velocity = state.velocity[index]
+        self.rotation = state.rotation[index]
+        self.angular_velocity = state.angular_velocity[index]
+
+
+class FleetFlightController:
+    """The flight controller for drones of different sizes: each drone flown with its own
+    vehicle parameters (mass, inertia, thrust limit, mixer from its rotor positions).
+
+    Drones with equal parameters share one :class:`FlightController` (its compiled kernel over
+    them); a call runs each group's controller on its rows. The gains are the same for every
+    drone: they are per unit mass and inertia (accelerations), so with the thrust-to-weight
+    ratio kept by the scaling (models/quadrotor/SCALING.md) each drone's ideal closed loop has the
+    same bandwidth; what the larger ones lose is attitude authority (largest angular
+    acceleration ~ 1/L), measured by ``benchmarks/tracking.py --scales``.
+
+    Parameters
+    ----------
+    fleet : sequence of VehicleParams
+        One per drone, length n.
+    altitude, gains, timestep
+        As in :class:`FlightController`.
+    """
+
+    def __init__(
+        self,
+        fleet,
+        altitude: float,
+        gains: FlightGains | None = None,
+        *,
+        timestep: float = 0.002,
+    ):
+        fleet = tuple(fleet)
+        if not fleet:
+            raise ValueError("fleet must hold at least one drone")
+        self.n_drones = len(fleet)
+        self.gains = gains if gains is not None else FlightGains()
+        groups: dict[int, list[int]] = {}
+        first: dict[int, VehicleParams] = {}
+        for i, params in enumerate(fleet):
+            key = next((k for k, p in first.items() if _same_vehicle(p, params)), len(first))
+            first.setdefault(key, params)
+            groups.setdefault(key, []).append(i)
+        self.groups = [np.array(rows) for rows in groups.values()]
+        self.controllers = [
+            FlightController(first[key], len(rows), altitude, self.gains, timestep=timestep)
+            for key, rows in groups.items()
+        ]
+        self.params = fleet[0]
+
+    def reset(self) -> None:
+        """Every group's motor model at its hover thrust."""
+        for controller in self.controllers:
+            controller.reset()
+
+    def __call__(self, state, p_ref, v_ref, a_ref) -> np.ndarray:
+        """Rotor thrust commands for all drones, N, shape (n, 4) (see
+        :meth:`FlightController.__call__`)."""
+        p_ref, v_ref, a_ref = (np.asarray(ref, dtype=float) for ref in (p_ref, v_ref, a_ref))
+        thrusts = np.empty((self.n_drones, 4))
+        for rows, controller in zip(self.groups, self.controllers, strict=True):
+            thrusts[rows] = controller(_Subset(state, rows), p_ref[rows], v_ref[rows], a_ref[rows])
+        return thrusts
+
+
+def _same_vehicle(a: VehicleParams, b: VehicleParams) -> bool:
+    return (
+        a.mass == b.mass
+        and a.thrust_max == b.thrust_max
+        and a.yaw_torque_coeff == b.yaw_torque_coeff
+        and np.array_equal(a.inertia, b.inertia)
+        and np.array_equal(a.rotor_positions, b.rotor_positions)
+    )

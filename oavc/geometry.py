@@ -322,23 +322,24 @@ def compute_cells(
         Vertices, half-planes, row sources and the empty flags of all ``n`` agents, or of the
         listed ``agents`` in their order (``flat.owners`` then index that list).
     """
-    p, obstacle_set, box, r_s, s = _validate(
-        positions, obstacles, bounds, kind, agent_radius, sensing_radius
+    p, obstacle_set, box, _, s = _validate(
+        positions, obstacles, bounds, kind, 0.0, sensing_radius
     )
-    r_n = r_s if neighbour_radius is None else check_radius(neighbour_radius, "neighbour_radius")
-    if r_n < r_s:
-        raise ValueError(f"neighbour_radius {r_n} must be >= agent_radius {r_s}")
     n = len(p)
+    r_s, r_n, own = _shifts(agent_radius, neighbour_radius, n)
     if n == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
     if agents is not None:
-        return _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yield_to_neighbours)
+        return _subset_cells(
+            p, obstacle_set, box, kind, r_s, s, r_n, agents, yield_to_neighbours, own
+        )
     if yield_to_neighbours:
         raise ValueError("yield_to_neighbours needs agents (cells built from per-agent views)")
-    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n)
+    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n, own)
     everyone = _index_range(n)
     with np.errstate(divide="ignore", invalid="ignore"):
-        if n * (n + len(obstacle_set)) > _DENSE_LIMIT:
+        # per-agent shifts: every site a candidate (the trees' bounds assume one shift)
+        if n * (n + len(obstacle_set)) > _DENSE_LIMIT and own is None:
             table = _candidate_table(world, everyone, *_tree_candidates(world))
         else:
             table = _candidate_table(world, everyone)
@@ -398,14 +399,10 @@ def compute_view_cells(
         raise ValueError(f"views must have shape (n, n, 2), got {stacked.shape}")
     n = len(stacked)
     own = np.ascontiguousarray(stacked[np.arange(n), np.arange(n)])
-    p, obstacle_set, box, r_s, s = _validate(
-        own, obstacles, bounds, kind, agent_radius, sensing_radius
-    )
+    p, obstacle_set, box, _, s = _validate(own, obstacles, bounds, kind, 0.0, sensing_radius)
     if not np.isfinite(stacked).all():
         raise ValueError("views must be finite")
-    r_n = r_s if neighbour_radius is None else check_radius(neighbour_radius, "neighbour_radius")
-    if r_n < r_s:
-        raise ValueError(f"neighbour_radius {r_n} must be >= agent_radius {r_s}")
+    r_s, r_n, shifts = _shifts(agent_radius, neighbour_radius, n)
     selected = _index_range(n) if agents is None else np.asarray(agents, dtype=np.intp).reshape(-1)
     if selected.size and (
         selected.min() < 0 or selected.max() >= n or np.any(np.diff(selected) <= 0)
@@ -414,8 +411,11 @@ def compute_view_cells(
     if n == 0 or selected.size == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
     m = len(obstacle_set)
-    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n)
+    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n, shifts)
     alpha, beta, gamma = obstacle_set._cached_site_constants(kind, r_s, n * n, r_n)
+    if shifts is not None and kind in _BUFFERED:  # view i's agent k: site m + i n + k
+        beta = beta.copy()
+        beta[m:] = np.tile(shifts[1], n)
     sites = np.concatenate([obstacle_set.centres, stacked.reshape(-1, 2)])
     world = world._replace(sites=sites, alpha=alpha, beta=beta, gamma=gamma)
     # row of agent i: the obstacles, then view i's agents; its own entry points at site m + i,
@@ -556,7 +556,7 @@ def _listed(full: CellSet, selected: np.ndarray) -> CellSet:
     )
 
 
-def _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yielding=False):
+def _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yielding=False, own=None):
     """:func:`compute_cells` for the listed ``agents`` only (every site a candidate)."""
     n = len(p)
     selected = np.asarray(agents, dtype=np.intp).reshape(-1)
@@ -566,7 +566,7 @@ def _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yielding=Fals
         raise ValueError(f"agents must be strictly increasing indices in 0..{n - 1}")
     if selected.size == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
-    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n)
+    world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n, own)
     with np.errstate(divide="ignore", invalid="ignore"):
         table = _candidate_table(world, selected)
         if yielding:  # a too-near neighbour's row through (just beyond) the agent itself
@@ -637,16 +637,66 @@ class _World(NamedTuple):
     r_s: float
     s: float | None
     r_n: float  # shift of the agent bisectors (m), >= r_s
+    # per-agent shifts (drones of different sizes; r_s = r_n = 0 then): agent i's own
+    # arena/obstacle shift r_o,i (n,) and half its bisector margin r_a,i / 2 (n,), subtracted
+    # from its rows (the sites' beta carry the other half, r_a,k / 2); None: the scalars above
+    own_o: np.ndarray | None = None
+    own_a: np.ndarray | None = None
 
 
-def _make_world(p, obstacle_set, box, kind, r_s, s, r_n=None):
+_BUFFERED = ("bvc", "oavc")
+
+
+def _shifts(agent_radius, neighbour_radius, n):
+    """``(r_s, r_n, per_agent)``: scalar shifts, or per-agent ones.
+
+    ``agent_radius`` and ``neighbour_radius`` are each a number or one value per agent, shape
+    (n,). When every agent has the same values they are scalars (today's cells exactly) and
+    ``per_agent`` is None; else ``r_s = r_n = 0`` and ``per_agent = (r_o (n,), r_a / 2 (n,))``.
+    """
+    r_o = _radius_values(agent_radius, "agent_radius", n)
+    r_a = (
+        r_o if neighbour_radius is None else _radius_values(neighbour_radius, "neighbour_radius", n)
+    )
+    if np.any(r_a < r_o):
+        i = int(np.argmax(r_a < r_o))
+        raise ValueError(f"neighbour_radius {r_a[i]} must be >= agent_radius {r_o[i]}")
+    if r_o.size == 0 or (np.all(r_o == r_o[0]) and np.all(r_a == r_a[0])):
+        r_s = float(r_o[0]) if r_o.size else 0.0
+        r_n = float(r_a[0]) if r_a.size else r_s
+        return r_s, r_n, None
+    return 0.0, 0.0, (r_o, 0.5 * r_a)
+
+
+def _radius_values(value, name, n):
+    """A radius or one per agent as an ``(n,)`` float array (each finite and >= 0)."""
+    if np.ndim(value) == 0:
+        return np.full(n, check_radius(value, name))
+    array = np.asarray(value, dtype=float).reshape(-1)
+    if array.shape != (n,):
+        raise ValueError(f"{name} must be a number or one per agent ({n},), got {array.shape}")
+    if not (np.all(np.isfinite(array)) and np.all(array >= 0.0)):
+        raise ValueError(f"{name} must be finite and >= 0, got {array.tolist()}")
+    return array
+
+
+def _make_world(p, obstacle_set, box, kind, r_s, s, r_n=None, own=None):
     """The :class:`_World` of validated inputs (per-site constants of the table above)."""
     alpha, beta, gamma = obstacle_set._cached_site_constants(kind, r_s, len(p), r_n)
     sides = np.array([box[2] - r_s, box[3] - r_s, -box[0] - r_s, -box[1] - r_s])
     arena_h = p @ _ARENA_SIGNS + sides
     sites = np.concatenate([obstacle_set.centres, p])
     r_n = r_s if r_n is None else r_n
-    return _World(p, obstacle_set.array, sites, alpha, beta, gamma, arena_h, kind, r_s, s, r_n)
+    own_o = own_a = None
+    if own is not None:  # every kind shrinks the arena by the agent's own shift
+        own_o, own_a = own
+        arena_h = arena_h - own_o[:, None]
+        if kind in _BUFFERED:
+            beta = beta.copy()
+            beta[len(obstacle_set) :] = own_a
+    return _World(
+        p, obstacle_set.array, sites, alpha, beta, gamma, arena_h, kind, r_s, s, r_n, own_o, own_a
+    )
 
 
 class _Table(NamedTuple):
@@ -687,6 +737,7 @@ def _candidate_table(world, agents, site_ids=None, outside=None, compiled: bool 
             m + np.asarray(agents, dtype=np.intp), -1.0 if world.s is None else float(world.s),
             world.kind == "voronoi",
         )  # fmt: skip
+        _own_shifts(world, agents, h, site_ids)
         return _Table(h, dist, site_ids, outside)
     if site_ids is None:
         xy, alpha, beta, gamma = world.sites, world.alpha, world.beta, world.gamma
@@ -699,6 +750,7 @@ def _candidate_table(world, agents, site_ids=None, outside=None, compiled: bool 
     _mark_self(dist, world.p, agents, m, site_ids)
     h = dist * alpha
     h -= beta
+    _own_shifts(world, agents, h, site_ids)
     if world.s is not None:
         np.copyto(h, np.inf, where=dist - gamma > world.s)
     if world.s is not None or world.kind == "voronoi":  # else h is inf only where dist is
@@ -731,6 +783,22 @@ def _site_table(
                 d = np.inf
             h[i, c], dist[i, c] = value, d
     return h, dist
+
+
+def _own_shifts(world, agents, h, site_ids):
+    """Subtract each agent's own shifts from its rows of ``h`` in place (per-agent margins;
+    nothing otherwise): r_o,i from the obstacle rows, r_a,i / 2 from the agent rows, so that
+    the bisector with agent k sits at ``d / 2 - (r_a,i + r_a,k) / 2`` (unusable entries stay
+    ``inf``)."""
+    if world.own_o is None or world.kind not in _BUFFERED:
+        return
+    m = len(world.obs)
+    own_o, own_a = world.own_o[agents][:, None], world.own_a[agents][:, None]
+    if site_ids is None:
+        h[:, :m] -= own_o
+        h[:, m:] -= own_a
+    else:
+        h -= np.where(site_ids < m, own_o, own_a)
 
 
 def _mark_self(dist, p, agents, m, site_ids):

@@ -14,7 +14,7 @@ import numpy as np
 
 from oavc.controllers import registry as controller_registry
 from oavc.controllers.base import ControllerContext
-from oavc.controllers.flight import TRACKING_MARGIN, FlightController
+from oavc.controllers.flight import TRACKING_MARGIN, FleetFlightController, FlightController
 from oavc.density import configuration_cost
 from oavc.errors import ScenarioError
 from oavc.estimation import TargetEstimator, measure
@@ -122,7 +122,9 @@ class Simulation:
         context = ControllerContext(
             n_agents=int(self.n),
             max_speed=scenario.agents.max_speed,
-            max_accel=min(scenario.agents.max_accel, _accel_limit(params)),
+            max_accel=min(
+                scenario.agents.max_accel, min(_accel_limit(p) for p in self.plant.fleet)
+            ),
             n_halfplanes=MAX_HALFPLANES,
             period=1.0 / ctrl.rate,
         )
@@ -130,13 +132,26 @@ class Simulation:
             ctrl.name, ctrl.options, context, source=scenario.source
         )
         tracking = scenario.physics.tracking_margin
+        radii = self.plant.collision_radii  # each drone's, read from its compiled geoms
         self.margins = Margins(
-            radius=params.collision_radius,
+            radius=float(radii.max()),
             tracking=TRACKING_MARGIN if tracking is None else tracking,
             discretisation=self.controller.discretisation_margin,
+            radii=None if np.all(radii == radii[0]) else tuple(radii.tolist()),
         )
-        self.metrics = StepMetrics(self.obstacles, self.margins.radius, self.plant.n_drones)
-        self.flight = FlightController(params, self.n, arena.altitude, timestep=self.plant.timestep)
+        self.metrics = StepMetrics(
+            self.obstacles,
+            self.margins.radius if self.margins.radii is None else radii,
+            self.plant.n_drones,
+        )
+        if self.plant.uniform:
+            self.flight = FlightController(
+                params, self.n, arena.altitude, timestep=self.plant.timestep
+            )
+        else:  # drones of different sizes: each flown with its own vehicle parameters
+            self.flight = FleetFlightController(
+                self.plant.fleet, arena.altitude, timestep=self.plant.timestep
+            )
         self.onboard = OnboardEstimator(
             scenario.localization,
             self.n,
@@ -145,6 +160,7 @@ class Simulation:
         )
         self.link_model = LinkModel.from_config(scenario.communication)
         self.margins = self._knowledge_margins(self.margins)
+        self._per_agent_shifts()
         # random starts keep at least r_s (so whether a run starts never depends on the seed);
         # the margin needs the vehicle, so a raised clearance means building the plant again
         layout = scenario.layout(clearance=self.margins.total + START_TOLERANCE)
@@ -179,6 +195,7 @@ class Simulation:
             layout.agents,
             layout.target,
             timestep=sc.physics.timestep,
+            drone_radii=sc.agents.radii(),
         )
         self.plant = Plant(self.world)
         self.hooks = Hooks.from_scenario(
@@ -193,19 +210,31 @@ class Simulation:
             self.obstacles,
             self.bounds,
             kind="oavc",
-            agent_radius=self.margins.obstacle_total,
-            neighbour_radius=self.margins.total,
+            agent_radius=self.obstacle_shift,
+            neighbour_radius=self.bisector_shift,
         )
         key = "agents.positions" if self.scenario.agents.positions is not None else "agents.count"
         for i in np.flatnonzero(cells.empty):
             x, y = self.layout.agents[i]
+            r_s = np.broadcast_to(self.bisector_shift, (self.n,))[i]
             raise ScenarioError(
                 self.scenario.source,
                 f"{key}[{i}]" if key == "agents.positions" else key,
                 f"agent {i} at ({x:.3f}, {y:.3f}) has no free cell at the safety margin "
-                f"r_s = {self.margins.total:.3f} m (too close to an obstacle, another agent or "
+                f"r_s = {r_s:.3f} m (too close to an obstacle, another agent or "
                 "the arena edge)",
             )
+
+    def _per_agent_shifts(self) -> None:
+        """The cells' shifts: numbers (every drone the same size: today's floats exactly), or
+        one per agent, shape (n,), for drones of different sizes (README "Drones of different
+        sizes"): r_o,i for the arena and the obstacles, r_a,i for the bisectors."""
+        m = self.margins
+        if m.radii is None:
+            self.obstacle_shift, self.bisector_shift = m.obstacle_total, m.total
+        else:
+            self.obstacle_shift = np.array(m.obstacle_shifts())
+            self.bisector_shift = np.array(m.bisector_shifts())
 
     def _knowledge_margins(self, nominal: Margins) -> Margins:
         """The cell margin of ``[safety] margin`` (README "Safety argument under imperfect
@@ -221,7 +250,7 @@ class Simulation:
             wind = wind_term(
                 speed_bound=air.speed_bound(),
                 drag_coefficient=float(DRAG_COEFFICIENTS[0]),
-                mass=float(self.plant.params.mass),
+                mass=min(float(p.mass) for p in self.plant.fleet),  # the lightest: largest
                 position_gain=self.flight.gains.kp_xy,
             )
         terms = derived_terms(
@@ -415,17 +444,35 @@ class Simulation:
         exit is counted. Every position a drone plans from goes through here, so every view of
         one drone agrees.
         """
-        return into_free_space(
-            points,
-            self.obstacles,
-            self.bounds,
-            self.margins.obstacle_total + 1e-9,
-            around_obstacles=self.planner.obstacle_safe,
-        )
+        if self.margins.radii is None:
+            return into_free_space(
+                points,
+                self.obstacles,
+                self.bounds,
+                self.margins.obstacle_total + 1e-9,
+                around_obstacles=self.planner.obstacle_safe,
+            )
+        moved = np.array(points, dtype=float)  # (..., n, 2): agent k's rows at its own margin
+        for k, inset in enumerate(self.obstacle_shift):
+            moved[..., k, :] = into_free_space(
+                moved[..., k, :],
+                self.obstacles,
+                self.bounds,
+                float(inset) + 1e-9,
+                around_obstacles=self.planner.obstacle_safe,
+            )
+        return moved
 
     def _conflicts(self, views: np.ndarray, agents: np.ndarray) -> int:
-        """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin."""
-        return view_conflicts(views, agents, 2.0 * self.margins.total)
+        """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin
+        (for drones of different sizes, within r_a,i + r_a,k of neighbour k)."""
+        if self.margins.radii is None:
+            return view_conflicts(views, agents, 2.0 * self.margins.total)
+        r_a = self.bisector_shift
+        gaps = np.linalg.norm(views[agents] - views[agents, agents][:, None, :], axis=-1)
+        gaps -= r_a[agents][:, None] + r_a[None, :]
+        gaps[np.arange(agents.size), agents] = np.inf
+        return int(np.count_nonzero((gaps < 0.0).any(axis=1)))
 
     def _plan_agents(self, agents: np.ndarray, xy: np.ndarray, views: np.ndarray | None) -> None:
         """The planner for ``agents``; their rows of the cells handed to the controller."""
@@ -438,9 +485,9 @@ class Simulation:
                 bounds=self.bounds,
                 means=means,
                 covariances=covs,
-                agent_radius=self.margins.obstacle_total,
+                agent_radius=self.obstacle_shift,
                 sensing_radius=self.scenario.sensing.range,
-                neighbour_radius=self.margins.total,
+                neighbour_radius=self.bisector_shift,
                 agents=None if everyone else agents,
                 views=views,
             )
@@ -574,8 +621,11 @@ class Simulation:
         return self.log.trajectory(self.n) | {
             "obstacles": np.asarray(self.obstacles, dtype=float).reshape(-1, 3),
             "bounds": np.asarray(self.bounds, dtype=float),
-            "agent_radius": np.asarray(self.margins.radius),
-            "safety_radius": np.asarray(self.margins.total),
+            # per agent, shape (n,), for every run (equal values when the drones are equal)
+            "agent_radius": self.plant.collision_radii
+            if self.margins.radii is not None
+            else np.full(self.n, self.margins.radius),
+            "safety_radius": np.broadcast_to(self.bisector_shift, (self.n,)).astype(float),
         }
 
     def _summary(

@@ -1,7 +1,8 @@
 """Safety and tracking figures computed every physics step (pure numpy, vectorized over agents).
 
-Clearance is surface distance (DESIGN): ``|p_i - z_j| - R_j - r`` for obstacles and
-``|p_i - p_k| - 2 r`` for agents, r the drone's physical collision radius. Positions are handled
+Clearance is surface distance (DESIGN): ``|p_i - z_j| - R_j - r_i`` for obstacles and
+``|p_i - p_k| - r_i - r_k`` for agents, r_i drone i's physical collision radius (all equal
+unless ``[agents] radius`` lists different ones). Positions are handled
 as complex numbers ``x + iy`` so that every distance table is one ``np.abs`` call.
 
 The minimum clearances are exact but do not scan every (drone, obstacle) and (drone, drone) pair
@@ -74,8 +75,8 @@ class StepMetrics:
     ----------
     obstacles : np.ndarray
         Rows (x, y, R), m, shape (m, 3).
-    radius : float
-        Drone collision radius r, m.
+    radius : float or array_like
+        Drone collision radius r, m: one for all, or one per drone, shape (n,).
     n_agents : int
         Number of drones.
     slack : float
@@ -89,9 +90,13 @@ class StepMetrics:
         if not slack > 0:
             raise ValueError(f"slack must be > 0, got {slack!r}")
         self._centres = obstacles[:, 0] + 1j * obstacles[:, 1]
-        self._reach = obstacles[:, 2] + radius  # obstacle radius plus drone radius
+        radii = np.broadcast_to(np.asarray(radius, dtype=float), (n_agents,))
+        if not np.all(np.isfinite(radii)) or np.any(radii < 0):
+            raise ValueError(f"radius must be finite and >= 0, got {radius!r}")
+        # obstacle radius plus drone radius, (n, m); drone radii summed per pair
+        self._reach = obstacles[None, :, 2] + radii[:, None]
         self._pairs = np.triu_indices(n_agents, 1)
-        self._radius = float(radius)
+        self._pair_reach = radii[self._pairs[0]] + radii[self._pairs[1]]
         self._slack = float(slack)
         self._anchor: np.ndarray | None = None
         self._anchor_xy = np.zeros((n_agents, 2))
@@ -158,7 +163,7 @@ class StepMetrics:
             else float("inf")
         )
         agent = (
-            float(np.abs(z[self._first] - z[self._second]).min()) - 2.0 * self._radius
+            float((np.abs(z[self._first] - z[self._second]) - self._kept_reach).min())
             if self._first.size
             else float("inf")
         )
@@ -179,16 +184,18 @@ class StepMetrics:
             agent, obstacle = np.nonzero(gap <= gap.min() + 2.0 * slack)
             self._obstacle_agent = agent
             self._obstacle_centre = self._centres[obstacle]
-            self._obstacle_reach = self._reach[obstacle]
+            self._obstacle_reach = self._reach[agent, obstacle]
         else:
             self._obstacle_agent = np.zeros(0, dtype=np.intp)
         first, second = self._pairs
         if first.size:
-            distance = np.abs(z[first] - z[second])
-            keep = distance <= distance.min() + 4.0 * slack
+            gap = np.abs(z[first] - z[second]) - self._pair_reach
+            keep = gap <= gap.min() + 4.0 * slack
             self._first, self._second = first[keep], second[keep]
+            self._kept_reach = self._pair_reach[keep]
         else:
             self._first = self._second = first
+            self._kept_reach = np.zeros(0)
         self._anchor_xy = np.column_stack([z.real, z.imag])
         agent = self._obstacle_agent
         centres = self._obstacle_centre if agent.size else np.zeros(0, dtype=complex)
@@ -200,7 +207,7 @@ class StepMetrics:
             np.ascontiguousarray(reach, dtype=np.float64),
             np.ascontiguousarray(self._first, dtype=np.intp),
             np.ascontiguousarray(self._second, dtype=np.intp),
-            2.0 * self._radius,
+            np.ascontiguousarray(self._kept_reach, dtype=np.float64),
         )
 
 
@@ -212,7 +219,7 @@ def _figures(
     clearance, largest excursion, exit onsets against ``allowance``, ``outside`` updated),
     ``excursions`` and ``empty``; False (nothing written) when a drone is farther than ``slack``
     from its anchor, so that the candidate pairs must be renewed first."""
-    agent_of, cx, cy, reach, first, second, diameter = pairs
+    agent_of, cx, cy, reach, first, second, pair_reach = pairs
     n = xy.shape[0]
     for i in range(n):
         if math.hypot(xy[i, 0] - anchor[i, 0], xy[i, 1] - anchor[i, 1]) > slack:
@@ -221,13 +228,11 @@ def _figures(
     for k in range(agent_of.size):
         i = agent_of[k]
         obstacle = min(obstacle, math.hypot(xy[i, 0] - cx[k], xy[i, 1] - cy[k]) - reach[k])
+    # min_k (d_k - r_i - r_j): with equal radii exactly min_k d_k - 2 r (rounding is monotone)
     agent = np.inf
-    if first.size:
-        closest = np.inf
-        for k in range(first.size):
-            i, j = first[k], second[k]
-            closest = min(closest, math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]))
-        agent = closest - diameter
+    for k in range(first.size):
+        i, j = first[k], second[k]
+        agent = min(agent, math.hypot(xy[i, 0] - xy[j, 0], xy[i, 1] - xy[j, 1]) - pair_reach[k])
     tracking = np.inf
     for i in range(n):
         tracking = min(tracking, math.hypot(xy[i, 0] - tx, xy[i, 1] - ty))

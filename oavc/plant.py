@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 
 from oavc.controllers.vehicle import VehicleParams
-from oavc.world import World
+from oavc.world import World, collision_radius  # noqa: F401 (public here too)
 
 ACTUATION_MODES = ("xfrc", "actuators")
 ThrustHook = Callable[[float, np.ndarray], np.ndarray]  # (t, produced (n, 4)) -> acting, N
@@ -167,11 +167,18 @@ class Plant:
         # a view into MjData (mj_resetData zeroes it in place): BADQPOS, BADQVEL, BADQACC counts
         self._bad_state = self.data.warning.number[_BAD_STATE_WARNINGS]
         self.params = vehicle_params(world)
+        # drones of different sizes (world.drone_scales): each one's own parameters
+        self.fleet = (
+            (self.params,) * world.n_drones
+            if world.drone_scales is None
+            else tuple(vehicle_params(world, i) for i in range(world.n_drones))
+        )
         if motor_time_constant is not None:
             tau = float(motor_time_constant)
             if not (np.isfinite(tau) and tau > 0):
                 raise ValueError(f"motor_time_constant must be > 0 s, got {motor_time_constant!r}")
             self.params = replace(self.params, motor_time_constant=tau)
+            self.fleet = tuple(replace(p, motor_time_constant=tau) for p in self.fleet)
             if actuation == "actuators":  # the model is the world's own: change a copy's motors
                 self.model = copy.copy(self.model)
                 self.model.actuator_dynprm[world.actuator_ids.ravel(), 0] = tau
@@ -183,7 +190,17 @@ class Plant:
         self._lag_factor = 1.0 - np.exp(-self.timestep / self.params.motor_time_constant)
         self._wrench_map = _rotor_wrench_map(self.params)
         self._moment_map = np.ascontiguousarray(self._wrench_map[:, 1::2])  # (4, 3) body moments
+        self.uniform = world.drone_scales is None  # every drone the robot file's
+        if not self.uniform:  # per drone: (n, 4, 6) wrench maps, (n, 1) thrust limits
+            self._wrench_maps = np.stack([_rotor_wrench_map(p) for p in self.fleet])
+            self._moment_maps = np.ascontiguousarray(self._wrench_maps[:, :, 1::2])
+            self._thrust_limits = np.array([[p.thrust_max] for p in self.fleet])
         self.reset()
+
+    @property
+    def collision_radii(self) -> np.ndarray:
+        """Collision radius of each drone, m, shape (n,) (read from the compiled geoms)."""
+        return np.array([p.collision_radius for p in self.fleet])
 
     # ----------------------------------------------------------------------------- set-up
     def _setup_indices(self) -> None:
@@ -255,6 +272,8 @@ class Plant:
         data.qpos[self._quat_idx] = (1.0, 0.0, 0.0, 0.0)
         data.qvel[:] = 0.0
         hover = np.full((self.n_drones, 4), self.params.hover_thrust)
+        if not self.uniform:
+            hover = np.repeat([[p.hover_thrust] for p in self.fleet], 4, axis=1)
         self._thrust = hover.copy()
         self._command = hover.copy()
         if self._act_idx is not None:
@@ -361,7 +380,11 @@ class Plant:
         array = np.asarray(thrusts, dtype=float)
         if array.shape != (self.n_drones, 4):
             raise ValueError(f"thrusts must have shape ({self.n_drones}, 4), got {array.shape}")
-        if not _clip_finite(array, self.params.thrust_max, self._command):
+        if not self.uniform:
+            if not np.all(np.isfinite(array)):
+                raise ValueError("thrusts must be finite")
+            np.clip(array, 0.0, self._thrust_limits, out=self._command)
+        elif not _clip_finite(array, self.params.thrust_max, self._command):
             raise ValueError("thrusts must be finite")
         if self._ctrl_idx is not None:
             self.data.ctrl[self._ctrl_idx] = self._command
@@ -420,7 +443,7 @@ class Plant:
         model, data = self.model, self.data
         rotations, applied = self._xmat_view, self._applied_view  # views into MjData, live
         thrust, command, lag = self._thrust, self._command, self._lag_factor
-        moment_map = self._moment_map
+        moment_map = self._moment_map if self.uniform else self._moment_maps
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         thrust_hook, force_hook = self._thrust_hook, self._force_hook
         for _ in range(nstep):
@@ -430,7 +453,14 @@ class Plant:
             if force_hook is not None:  # fresh copies: a hook may keep what it is given
                 position, velocity = self._position_view.copy(), self._velocity_view.copy()
                 force = np.asarray(force_hook(float(data.time), position, velocity), dtype=float)
-            _joint_wrench(rotations, np.asarray(acting, dtype=float), moment_map, force, applied)
+            if moment_map.ndim == 3:
+                _joint_wrench_each(
+                    rotations, np.asarray(acting, dtype=float), moment_map, force, applied
+                )
+            else:
+                _joint_wrench(
+                    rotations, np.asarray(acting, dtype=float), moment_map, force, applied
+                )
             step2(model, data)
             _lag(thrust, command, lag)
 
@@ -490,7 +520,10 @@ class Plant:
             wrench = np.zeros((self.n_drones, 6))
         else:
             rotation = data.xmat[self._bodies].reshape(-1, 3, 3)
-            body = (thrust @ self._wrench_map).reshape(-1, 3, 2)  # columns: force, torque
+            if self.uniform:
+                body = (thrust @ self._wrench_map).reshape(-1, 3, 2)  # columns: force, torque
+            else:
+                body = np.einsum("nj,njk->nk", thrust, self._wrench_maps).reshape(-1, 3, 2)
             wrench = np.matmul(rotation, body).transpose(0, 2, 1).reshape(-1, 6)
         if self._force_hook is not None:
             position, velocity = data.qpos[self._pos_idx], data.qvel[self._vel_idx]
@@ -608,6 +641,26 @@ def _joint_wrench(rotations, thrust, moment_map, force, applied):  # pragma: no 
 
 
 @njit(cache=True)
+def _joint_wrench_each(rotations, thrust, moment_maps, force, applied):  # pragma: no cover
+    """:func:`_joint_wrench` with one ``(4, 3)`` moment map per drone (drones of different
+    sizes), ``moment_maps`` (n, 4, 3)."""
+    with_force = force.shape[0] > 0
+    for d in range(thrust.shape[0]):
+        total = thrust[d, 0] + thrust[d, 1] + thrust[d, 2] + thrust[d, 3]
+        for k in range(3):
+            value = rotations[d, 3 * k + 2] * total
+            if with_force:
+                value += force[d, k]
+            applied[d, k] = value
+            applied[d, 3 + k] = (
+                thrust[d, 0] * moment_maps[d, 0, k]
+                + thrust[d, 1] * moment_maps[d, 1, k]
+                + thrust[d, 2] * moment_maps[d, 2, k]
+                + thrust[d, 3] * moment_maps[d, 3, k]
+            )
+
+
+@njit(cache=True)
 def _lag(thrust, command, lag):  # pragma: no cover - compiled
     """The motors' first-order lag over one step, in place: ``f += (f_cmd - f) lag``."""
     for d in range(thrust.shape[0]):
@@ -650,13 +703,17 @@ def _rotor_wrench_map(params: VehicleParams) -> np.ndarray:
     return wrench
 
 
-def vehicle_params(world: World) -> VehicleParams:
-    """Read the vehicle parameters of drone 0 from the compiled model (all drones are identical).
+def vehicle_params(world: World, drone: int = 0) -> VehicleParams:
+    """Read the vehicle parameters of one drone (default 0) from the compiled model.
+
+    All drones are identical unless the world scales them (``world.drone_scales``).
 
     Parameters
     ----------
     world : World
         A built scene.
+    drone : int
+        Which drone.
 
     Returns
     -------
@@ -672,8 +729,8 @@ def vehicle_params(world: World) -> VehicleParams:
         If the robot is not a four-rotor site-actuated model of the expected form.
     """
     model = world.model
-    body = int(world.drone_body_ids[0])
-    actuators = world.actuator_ids[0]
+    body = int(world.drone_body_ids[drone])
+    actuators = world.actuator_ids[drone]
     gear = model.actuator_gear[actuators]
     if not np.allclose(gear[:, :5], [0, 0, 1, 0, 0]):
         raise ValueError(f"rotor gears must be [0 0 1 0 0 +-k], got {gear.tolist()}")
@@ -685,7 +742,7 @@ def vehicle_params(world: World) -> VehicleParams:
         raise ValueError(f"rotor ctrlrange must be [0, f_max] for all rotors, got {ctrlrange}")
     if np.any(model.actuator_dyntype[actuators] != mujoco.mjtDyn.mjDYN_FILTEREXACT):
         raise ValueError("rotor actuators must use dyntype filterexact")
-    sites = world.rotor_site_ids[0]
+    sites = world.rotor_site_ids[drone]
     if not np.allclose(model.site_quat[sites], [1, 0, 0, 0]):
         raise ValueError("rotor sites must be aligned with the body axes")
     centre = model.body_ipos[body]
@@ -697,7 +754,7 @@ def vehicle_params(world: World) -> VehicleParams:
         thrust_max=float(ctrlrange[0, 1]),
         yaw_torque_coeff=float(abs(yaw[0])),
         motor_time_constant=float(model.actuator_dynprm[actuators[0], 0]),
-        collision_radius=collision_radius(model, world.drone_geom_ids[0], centre),
+        collision_radius=collision_radius(model, world.drone_geom_ids[drone], centre),
         gravity=float(-model.opt.gravity[2]),
     )
 
@@ -707,27 +764,3 @@ def _body_inertia_diagonal(model: mujoco.MjModel, body: int) -> np.ndarray:
     principal = quaternion_to_rotation(model.body_iquat[body][None])[0]
     tensor = principal @ np.diag(model.body_inertia[body]) @ principal.T
     return np.diag(tensor).copy()
-
-
-def collision_radius(model: mujoco.MjModel, geom_ids: np.ndarray, centre: np.ndarray) -> float:
-    """Horizontal extent of a set of body geoms about ``centre`` (body frame), m.
-
-    Spheres, z-axis cylinders and capsules and axis-aligned boxes are exact; any other geom
-    counts with its bounding sphere (conservative).
-    """
-    extent = 0.0
-    for geom in geom_ids:
-        offset = model.geom_pos[geom] - centre
-        size = model.geom_size[geom]
-        aligned = np.allclose(model.geom_quat[geom], [1, 0, 0, 0])
-        kind = model.geom_type[geom]
-        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-            reach = np.hypot(offset[0], offset[1]) + size[0]
-        elif aligned and kind in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
-            reach = np.hypot(offset[0], offset[1]) + size[0]
-        elif aligned and kind == mujoco.mjtGeom.mjGEOM_BOX:
-            reach = np.hypot(abs(offset[0]) + size[0], abs(offset[1]) + size[1])
-        else:
-            reach = np.hypot(offset[0], offset[1]) + model.geom_rbound[geom]
-        extent = max(extent, float(reach))
-    return extent

@@ -159,6 +159,28 @@ Seed = Annotated[int, Field(ge=0)]
 Duration = Annotated[float, Field(gt=0.0, le=MAX_DURATION)]
 Rate = Annotated[float, Field(gt=0.0)]
 
+#: Limits of ``[agents] radius``, m: the quadrotor model scaled by L = r / 0.0693 from L = 0.43
+#: to 4.3 (README "Drones of different sizes": the tracking error measured on scaled drones).
+MIN_AGENT_RADIUS, MAX_AGENT_RADIUS = 0.03, 0.3
+AgentRadius = Annotated[float, Field(ge=MIN_AGENT_RADIUS, le=MAX_AGENT_RADIUS)]
+
+
+def _agent_radius(value: Any) -> Any:
+    """``[agents] radius``: a number or a non-empty list of numbers, each within the limits
+    (checked here so that a message names the key, not a branch of the union)."""
+    values = value if isinstance(value, tuple | list) else (value,)
+    if isinstance(value, tuple | list) and not value:
+        raise ValueError("expected a number or a list of numbers, got an empty list")
+    for k, r in enumerate(values):
+        where = f"entry {k}: " if isinstance(value, tuple | list) else ""
+        if isinstance(r, bool) or not isinstance(r, int | float):
+            raise ValueError(f"{where}expected a number, got {toml_repr(r)}")
+        if not (math.isfinite(r) and MIN_AGENT_RADIUS <= r <= MAX_AGENT_RADIUS):
+            raise ValueError(
+                f"{where}must be in [{MIN_AGENT_RADIUS:g}, {MAX_AGENT_RADIUS:g}] m, got {r!r}"
+            )
+    return tuple(float(r) for r in value) if isinstance(value, tuple | list) else float(value)
+
 # ----------------------------------------------------------------------------- sections
 
 
@@ -368,9 +390,36 @@ class AgentsConfig(StrictModel):
     clearance: float = Field(0.25, ge=0.0, description="start clearance c, m (see above)")
     max_speed: float = Field(1.0, gt=0.0, description="speed limit, m/s")
     max_accel: float = Field(2.0, gt=0.0, description="acceleration limit, m/s^2")
+    radius: Annotated[
+        AgentRadius | tuple[AgentRadius, ...] | None, BeforeValidator(_agent_radius)
+    ] = Field(
+        None,
+        description=f"collision radius of the drones, m, in [{MIN_AGENT_RADIUS}, "
+        f"{MAX_AGENT_RADIUS}]: one number for all or a list with one per agent; each flown by the "
+        "quadrotor model scaled to it (models/quadrotor/SCALING.md); absent: the Crazyflie model "
+        "as it is (its radius read from the model, 0.0693 m)",
+    )
+
+    def radii(self) -> tuple[float, ...] | None:
+        """One collision radius per agent (m), or None for the robot file's drone."""
+        if self.radius is None:
+            return None
+        if isinstance(self.radius, tuple):
+            return tuple(float(r) for r in self.radius)
+        return (float(self.radius),) * int(self.count)
 
     @model_validator(mode="after")
     def _positions_or_count(self) -> AgentsConfig:
+        checked = self._counted()
+        if isinstance(checked.radius, tuple) and len(checked.radius) != checked.count:
+            raise FieldError(
+                "radius",
+                f"{len(checked.radius)} radii for {checked.count} agents: give one number for "
+                "all or one per agent",
+            )
+        return checked
+
+    def _counted(self) -> AgentsConfig:
         if (self.positions is None) == (self.count is None):
             raise FieldError("positions", "give exactly one of agents.positions and agents.count")
         if self.positions is None:

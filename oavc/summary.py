@@ -88,6 +88,10 @@ class Margins:
     wind : float
         Extra tracking error under the stated wind bound (:func:`oavc.margin.wind_term`; 0
         without wind or with the nominal margin), m. Shifts every boundary, like tracking.
+    radii : tuple of float or None
+        Each drone's collision radius r_i, m, when they differ (``[agents] radius`` with a list);
+        ``radius`` is then the largest, and the scalar totals are the largest drone's. None:
+        every drone has ``radius``.
     """
 
     radius: float
@@ -96,6 +100,21 @@ class Margins:
     localization: float = 0.0
     communication: float = 0.0
     wind: float = 0.0
+    radii: tuple[float, ...] | None = None
+
+    def obstacle_shifts(self) -> tuple[float, ...] | None:
+        """Each agent's own arena and obstacle shift r_o,i = r_i + tracking + discretisation +
+        localization + wind, m; None when every drone has ``radius`` (then ``obstacle_total``)."""
+        if self.radii is None:
+            return None
+        rest = (self.tracking, self.discretisation, self.localization, self.wind)
+        return tuple(r + rest[0] + rest[1] + rest[2] + rest[3] for r in self.radii)
+
+    def bisector_shifts(self) -> tuple[float, ...] | None:
+        """Each agent's bisector margin r_a,i = r_o,i + communication, m (the bisector between
+        i and j lies (r_a,i + r_a,j) / 2 inside the midpoint); None as :meth:`obstacle_shifts`."""
+        shifts = self.obstacle_shifts()
+        return None if shifts is None else tuple(r + self.communication for r in shifts)
 
     @property
     def obstacle_total(self) -> float:
@@ -117,7 +136,16 @@ class Margins:
 
     def to_json(self) -> dict[str, float]:
         """``summary.json`` ``safety_margin``: total, radius, tracking, discretisation,
-        localization, communication, wind and obstacle_total (m)."""
+        localization, communication, wind and obstacle_total (m); with drones of different
+        sizes also ``radii``, ``obstacle_shifts`` and ``bisector_shifts`` (lists, one per agent;
+        the scalars are then the largest drone's)."""
+        per_agent = {}
+        if self.radii is not None:
+            per_agent = {
+                "radii": list(self.radii),
+                "obstacle_shifts": list(self.obstacle_shifts()),
+                "bisector_shifts": list(self.bisector_shifts()),
+            }
         return {
             "total": self.total,
             "radius": self.radius,
@@ -127,7 +155,7 @@ class Margins:
             "communication": self.communication,
             "wind": self.wind,
             "obstacle_total": self.obstacle_total,
-        }
+        } | per_agent
 
 
 @dataclass(frozen=True)
@@ -173,7 +201,8 @@ class RunSummary:
     final_cost : float or None
         Configuration cost H at the last planner tick, m^2 (None if none ran).
     agent_radius : float
-        The drone's physical collision radius r, m.
+        The drone's physical collision radius r, m; with drones of different sizes the largest
+        (each one's in ``safety_margin.radii``).
     safety_margin : Margins
         The cell margin r_s and its parts.
     n_agents, n_obstacles : int

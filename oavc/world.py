@@ -19,7 +19,7 @@ visual geoms  0        0            nothing
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import mujoco
@@ -83,6 +83,9 @@ class World:
         For every geom, the obstacle index, or -1; shape (ngeom,).
     geom_names : tuple of str
         Name of every geom.
+    drone_scales : np.ndarray or None
+        Length scale of each drone (:func:`scale_robot`), shape (n,); None: every drone is the
+        robot file's.
     """
 
     model: mujoco.MjModel
@@ -107,6 +110,7 @@ class World:
     geom_drone: np.ndarray
     geom_obstacle: np.ndarray
     geom_names: tuple[str, ...]
+    drone_scales: np.ndarray | None = None
 
     @property
     def n_drones(self) -> int:
@@ -129,6 +133,7 @@ def build_world(
     *,
     robot_xml: str | Path | None = None,
     timestep: float | None = None,
+    drone_radii=None,
 ) -> World:
     """Build and compile the scene of a run.
 
@@ -151,6 +156,11 @@ def build_world(
         Robot file to stamp; default the bundled quadrotor.
     timestep : float, optional
         Physics step, s; default the robot file's (0.002 s).
+    drone_radii : array_like, optional
+        Collision radius r_i > 0 of each drone, m, shape (n,) (``[agents] radius``): drone i is
+        the robot scaled by :func:`scale_robot` with L_i = r_i / r, r the robot file's collision
+        radius (:func:`robot_collision_radius`). None, or every L_i exactly 1: the robot file
+        as it is (the same compiled model bit for bit).
 
     Returns
     -------
@@ -171,12 +181,17 @@ def build_world(
     robot = mujoco.MjSpec.from_file(str(robot_xml or quadrotor_xml()))
     if timestep is not None:
         robot.option.timestep = _check_positive("timestep", timestep)
+    scales = None
+    if drone_radii is not None:
+        radii = _check_radii(drone_radii, len(starts))
+        scales = _check_scales(radii / robot_collision_radius(robot), len(starts))
     args = (robot, bounds_arr, altitude, obstacles_arr, starts, target, height)
-    model = _compile_scene(*args, with_actuators=True)
-    model_xfrc = _compile_scene(*args, with_actuators=False)
-    return _index_world(
+    model = _compile_scene(*args, with_actuators=True, scales=scales)
+    model_xfrc = _compile_scene(*args, with_actuators=False, scales=scales)
+    world = _index_world(
         model, model_xfrc, bounds_arr, altitude, obstacles_arr, height, starts, target
     )
+    return world if scales is None else replace(world, drone_scales=scales)
 
 
 def _compile_scene(
@@ -189,6 +204,7 @@ def _compile_scene(
     height: float,
     *,
     with_actuators: bool,
+    scales: np.ndarray | None = None,
 ) -> mujoco.MjModel:
     spec = mujoco.MjSpec()
     spec.modelname = "oavc_world"
@@ -197,7 +213,7 @@ def _compile_scene(
     spec.option.integrator = robot.option.integrator
     spec.stat.extent = float(max(bounds[2] - bounds[0], bounds[3] - bounds[1]))
     _add_environment(spec, bounds, obstacles, height)
-    _attach_drones(spec, _drone_spec(robot, with_actuators), starts, altitude)
+    _attach_drones(spec, _drone_spec(robot, with_actuators), starts, altitude, scales)
     _add_target(spec, target, altitude)
     return spec.compile()
 
@@ -242,7 +258,11 @@ def _drone_spec(robot: mujoco.MjSpec, with_actuators: bool) -> mujoco.MjSpec:
 
 
 def _attach_drones(
-    spec: mujoco.MjSpec, drone: mujoco.MjSpec, starts: np.ndarray, altitude: float
+    spec: mujoco.MjSpec,
+    drone: mujoco.MjSpec,
+    starts: np.ndarray,
+    altitude: float,
+    scales: np.ndarray | None = None,
 ) -> None:
     """Stamp drone i at ``(starts[i], altitude)``, level, its names prefixed ``uav{i}/``.
 
@@ -251,12 +271,15 @@ def _attach_drones(
     along their decimal digits: drone 735 is attached (prefix ``5/``) to a block of 10, that
     block (prefix ``3``) to a block of 100, that one (prefix ``uav7``) to the scene, so its names
     are ``uav735/...`` as before and the drones (their bodies, joints, actuators) come in the
-    same order, 0 to n - 1: the compiled model is the same, in O(n log n).
+    same order, 0 to n - 1: the compiled model is the same, in O(n log n). Drone i is scaled by
+    ``scales[i]`` (:func:`scale_robot`) unless that is exactly 1.
     """
     n = len(starts)
 
     def stamped(i: int) -> mujoco.MjSpec:
         child = drone.copy()
+        if scales is not None and scales[i] != 1.0:
+            scale_robot(child, float(scales[i]))
         body = child.body(DRONE_BODY)
         body.pos = [float(starts[i, 0]), float(starts[i, 1]), altitude]
         body.quat = [1.0, 0.0, 0.0, 0.0]
@@ -285,6 +308,105 @@ def _attach_drones(
                 break
             _attach(spec, block(lead, digits), f"uav{lead}")
         digits += 1
+
+
+def scale_robot(robot: mujoco.MjSpec, scale: float) -> None:
+    """Scale the quadrotor ``robot`` (a spec, in place) to ``scale`` times its length.
+
+    The scaling law (models/quadrotor/SCALING.md gives the sources): geometric similarity with
+    the thrust-to-weight ratio kept, as in Mahony, Kumar and Corke, "Multirotor aerial vehicles:
+    modeling, estimation, and control of quadrotor", IEEE Robotics & Automation Magazine 19(3),
+    2012, and Kumar and Michael, "Opportunities and challenges with autonomous micro aerial
+    vehicles", IJRR 31(11), 2012 (length L: mass ~ L^3, inertia ~ L^5):
+
+    * lengths x L: every geom's position and size (collision and visual: the collision radius
+      scales by L exactly), every site's position and size, capsule end points;
+    * mass x L^3 (constant density), inertia diagonal x L^5;
+    * rotor thrust limit (``ctrlrange``) x L^3: the same thrust-to-weight ratio, so the same
+      acceleration and tilt limits;
+    * yaw reaction torque per thrust (``gear[5]``, a length) x L: yaw moment ~ L^4;
+    * motor time constant unchanged (a stated choice: Froude similarity would give ~ L^0.5; the
+      flight controller's own motor model then stays the nominal one).
+
+    Parameters
+    ----------
+    robot : mujoco.MjSpec
+        The robot file's spec (or a copy): one free body with geoms, sites and site actuators.
+    scale : float
+        L > 0.
+    """
+    length, mass, inertia = scale, scale**3, scale**5
+    for body in robot.bodies:
+        if body.name == "world":
+            continue
+        body.mass = body.mass * mass
+        body.inertia = np.asarray(body.inertia) * inertia
+        body.ipos = np.asarray(body.ipos) * length
+    for geom in robot.geoms:
+        geom.pos = np.asarray(geom.pos) * length
+        geom.size = np.asarray(geom.size) * length
+        fromto = np.asarray(geom.fromto, dtype=float)
+        if np.all(np.isfinite(fromto)) and np.any(fromto != 0):
+            geom.fromto = fromto * length
+    for site in robot.sites:
+        site.pos = np.asarray(site.pos) * length
+        site.size = np.asarray(site.size) * length
+    for actuator in robot.actuators:
+        actuator.ctrlrange = np.asarray(actuator.ctrlrange) * mass
+        gear = np.asarray(actuator.gear, dtype=float).copy()
+        gear[5] *= length
+        actuator.gear = gear
+
+
+def robot_collision_radius(robot: mujoco.MjSpec) -> float:
+    """Horizontal extent of the robot's collision geoms about its centre of mass, m (the
+    Crazyflie's 0.0693 m for the bundled file)."""
+    model = robot.copy().compile()
+    body = model.body(DRONE_BODY).id
+    colliding = (model.geom_bodyid == body) & (
+        (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    )
+    return collision_radius(model, np.flatnonzero(colliding), model.body_ipos[body])
+
+
+def collision_radius(model: mujoco.MjModel, geom_ids: np.ndarray, centre: np.ndarray) -> float:
+    """Horizontal extent of a set of body geoms about ``centre`` (body frame), m.
+
+    Spheres, z-axis cylinders and capsules and axis-aligned boxes are exact; any other geom
+    counts with its bounding sphere (conservative).
+    """
+    extent = 0.0
+    for geom in geom_ids:
+        offset = model.geom_pos[geom] - centre
+        size = model.geom_size[geom]
+        aligned = np.allclose(model.geom_quat[geom], [1, 0, 0, 0])
+        kind = model.geom_type[geom]
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            reach = np.hypot(offset[0], offset[1]) + size[0]
+        elif aligned and kind in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
+            reach = np.hypot(offset[0], offset[1]) + size[0]
+        elif aligned and kind == mujoco.mjtGeom.mjGEOM_BOX:
+            reach = np.hypot(abs(offset[0]) + size[0], abs(offset[1]) + size[1])
+        else:
+            reach = np.hypot(offset[0], offset[1]) + model.geom_rbound[geom]
+        extent = max(extent, float(reach))
+    return extent
+
+
+def _check_radii(radii, n: int) -> np.ndarray:
+    array = np.asarray(radii, dtype=float).reshape(-1)
+    if array.shape != (n,) or not np.all(np.isfinite(array)) or not np.all(array > 0):
+        raise ValueError(f"drone_radii must be {n} finite numbers > 0, got {radii!r}")
+    return array
+
+
+def _check_scales(scales, n: int) -> np.ndarray | None:
+    if scales is None:
+        return None
+    array = np.asarray(scales, dtype=float).reshape(-1)
+    if array.shape != (n,) or not np.all(np.isfinite(array)) or not np.all(array > 0):
+        raise ValueError(f"drone_scales must be {n} finite numbers > 0, got {scales!r}")
+    return None if np.all(array == 1.0) else array
 
 
 def _attach(parent: mujoco.MjSpec, child: mujoco.MjSpec, prefix: str) -> None:

@@ -66,13 +66,15 @@ class PlannerInput:
         Per-agent target density mean, m, shape (n, 2).
     covariances : np.ndarray
         Per-agent target density covariance, m^2, shape (n, 2, 2).
-    agent_radius : float
-        Safety radius r_s the cells are built with (drone radius plus margins), m.
+    agent_radius : float | np.ndarray
+        Safety radius r_s the cells are built with (drone radius plus margins), m; for drones
+        of different sizes one per agent, shape (n,) (:func:`oavc.geometry.compute_cells`).
     sensing_radius : float | None
         Local sensing range, m; None for global knowledge.
-    neighbour_radius : float | None
+    neighbour_radius : float | np.ndarray | None
         Shift of the agent bisectors, m (>= ``agent_radius``, which then shifts only the arena
-        and the obstacles); None: ``agent_radius``.
+        and the obstacles), or one per agent, shape (n,): the bisector of i and j then lies
+        ``(r_a,i + r_a,j) / 2`` inside the midpoint; None: ``agent_radius``.
     agents : np.ndarray | None
         The agents to plan for at this tick (strictly increasing indices, shape (k,)); None:
         all. The output then lists these agents only, in this order.
@@ -89,9 +91,9 @@ class PlannerInput:
     bounds: tuple[float, float, float, float]
     means: np.ndarray
     covariances: np.ndarray
-    agent_radius: float
+    agent_radius: float | np.ndarray
     sensing_radius: float | None = None
-    neighbour_radius: float | None = None
+    neighbour_radius: float | np.ndarray | None = None
     agents: np.ndarray | None = None
     views: np.ndarray | None = None
 

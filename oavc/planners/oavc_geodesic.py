@@ -190,7 +190,8 @@ class GeodesicPlanner:
         means = np.asarray(snapshot.means, dtype=float)[order]
         covs = np.asarray(snapshot.covariances, dtype=float)[order]
         obstacles = np.asarray(snapshot.obstacles, dtype=float).reshape(-1, 3)
-        inflation = float(snapshot.agent_radius)
+        # one grid for every agent: with drones of different sizes, the largest margin
+        inflation = float(np.max(snapshot.agent_radius))
         cells = base.cells
         centroids, masses = base.centroids.copy(), base.masses.copy()
         live = np.flatnonzero(~np.asarray(cells.empty, dtype=bool))
