@@ -8,6 +8,11 @@ random double-integrator trajectories (|v| <= 1 m/s, |a| <= 2 m/s^2, a new accel
 at every physics step (500 Hz), flown in MuJoCo through ``oavc.plant.Plant``.
 
 Run: ``.venv/bin/python benchmarks/tracking.py [--seeds 5] [--drones 6] [--duration 20]``.
+
+Drones of other sizes (``[agents] radius``, the quadrotor model scaled by L,
+models/quadrotor/SCALING.md): ``--scales 2 4`` flies the same sweep (Lighthouse estimate, rotor
+drag, true motor tau 0.015, 0.03 and 0.07 s) with every drone scaled by each L and compares the
+worst error with TRACKING_MARGIN.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ from oavc.controllers.flight import (
     FlightController,
     FlightGains,
     random_reference,
+    scaled_gains,
+    scaled_tracking_margin,
 )
 from oavc.faults.base import Context
 from oavc.faults.hooks import Hooks
@@ -31,7 +38,7 @@ from oavc.faults.rotor_drag import RotorDragOptions
 from oavc.faults.wind import WindOptions
 from oavc.onboard import OnboardEstimator
 from oavc.plant import Plant
-from oavc.world import build_world
+from oavc.world import build_world, robot_collision_radius
 
 ALTITUDE = 1.0
 SPACING = 45.0  # m between drone starts: references drift at most 20 m in 20 s
@@ -44,25 +51,39 @@ def open_arena_plant(
     seed: int = 99,
     motor_time_constant: float | None = None,
     rotor_drag: bool = False,
+    scale: float = 1.0,
 ) -> Plant:
     """``n_drones`` in a line, far apart, with one obstacle far away; optionally in wind.
 
     The wind is attached the way a run attaches it (:class:`oavc.faults.hooks.Hooks`), its gusts
     drawn from the wind's stream of ``seed``, always with rotor drag (the wind gives only the
     air-motion part of the drag, :mod:`oavc.faults.wind`); ``rotor_drag``: rotor drag also
-    without wind.
+    without wind. ``scale``: every drone the quadrotor model scaled by L = ``scale``.
     """
     starts = np.column_stack([SPACING * np.arange(n_drones), np.zeros(n_drones)])
     half = SPACING * n_drones + 50.0
+    radii = None
+    if scale != 1.0:
+        import mujoco
+
+        from oavc.paths import quadrotor_xml
+
+        r_cf = robot_collision_radius(mujoco.MjSpec.from_file(str(quadrotor_xml())))
+        radii = np.full(n_drones, scale * r_cf)
     world = build_world(
         (-half, -half, half, half),
         ALTITUDE,
         np.array([[half - 5.0, half - 5.0, 0.3]]),
         starts,
         np.array([-half + 5.0, -half + 5.0]),
+        drone_radii=radii,
     )
     plant = Plant(world, actuation=actuation, motor_time_constant=motor_time_constant)
-    context = Context(n_drones=n_drones, timestep=plant.timestep)
+    context = Context(
+        n_drones=n_drones,
+        timestep=plant.timestep,
+        drone_scales=None if scale == 1.0 else (scale,) * n_drones,
+    )
     drag = RotorDragOptions() if (rotor_drag or wind is not None) else None
     Hooks.build({"wind": wind, "rotor_drag": drag}, context, seed).attach(plant)
     return plant
@@ -118,9 +139,10 @@ def report_tracking(
     **plant_options,
 ) -> float:
     worst_per_seed, all_errors, worst_vertical = [], [], 0.0
+    gains = scaled_gains(FlightGains(), plant_options.get("scale", 1.0))
     for seed in range(seeds):
         plant = open_arena_plant(drones, seed=seed, **plant_options)
-        horizontal, vertical = tracking_errors(plant, seed, duration, localization)
+        horizontal, vertical = tracking_errors(plant, seed, duration, localization, gains)
         worst_per_seed.append(horizontal.max())
         all_errors.append(horizontal.ravel())
         worst_vertical = max(worst_vertical, vertical.max())
@@ -179,7 +201,33 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--wind", action="store_true", help="also fly with wind and gusts")
     parser.add_argument("--range-only", action="store_true", help="only the motor-lag sweep")
+    parser.add_argument(
+        "--scales", type=float, nargs="+", help="only the sweep on drones scaled by these L"
+    )
     args = parser.parse_args()
+    if args.scales:
+        for scale in args.scales:
+            worst = 0.0
+            for tau in (0.015, 0.03, 0.07):
+                worst = max(
+                    worst,
+                    report_tracking(
+                        f"L = {scale:g}, lighthouse estimate, true motor tau {tau:g} s",
+                        args.seeds,
+                        args.drones,
+                        args.duration,
+                        localization="lighthouse",
+                        motor_time_constant=tau,
+                        rotor_drag=True,
+                        scale=scale,
+                    ),
+                )
+            margin = scaled_tracking_margin(TRACKING_MARGIN, scale)
+            print(
+                f"L = {scale:g}: worst horizontal {worst * 100:.2f} cm (its tracking margin "
+                f"{margin * 100:.3g} cm" + (")" if worst < margin else ": EXCEEDED)")
+            )
+        return
     # the published vehicle range, estimation and rotor drag on (the scenario defaults): true
     # motor time constant (the controller keeps its nominal 0.03 s model)
     worst_range = 0.0

@@ -41,7 +41,7 @@ the two stages at different rates.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Protocol
 
 import numpy as np
@@ -793,6 +793,40 @@ def random_reference(
     return p, v, a
 
 
+def scaled_gains(gains: FlightGains, scale: float) -> FlightGains:
+    """The gains for the quadrotor scaled by L = ``scale`` (models/quadrotor/SCALING.md).
+
+    Larger drones (L > 1) lose attitude authority: the largest body moment grows as thrust x arm
+    ~ L^4 and the inertia as L^5, so the largest angular acceleration falls as 1 / L; with the
+    Crazyflie's attitude gains (angular accelerations per radian) a drone of L = 4 saturated its
+    rotors and fell (``benchmarks/tracking.py --scales``). So the attitude loop is slowed as
+    Froude similarity slows time (t ~ L^0.5): kR / L and kOmega / L^0.5 (the same damping
+    ratio). The position gains stay (the same acceleration and speed limits). Drones of
+    L <= 1 keep every gain: they have more authority, and faster attitude gains would fight the
+    unchanged 30 ms motor lag.
+    """
+    factor = max(1.0, float(scale))
+    if factor == 1.0:
+        return gains
+    root = math.sqrt(factor)
+    return replace(
+        gains,
+        kR_roll_pitch=gains.kR_roll_pitch / factor,
+        kR_yaw=gains.kR_yaw / factor,
+        kOmega_roll_pitch=gains.kOmega_roll_pitch / root,
+        kOmega_yaw=gains.kOmega_yaw / root,
+    )
+
+
+def scaled_tracking_margin(margin: float, scale: float) -> float:
+    """The tracking share of the cell margin for the quadrotor scaled by L = ``scale``, m:
+    ``margin x max(1, L)`` (Froude similarity: the errors of similar manoeuvres scale with L).
+    Measured with :func:`scaled_gains` (``benchmarks/tracking.py --scales``, Lighthouse
+    estimate, true motor tau 0.015-0.07 s): worst 5.72 cm at L = 2 and 10.03 cm at L = 4,
+    against 10 and 20 cm; 4.97 cm at L = 0.5 against the Crazyflie's 5 cm."""
+    return margin * max(1.0, float(scale))
+
+
 class _Subset:
     """The rows ``index`` of a drone state (what :class:`FlightController` reads)."""
 
@@ -820,6 +854,8 @@ class FleetFlightController:
     ----------
     fleet : sequence of VehicleParams
         One per drone, length n.
+    scales : sequence of float
+        Each drone's length scale L_i (its gains are :func:`scaled_gains` of ``gains``).
     altitude, gains, timestep
         As in :class:`FlightController`.
     """
@@ -827,28 +863,50 @@ class FleetFlightController:
     def __init__(
         self,
         fleet,
+        scales,
         altitude: float,
         gains: FlightGains | None = None,
         *,
         timestep: float = 0.002,
     ):
         fleet = tuple(fleet)
-        if not fleet:
-            raise ValueError("fleet must hold at least one drone")
+        scales = [float(v) for v in scales]
+        if not fleet or len(scales) != len(fleet):
+            raise ValueError("fleet and scales must hold one entry per drone (at least one)")
         self.n_drones = len(fleet)
         self.gains = gains if gains is not None else FlightGains()
         groups: dict[int, list[int]] = {}
-        first: dict[int, VehicleParams] = {}
+        first: dict[int, int] = {}
         for i, params in enumerate(fleet):
-            key = next((k for k, p in first.items() if _same_vehicle(p, params)), len(first))
-            first.setdefault(key, params)
+            key = next(
+                (
+                    k
+                    for k, j in first.items()
+                    if _same_vehicle(fleet[j], params) and scales[j] == scales[i]
+                ),
+                len(first),
+            )
+            first.setdefault(key, i)
             groups.setdefault(key, []).append(i)
         self.groups = [np.array(rows) for rows in groups.values()]
         self.controllers = [
-            FlightController(first[key], len(rows), altitude, self.gains, timestep=timestep)
+            FlightController(
+                fleet[first[key]],
+                len(rows),
+                altitude,
+                scaled_gains(self.gains, scales[first[key]]),
+                timestep=timestep,
+            )
             for key, rows in groups.items()
         ]
+        self._group_of = np.empty(self.n_drones, dtype=int)
+        for g, rows in enumerate(self.groups):
+            self._group_of[rows] = g
         self.params = fleet[0]
+
+    def gains_of(self, drone: int) -> FlightGains:
+        """The gains drone ``drone`` is flown with."""
+        return self.controllers[self._group_of[drone]].gains
 
     def reset(self) -> None:
         """Every group's motor model at its hover thrust."""

@@ -14,7 +14,12 @@ import numpy as np
 
 from oavc.controllers import registry as controller_registry
 from oavc.controllers.base import ControllerContext
-from oavc.controllers.flight import TRACKING_MARGIN, FleetFlightController, FlightController
+from oavc.controllers.flight import (
+    TRACKING_MARGIN,
+    FleetFlightController,
+    FlightController,
+    scaled_tracking_margin,
+)
 from oavc.density import configuration_cost
 from oavc.errors import ScenarioError
 from oavc.estimation import TargetEstimator, measure
@@ -133,24 +138,33 @@ class Simulation:
         )
         tracking = scenario.physics.tracking_margin
         radii = self.plant.collision_radii  # each drone's, read from its compiled geoms
+        tracking = TRACKING_MARGIN if tracking is None else tracking
+        scales = self.world.drone_scales  # None: every drone the robot file's
+        trackings = None
+        if scales is not None:  # the tracking share grows with the drone (README "Drones of
+            # different sizes"): one per agent, or one number when they are all alike
+            trackings = tuple(scaled_tracking_margin(tracking, L) for L in scales.tolist())
+            tracking = max(trackings)
+        differ = scales is not None and not np.all(scales == scales[0])
         self.margins = Margins(
             radius=float(radii.max()),
-            tracking=TRACKING_MARGIN if tracking is None else tracking,
+            tracking=tracking,
             discretisation=self.controller.discretisation_margin,
-            radii=None if np.all(radii == radii[0]) else tuple(radii.tolist()),
+            radii=tuple(radii.tolist()) if differ else None,
+            trackings=trackings if differ else None,
         )
         self.metrics = StepMetrics(
             self.obstacles,
             self.margins.radius if self.margins.radii is None else radii,
             self.plant.n_drones,
         )
-        if self.plant.uniform:
+        if scales is None:
             self.flight = FlightController(
                 params, self.n, arena.altitude, timestep=self.plant.timestep
             )
-        else:  # drones of different sizes: each flown with its own vehicle parameters
+        else:  # scaled drones: each flown with its own vehicle parameters and gains
             self.flight = FleetFlightController(
-                self.plant.fleet, arena.altitude, timestep=self.plant.timestep
+                self.plant.fleet, scales, arena.altitude, timestep=self.plant.timestep
             )
         self.onboard = OnboardEstimator(
             scenario.localization,
@@ -199,7 +213,14 @@ class Simulation:
         )
         self.plant = Plant(self.world)
         self.hooks = Hooks.from_scenario(
-            sc, HookContext(n_drones=self.plant.n_drones, timestep=self.plant.timestep)
+            sc,
+            HookContext(
+                n_drones=self.plant.n_drones,
+                timestep=self.plant.timestep,
+                drone_scales=None
+                if self.world.drone_scales is None
+                else tuple(self.world.drone_scales.tolist()),
+            ),
         )
         self.hooks.attach(self.plant)
 
@@ -247,11 +268,14 @@ class Simulation:
         air = sc.disturbances.wind
         wind = 0.0
         if air is not None and air.speed_bound() > 0:
-            wind = wind_term(
-                speed_bound=air.speed_bound(),
-                drag_coefficient=float(DRAG_COEFFICIENTS[0]),
-                mass=min(float(p.mass) for p in self.plant.fleet),  # the lightest: largest
-                position_gain=self.flight.gains.kp_xy,
+            wind = max(
+                wind_term(
+                    speed_bound=air.speed_bound(),
+                    drag_coefficient=float(DRAG_COEFFICIENTS[0]) * factor,
+                    mass=float(params.mass),
+                    position_gain=gain,
+                )
+                for params, factor, gain in self._drag_and_gains()
             )
         terms = derived_terms(
             position_bound=self.onboard.position_bound,
@@ -269,6 +293,16 @@ class Simulation:
             communication=terms.communication,
             wind=terms.wind,
         )
+
+    def _drag_and_gains(self) -> list[tuple]:
+        """Per distinct drone: its vehicle, rotor-drag factor and horizontal position gain (all
+        drones one entry when they are the robot file's: today's wind term exactly)."""
+        if self.world.drone_scales is None:
+            return [(self.plant.params, 1.0, self.flight.gains.kp_xy)]
+        return [
+            (self.plant.fleet[i], float(scale) ** 2.5, self.flight.gains_of(i).kp_xy)
+            for i, scale in enumerate(self.world.drone_scales)
+        ]
 
     def _reset_link(self) -> None:
         """The link's copies in flight and views (None for the ideal link), no agent held."""
@@ -307,7 +341,12 @@ class Simulation:
                 "planner": self.planner.name,
                 "controller": sc.controller.name,
                 "scenario_text": sc.text,
-            },
+            }
+            | (
+                {}
+                if self.world.drone_scales is None
+                else {"drone_scales": self.world.drone_scales.tolist()}
+            ),
             self.obstacles,
             self.bounds,
             sc.arena.altitude,
@@ -355,7 +394,10 @@ class Simulation:
         self.b = np.ones((n, MAX_HALFPLANES))
         self.reference_plan = None  # what the flight controller tracks (MPC plans)
         self.outside = np.zeros(n, dtype=bool)  # agents outside their cell (for exit onsets)
-        self._allowance = float(self.margins.allowance)
+        allowances = self.margins.allowances()  # per agent for drones of different sizes
+        self._allowance = (
+            float(self.margins.allowance) if allowances is None else np.array(allowances)
+        )
         self._everyone = np.arange(n)
         self._reset_link()
         self.fresh: dict = {}  # what changed since the last recorded frame

@@ -107,7 +107,7 @@ class StepMetrics:
         target: np.ndarray,
         A: np.ndarray,
         b: np.ndarray,
-        allowance: float = math.inf,
+        allowance: float | np.ndarray = math.inf,
         outside: np.ndarray | None = None,
     ) -> StepFigures:
         """Figures for drone ``positions`` (n, 2), true ``target`` (2,) and padded cells.
@@ -119,7 +119,7 @@ class StepMetrics:
         With ``outside`` (bool, shape (n,), C-contiguous: which drones were outside their cell
         at the previous call), the cell-exit onsets against ``allowance`` (m) are counted into
         ``exit_onsets`` and ``outside`` is updated in place, in the same compiled call (the
-        loop's per-step exit count).
+        loop's per-step exit count). ``allowance`` may be one per drone, shape (n,).
         """
         xy = np.ascontiguousarray(positions[:, :2], dtype=np.float64)
         n = len(xy)
@@ -128,6 +128,10 @@ class StepMetrics:
         A = np.ascontiguousarray(A, dtype=np.float64)
         b = np.ascontiguousarray(b, dtype=np.float64)
         tx, ty = float(target[0]), float(target[1])
+        if isinstance(allowance, np.ndarray):  # one per drone (drones of different sizes)
+            allowances = np.ascontiguousarray(allowance, dtype=np.float64).reshape(n)
+        else:
+            allowances = np.full(n, float(allowance))
         counting = outside is not None
         if not counting:
             outside = np.zeros(n, dtype=np.bool_)
@@ -136,7 +140,7 @@ class StepMetrics:
         for _ in range(2):  # a second pass after renewing the candidate pairs
             if self._anchor is not None and _figures(
                 xy, tx, ty, A, b, self._anchor_xy, self._slack, self._kernel_pairs,
-                float(allowance), outside, out, excursions, empty,
+                allowances, outside, out, excursions, empty,
             ):  # fmt: skip
                 return StepFigures(
                     float(out[0]), float(out[1]), float(out[2]), excursions, empty,
@@ -216,7 +220,7 @@ def _figures(
     xy, tx, ty, A, b, anchor, slack, pairs, allowance, outside, out, excursions, empty
 ):  # pragma: no cover - compiled; tested against StepMetrics.figures_numpy
     """The figures of :meth:`StepMetrics.__call__` into ``out`` (obstacle, agent, tracking
-    clearance, largest excursion, exit onsets against ``allowance``, ``outside`` updated),
+    clearance, largest excursion, exit onsets against ``allowance`` (n,), ``outside`` updated),
     ``excursions`` and ``empty``; False (nothing written) when a drone is farther than ``slack``
     from its anchor, so that the candidate pairs must be renewed first."""
     agent_of, cx, cy, reach, first, second, pair_reach = pairs
@@ -254,7 +258,7 @@ def _figures(
         excursions[i] = excursion
         empty[i] = all_padding or overflow
         largest = max(largest, excursion)
-        now = excursion > allowance or empty[i]
+        now = excursion > allowance[i] or empty[i]
         if now and not outside[i]:
             onsets += 1
         outside[i] = now

@@ -365,6 +365,10 @@ class RerunRecorder:
         if not math.isfinite(altitude):
             raise ValueError(f"altitude must be finite, got {altitude}")
         self._begun = True
+        # drones of different sizes (``info["drone_scales"]``, one length scale per drone): each
+        # drone's body drawn at its size; absent: every drone the robot file's
+        scales = info.get("drone_scales")
+        self._drone_scales = None if scales is None else [float(v) for v in scales]
         self._altitude = float(altitude)
         self._origin = recording_origin((xmin, ymin, xmax, ymax))
         self._origin3 = np.array([*self._origin, 0.0])
@@ -542,8 +546,10 @@ class RerunRecorder:
         colors = agent_colors(n)
         body = _drone_body()
         log = self._stream.log
+        scales = getattr(self, "_drone_scales", None)
         for i in range(n):
-            log(f"world/drones/{i}/body", rr.LineStrips3D(body, colors=colors[i]), static=True)
+            shape = body if scales is None else [part * scales[i] for part in body]
+            log(f"world/drones/{i}/body", rr.LineStrips3D(shape, colors=colors[i]), static=True)
         for prefix, points, lines in (
             ("world", rr.Points3D, rr.LineStrips3D),
             ("top/map", rr.Points2D, rr.LineStrips2D),

@@ -168,6 +168,8 @@ AgentRadius = Annotated[float, Field(ge=MIN_AGENT_RADIUS, le=MAX_AGENT_RADIUS)]
 def _agent_radius(value: Any) -> Any:
     """``[agents] radius``: a number or a non-empty list of numbers, each within the limits
     (checked here so that a message names the key, not a branch of the union)."""
+    if value is None:
+        return None
     values = value if isinstance(value, tuple | list) else (value,)
     if isinstance(value, tuple | list) and not value:
         raise ValueError("expected a number or a list of numbers, got an empty list")

@@ -90,8 +90,11 @@ class Margins:
         without wind or with the nominal margin), m. Shifts every boundary, like tracking.
     radii : tuple of float or None
         Each drone's collision radius r_i, m, when they differ (``[agents] radius`` with a list);
-        ``radius`` is then the largest, and the scalar totals are the largest drone's. None:
-        every drone has ``radius``.
+        ``radius`` is then the largest, ``tracking`` the largest of ``trackings``, and the scalar
+        totals are upper bounds of the per-agent ones. None: every drone has ``radius``.
+    trackings : tuple of float or None
+        Each drone's tracking share, m (with ``radii``; the tracking margin scaled with the drone,
+        :func:`oavc.controllers.flight.scaled_tracking_margin`).
     """
 
     radius: float
@@ -101,14 +104,29 @@ class Margins:
     communication: float = 0.0
     wind: float = 0.0
     radii: tuple[float, ...] | None = None
+    trackings: tuple[float, ...] | None = None
+
+    def _trackings(self) -> tuple[float, ...]:
+        return self.trackings if self.trackings is not None else (self.tracking,) * len(self.radii)
 
     def obstacle_shifts(self) -> tuple[float, ...] | None:
-        """Each agent's own arena and obstacle shift r_o,i = r_i + tracking + discretisation +
+        """Each agent's own arena and obstacle shift r_o,i = r_i + tracking_i + discretisation +
         localization + wind, m; None when every drone has ``radius`` (then ``obstacle_total``)."""
         if self.radii is None:
             return None
-        rest = (self.tracking, self.discretisation, self.localization, self.wind)
-        return tuple(r + rest[0] + rest[1] + rest[2] + rest[3] for r in self.radii)
+        rest = (self.discretisation, self.localization, self.wind)
+        return tuple(
+            r + t + rest[0] + rest[1] + rest[2]
+            for r, t in zip(self.radii, self._trackings(), strict=True)
+        )
+
+    def allowances(self) -> tuple[float, ...] | None:
+        """Each agent's :attr:`allowance` (its own tracking share), m; None as
+        :meth:`obstacle_shifts`."""
+        if self.radii is None:
+            return None
+        rest = (self.discretisation, self.localization, self.wind)
+        return tuple(t + rest[0] + rest[1] + rest[2] for t in self._trackings())
 
     def bisector_shifts(self) -> tuple[float, ...] | None:
         """Each agent's bisector margin r_a,i = r_o,i + communication, m (the bisector between
@@ -143,6 +161,7 @@ class Margins:
         if self.radii is not None:
             per_agent = {
                 "radii": list(self.radii),
+                "trackings": list(self._trackings()),
                 "obstacle_shifts": list(self.obstacle_shifts()),
                 "bisector_shifts": list(self.bisector_shifts()),
             }

@@ -33,7 +33,10 @@ def test_run_writes_the_contracted_outputs(tmp_path):
         assert traj["agents"].shape[1:] == (n, 3)
         assert traj["target"].shape == (len(traj["t"]), 2)
         assert traj["bounds"].shape == (4,)
-        assert 0.05 < float(traj["agent_radius"]) < 0.1
+        # per agent since issue 14 (drones of different sizes): shape (n,), here all the
+        # Crazyflie's
+        assert traj["agent_radius"].shape == (n,)
+        assert np.all((0.05 < traj["agent_radius"]) & (traj["agent_radius"] < 0.1))
     for name in ("fig3_cells.png", "fig4_trajectories.png", "fig5_cost.png"):
         assert (out / name).stat().st_size > 10_000
     assert not (out / "recording.rrd").exists()

@@ -70,11 +70,24 @@ class Context:
     rng : numpy.random.Generator or None
         The effect's own random stream, ``scenario_rng(seed, section, index=spec.stream)``
         (filled in per effect by :meth:`oavc.faults.hooks.Hooks.build`; None before).
+    drone_scales : tuple of float or None
+        Length scale L_i of each drone (``[agents] radius``, :func:`oavc.world.scale_robot`);
+        None: every drone is the robot file's.
     """
 
     n_drones: int
     timestep: float
     rng: np.random.Generator | None = None
+    drone_scales: tuple[float, ...] | None = None
+
+    def drag_factors(self) -> np.ndarray | None:
+        """Per-drone factor of the rotor-drag coefficients, shape (n, 1): ``L_i ** 2.5``
+        (Froude similarity: a force per speed ~ mass / time ~ L^3 / L^0.5, so the drag
+        acceleration at similar speeds is the same; models/quadrotor/SCALING.md); None for
+        drones of the robot file's size."""
+        if self.drone_scales is None:
+            return None
+        return np.asarray(self.drone_scales, dtype=float)[:, None] ** 2.5
 
     def __post_init__(self) -> None:
         if isinstance(self.n_drones, bool) or not isinstance(self.n_drones, int | np.integer):

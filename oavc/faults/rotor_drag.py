@@ -85,11 +85,15 @@ class RotorDrag:
     options : RotorDragOptions
         Horizontal and vertical coefficients, N s/m.
     context : Context
-        Unused (the drag is deterministic).
+        Drones of different sizes: each one's coefficients scaled by
+        :meth:`Context.drag_factors` (the drag is deterministic).
     """
 
     def __init__(self, options: RotorDragOptions, context: Context):
         self.coefficients = np.array([options.horizontal, options.horizontal, options.vertical])
+        factors = context.drag_factors()
+        if factors is not None:  # (n, 3): one row per drone
+            self.coefficients = factors * self.coefficients
 
     def __call__(self, t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Drag forces, N, world frame, shape (n, 3), from the velocities (m/s, (n, 3))."""

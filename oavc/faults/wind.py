@@ -92,6 +92,8 @@ class Wind:
             self.phases = rng.uniform(0.0, 2.0 * np.pi, context.n_drones)
         self.rng = rng if self.gust_std > 0 else None
         self.gusts = np.zeros((context.n_drones, 3))  # m/s, world frame
+        factors = context.drag_factors()  # drones of different sizes: (n, 3) coefficients
+        self.coefficients = DRAG_COEFFICIENTS if factors is None else factors * DRAG_COEFFICIENTS
 
     def __call__(self, t: float, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Advance the gusts by one physics step; the forces ``k (w + g)``, N, shape (n, 3).
@@ -105,7 +107,7 @@ class Wind:
         if self.phases is not None:
             wave = self.amplitude * np.sin(self.omega * t + self.phases)
             air = air + wave[:, None] * self.direction
-        return DRAG_COEFFICIENTS * air
+        return self.coefficients * air
 
 
 def build(options: WindOptions, context: Context) -> Wind | None:
