@@ -821,9 +821,10 @@ def scaled_gains(gains: FlightGains, scale: float) -> FlightGains:
 def scaled_tracking_margin(margin: float, scale: float) -> float:
     """The tracking share of the cell margin for the quadrotor scaled by L = ``scale``, m:
     ``margin x max(1, L)`` (Froude similarity: the errors of similar manoeuvres scale with L).
-    Measured with :func:`scaled_gains` (``benchmarks/tracking.py --scales``, Lighthouse
-    estimate, true motor tau 0.015-0.07 s): worst 5.72 cm at L = 2 and 10.03 cm at L = 4,
-    against 10 and 20 cm; 4.97 cm at L = 0.5 against the Crazyflie's 5 cm."""
+    Measured with :func:`scaled_gains` (``benchmarks/tracking.py --seeds 3 --drones 4
+    --duration 10 --scales 0.433 2 4.33``: Lighthouse estimate, rotor drag, true motor tau
+    0.015, 0.03 and 0.07 s, the ends of ``[agents] radius``): worst 4.62 cm at L = 0.433
+    (against 5 cm), 6.03 cm at L = 2 (10 cm), 9.78 cm at L = 4.33 (21.7 cm)."""
     return margin * max(1.0, float(scale))
 
 

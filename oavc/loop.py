@@ -279,7 +279,9 @@ class Simulation:
             )
         terms = derived_terms(
             position_bound=self.onboard.position_bound,
-            tracking=nominal.tracking,
+            # drones of different sizes: the smallest tracking share (the communication term
+            # covers what neighbour j's own share does not: README "Drones of different sizes")
+            tracking=nominal.tracking if nominal.trackings is None else min(nominal.trackings),
             discretisation=nominal.discretisation,
             max_speed=sc.agents.max_speed,
             age_bound=self.link_model.age_bound,
@@ -300,7 +302,7 @@ class Simulation:
         if self.world.drone_scales is None:
             return [(self.plant.params, 1.0, self.flight.gains.kp_xy)]
         return [
-            (self.plant.fleet[i], float(scale) ** 2.5, self.flight.gains_of(i).kp_xy)
+            (self.plant.fleet[i], float(scale) ** 3, self.flight.gains_of(i).kp_xy)
             for i, scale in enumerate(self.world.drone_scales)
         ]
 

@@ -81,13 +81,14 @@ class Context:
     drone_scales: tuple[float, ...] | None = None
 
     def drag_factors(self) -> np.ndarray | None:
-        """Per-drone factor of the rotor-drag coefficients, shape (n, 1): ``L_i ** 2.5``
-        (Froude similarity: a force per speed ~ mass / time ~ L^3 / L^0.5, so the drag
-        acceleration at similar speeds is the same; models/quadrotor/SCALING.md); None for
-        drones of the robot file's size."""
+        """Per-drone factor of the rotor-drag coefficients, shape (n, 1): ``L_i ** 3``, the
+        drone's mass ratio, so that the drag acceleration at a given speed is the Crazyflie's
+        (the scaled drones fly the same speeds and accelerations; models/quadrotor/SCALING.md
+        gives the reasons and the Froude alternative, L^2.5); None for drones of the robot
+        file's size."""
         if self.drone_scales is None:
             return None
-        return np.asarray(self.drone_scales, dtype=float)[:, None] ** 2.5
+        return np.asarray(self.drone_scales, dtype=float)[:, None] ** 3
 
     def __post_init__(self) -> None:
         if isinstance(self.n_drones, bool) or not isinstance(self.n_drones, int | np.integer):
