@@ -322,9 +322,7 @@ def compute_cells(
         Vertices, half-planes, row sources and the empty flags of all ``n`` agents, or of the
         listed ``agents`` in their order (``flat.owners`` then index that list).
     """
-    p, obstacle_set, box, _, s = _validate(
-        positions, obstacles, bounds, kind, 0.0, sensing_radius
-    )
+    p, obstacle_set, box, _, s = _validate(positions, obstacles, bounds, kind, 0.0, sensing_radius)
     n = len(p)
     r_s, r_n, own = _shifts(agent_radius, neighbour_radius, n)
     if n == 0:

@@ -183,6 +183,7 @@ def _agent_radius(value: Any) -> Any:
             )
     return tuple(float(r) for r in value) if isinstance(value, tuple | list) else float(value)
 
+
 # ----------------------------------------------------------------------------- sections
 
 
