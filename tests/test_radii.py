@@ -349,3 +349,60 @@ def test_a_short_mixed_size_flight_has_no_contact_and_per_pair_clearances(tmp_pa
     # the summary's minima are over every physics step, the trajectory is sampled
     assert 0.0 < summary["min_agent_clearance"] <= pair.min() + 1e-12
     assert 0.0 < summary["min_obstacle_clearance"] <= surface.min() + 1e-12
+
+
+# ------------------------------------------------------------ contacts and the recording
+def test_scaled_drones_touching_are_classified_by_owner():
+    """Drone 1 (L = 3) overlaps a pillar and drone 2 (L = 0.5) overlaps drone 1's rotor disc:
+    MuJoCo finds the contacts on the scaled geoms and the plant names the right drones."""
+    radii = np.array([1.0, 3.0, 0.5]) * R_CF
+    diagonal = np.array([1.0, 1.0]) / np.sqrt(2.0)  # the rotors sit on the diagonals
+    one = np.array([3.0, 0.0])
+    starts = np.array([[0.0, 0.0], one, one + 3.3 * R_CF * diagonal])  # 0.2 r overlap
+    pillar = np.array([[*(one + (3 * R_CF + 0.25) * diagonal * [1, -1]), 0.3]])  # 5 cm into it
+    world = build_world((-2, -2, 6, 2), 1.0, pillar, starts, [0.0, 1.5], drone_radii=radii)
+    plant = Plant(world)
+    plant.step()
+    kinds = {(c.kind, c.drones, c.obstacle) for c in plant.new_contacts()}
+    assert ("drone-obstacle", (1,), 0) in kinds
+    assert ("drone-drone", (1, 2), None) in kinds
+    assert not any(0 in drones for _, drones, _ in kinds)
+
+
+def test_the_recording_draws_each_drone_at_its_size(tmp_path):
+    from rerun.chunk import RrdReader
+
+    from oavc.recording import Frame
+    from oavc.rerun_recorder import RerunRecorder
+
+    def body_extent(path, i):
+        rows = [
+            r
+            for c in RrdReader(path)
+            .stream()
+            .filter(content=f"/world/drones/{i}/body", is_static=True)
+            .to_chunks()
+            for r in c.to_record_batch().to_pylist()
+            if "LineStrips3D:strips" in r
+        ]
+        return max(np.abs(np.array(p)[:, :2]).max() for p in rows[0]["LineStrips3D:strips"])
+
+    extents = []
+    for scales in (None, [1.0, 2.5]):
+        path = tmp_path / f"{scales}.rrd"
+        recorder = RerunRecorder(path)
+        info = {"scenario": "s", "seed": 0, "planner": "oavc"}
+        recorder.begin(info | ({} if scales is None else {"drone_scales": scales}),
+                       np.zeros((0, 3)), (0, 0, 4, 4), 1.0)  # fmt: skip
+        recorder.frame(
+            Frame(
+                time=0.0, positions=np.array([[1.0, 1.0, 1.0], [3.0, 3.0, 1.0]]),
+                quaternions=np.tile([1.0, 0, 0, 0], (2, 1)), target=np.array([2.0, 2.0]),
+                estimate_mean=np.array([2.0, 2.0]), estimate_cov=np.eye(2) * 0.01,
+            )
+        )  # fmt: skip
+        recorder.end({"status": "ok"})
+        extents.append([body_extent(path, i) for i in range(2)])
+    plain, scaled = extents
+    assert plain[0] == plain[1] == pytest.approx(scaled[0])
+    assert scaled[1] == pytest.approx(2.5 * scaled[0])
