@@ -14,6 +14,10 @@ kind                   agent ``k`` (d = |p_k-p_i|)  obstacle ``j`` (d = |z_j - p
 ``oavc``               ``h = d / 2 - r_s``       ``h = d - R - r_s`` (tangent to R + r_s)
 =====================  ========================  ===========================================
 
+With per-agent radii (``agent_radius`` and ``neighbour_radius`` of shape (n,), drones of
+different sizes) ``r_s`` above is agent i's own for the arena and the obstacles, and an agent
+bisector sits at ``h = d / 2 - (r_n,i + r_n,k) / 2`` (``bvc``/``oavc``).
+
 Defined behaviour at the edges of validity (each is tested):
 
 * A cell always contains its agent. An agent that violates one of its half-planes strictly
@@ -236,8 +240,12 @@ def cells(
         Arena ``(xmin, ymin, xmax, ymax)`` (m).
     kind : {"voronoi", "voronoi_obstacles", "bvc", "oavc"}
         Which cell to build (module docstring).
-    agent_radius : float
-        Safety radius r_s >= 0 (m); every kind shrinks the arena by it.
+    agent_radius : float or array_like
+        Safety radius r_s >= 0 (m); every kind shrinks the arena by it. Or one per agent,
+        shape (n,) (drones of different sizes): agent i's arena sides and obstacle half-planes
+        use its own r_s,i and the buffered bisector of i and k lies ``(r_s,i + r_s,k) / 2``
+        inside the midpoint (``h = d / 2 - (r_s,i + r_s,k) / 2``); equal values are exactly
+        the scalar's cells.
     sensing_radius : float or None
         None for global knowledge; else s > 0 (m): agent ``i`` only uses agents within ``s`` and
         obstacles whose surface is within ``s`` (``d_ij - R_j <= s``).
@@ -299,9 +307,11 @@ def compute_cells(
 
     Parameters
     ----------
-    neighbour_radius : float or None
+    neighbour_radius : float, array_like or None
         Shift of the agent bisectors, m (``h = d / 2 - neighbour_radius`` for the buffered
-        kinds); None: ``agent_radius``. The arena and the obstacles keep ``agent_radius``.
+        kinds), or one per agent, shape (n,) (``h = d / 2 - (r_n,i + r_n,k) / 2``, each
+        ``r_n,i >= r_s,i``); None: ``agent_radius``. The arena and the obstacles keep
+        ``agent_radius``.
         The imperfect-knowledge margin (:mod:`oavc.margin`) makes it larger than
         ``agent_radius``.
     agents : sequence of int or None
