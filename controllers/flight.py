@@ -844,8 +844,8 @@ class FleetFlightController:
     """The flight controller for drones of different sizes: each drone flown with its own
     vehicle parameters (mass, inertia, thrust limit, mixer from its rotor positions).
 
-    Drones with equal parameters share one :class:`FlightController` (its compiled kernel over
-    them); a call runs each group's controller on its rows. The gains are the same for every
+    Drones with equal parameters share one :class:`FlightController`'s constants; a call runs
+    each group's rows through its compiled kernel, all groups in one compiled call. The gains are the same for every
     drone: they are per unit mass and inertia (accelerations), so with the thrust-to-weight
     ratio kept by the scaling (models/quadrotor/SCALING.md) each drone's ideal closed loop has the
     same bandwidth; what the larger ones lose is attitude authority (largest angular
@@ -904,24 +904,101 @@ class FleetFlightController:
         for g, rows in enumerate(self.groups):
             self._group_of[rows] = g
         self.params = fleet[0]
+        # one compiled call for all groups (:func:`_control_groups`): each group's kernel inputs
+        # stacked, its drones listed in ``_order[_bounds[g]:_bounds[g + 1]]``
+        self._order = np.concatenate(self.groups).astype(np.intp)
+        self._bounds = np.cumsum([0] + [len(rows) for rows in self.groups]).astype(np.intp)
+        stack = lambda name: np.ascontiguousarray(  # noqa: E731
+            np.stack([getattr(c, name) for c in self.controllers])
+        )
+        self._kernel = tuple(
+            stack(name)
+            for name in (
+                "_kernel_gains", "_thrust_map", "_wrench_map", "mixer", "_collective_direction"
+            )
+        )  # fmt: skip
+        self.reset()
 
     def gains_of(self, drone: int) -> FlightGains:
         """The gains drone ``drone`` is flown with."""
         return self.controllers[self._group_of[drone]].gains
 
     def reset(self) -> None:
-        """Every group's motor model at its hover thrust."""
-        for controller in self.controllers:
+        """Every drone's motor model at its hover thrust."""
+        self.motor_thrust = np.empty((self.n_drones, 4))
+        for rows, controller in zip(self.groups, self.controllers, strict=True):
             controller.reset()
+            self.motor_thrust[rows] = controller.motor_thrust
 
     def __call__(self, state, p_ref, v_ref, a_ref) -> np.ndarray:
         """Rotor thrust commands for all drones, N, shape (n, 4) (see
-        :meth:`FlightController.__call__`)."""
+        :meth:`FlightController.__call__`): each group's rows through the same kernel as its
+        :class:`FlightController` (:meth:`call_groups` is that, one Python call per group)."""
+        n = self.n_drones
+        if state.position.shape != (n, 3) or state.rotation.shape != (n, 3, 3):
+            raise ValueError(f"state must describe {n} drones")
+        for name, ref in (("p_ref", p_ref), ("v_ref", v_ref), ("a_ref", a_ref)):
+            if np.shape(ref) != (n, 2):
+                raise ValueError(f"{name} must have shape ({n}, 2), got {np.shape(ref)}")
+        thrusts = np.empty((n, 4))
+        status = _control_groups(
+            _f64(state.position), _f64(state.velocity), _f64(state.rotation),
+            _f64(state.angular_velocity), _f64(p_ref), _f64(v_ref), _f64(a_ref),
+            self._order, self._bounds, *self._kernel, self.motor_thrust, thrusts,
+        )  # fmt: skip
+        if status:
+            raise ValueError("non-finite rotor thrusts: check the state and the references")
+        return thrusts
+
+    def call_groups(self, state, p_ref, v_ref, a_ref) -> np.ndarray:
+        """:meth:`__call__` as one :class:`FlightController` call per group (the reference the
+        tests compare the compiled path with; it advances the groups' own motor models)."""
         p_ref, v_ref, a_ref = (np.asarray(ref, dtype=float) for ref in (p_ref, v_ref, a_ref))
         thrusts = np.empty((self.n_drones, 4))
         for rows, controller in zip(self.groups, self.controllers, strict=True):
             thrusts[rows] = controller(_Subset(state, rows), p_ref[rows], v_ref[rows], a_ref[rows])
         return thrusts
+
+
+@njit(cache=True)
+def _control_groups(
+    position,
+    velocity,
+    rotation,
+    omega,
+    p_ref,
+    v_ref,
+    a_ref,
+    order,
+    bounds,
+    gains,
+    thrust_maps,
+    wrench_maps,
+    mixers,
+    directions,
+    motor,
+    out,
+):  # pragma: no cover - compiled; tested against FleetFlightController.call_groups
+    """:func:`_control` for each group of equal drones (rows ``order[bounds[g]:bounds[g + 1]]``
+    with the group's stacked kernel inputs), gathered and scattered back; 1 for non-finite."""
+    for g in range(bounds.size - 1):
+        rows = order[bounds[g] : bounds[g + 1]]
+        k = rows.size
+        mine = np.empty((k, 4))
+        model = np.empty((k, 4))
+        for r in range(k):
+            model[r] = motor[rows[r]]
+        status = _control(
+            position[rows], velocity[rows], rotation[rows], omega[rows], p_ref[rows],
+            v_ref[rows], a_ref[rows], gains[g], thrust_maps[g], wrench_maps[g], mixers[g],
+            directions[g], model, np.zeros((k, _N_FEATURES)), mine,
+        )  # fmt: skip
+        if status:
+            return 1
+        for r in range(k):
+            out[rows[r]] = mine[r]
+            motor[rows[r]] = model[r]
+    return 0
 
 
 def _same_vehicle(a: VehicleParams, b: VehicleParams) -> bool:

@@ -406,3 +406,26 @@ def test_the_recording_draws_each_drone_at_its_size(tmp_path):
     plain, scaled = extents
     assert plain[0] == plain[1] == pytest.approx(scaled[0])
     assert scaled[1] == pytest.approx(2.5 * scaled[0])
+
+
+def test_the_fleet_controllers_compiled_call_is_one_flight_controller_per_size():
+    radii = np.array([0.5, 2.0, 1.0, 2.0, 4.0]) * R_CF
+    starts = np.column_stack([np.arange(5) * 2.0, np.zeros(5)])
+    world = build_world((-2, -2, 11, 2), 1.0, np.zeros((0, 3)), starts, [0, 1.5], drone_radii=radii)
+    plant = Plant(world)
+    compiled, grouped = (
+        FleetFlightController(plant.fleet, world.drone_scales, 1.0, timestep=plant.timestep)
+        for _ in range(2)
+    )
+    assert len(compiled.controllers) == 4  # the two L = 2 drones share one
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        state = plant.state()
+        p_ref = starts + rng.normal(0.0, 0.3, (5, 2))  # large steps: rotors saturate
+        v_ref, a_ref = rng.normal(0.0, 0.5, (5, 2)), rng.normal(0.0, 1.0, (5, 2))
+        thrusts = compiled(state, p_ref, v_ref, a_ref)
+        assert thrusts.tobytes() == grouped.call_groups(state, p_ref, v_ref, a_ref).tobytes()
+        plant.command(thrusts)
+        plant.step()
+    with pytest.raises(ValueError, match="p_ref"):
+        compiled(plant.state(), np.zeros((4, 2)), v_ref, a_ref)
