@@ -369,7 +369,9 @@ class AgentsConfig(StrictModel):
     ``agents.count``); explicit positions are checked against it, after the random obstacles are
     drawn. A run draws random starts at ``max(c, r_s)``, its safety margin (README "The safety
     margin"; 0.19 m with the defaults), so that whether it starts never depends on the seed;
-    explicit positions must give every agent a free cell at r_s (else the run is refused).
+    explicit positions must give every agent a free cell at r_s (else the run is refused). With
+    drones of different sizes (``radius`` a list) random starts use the largest r_s, and each
+    explicit start is checked with its own agent's margins.
     """
 
     model_config = ConfigDict(
