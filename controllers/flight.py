@@ -41,7 +41,7 @@ the two stages at different rates.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Protocol
 
 import numpy as np
@@ -791,3 +791,221 @@ def random_reference(
         ]
     )
     return p, v, a
+
+
+def scaled_gains(gains: FlightGains, scale: float) -> FlightGains:
+    """The gains for the quadrotor scaled by L = ``scale`` (models/quadrotor/SCALING.md).
+
+    Larger drones (L > 1) lose attitude authority: the largest body moment grows as thrust x arm
+    ~ L^4 and the inertia as L^5, so the largest angular acceleration falls as 1 / L; with the
+    Crazyflie's attitude gains (angular accelerations per radian) a drone of L = 4 saturated its
+    rotors and fell (``benchmarks/tracking.py --scales``). So the attitude loop is slowed as
+    Froude similarity slows time (t ~ L^0.5): kR / L and kOmega / L^0.5 (the same damping
+    ratio). The position gains stay (the same acceleration and speed limits). Drones of
+    L <= 1 keep every gain: they have more authority, and faster attitude gains would fight the
+    unchanged 30 ms motor lag.
+    """
+    factor = max(1.0, float(scale))
+    if factor == 1.0:
+        return gains
+    root = math.sqrt(factor)
+    return replace(
+        gains,
+        kR_roll_pitch=gains.kR_roll_pitch / factor,
+        kR_yaw=gains.kR_yaw / factor,
+        kOmega_roll_pitch=gains.kOmega_roll_pitch / root,
+        kOmega_yaw=gains.kOmega_yaw / root,
+    )
+
+
+def scaled_tracking_margin(margin: float, scale: float) -> float:
+    """The tracking share of the cell margin for the quadrotor scaled by L = ``scale``, m:
+    ``margin x max(1, L)`` (Froude similarity: the errors of similar manoeuvres scale with L).
+    Measured with :func:`scaled_gains` (``benchmarks/tracking.py --seeds 3 --drones 4
+    --duration 10 --scales 0.433 2 4.33``: Lighthouse estimate, rotor drag, true motor tau
+    0.015, 0.03 and 0.07 s, the ends of ``[agents] radius``): worst 4.62 cm at L = 0.433
+    (against 5 cm), 6.03 cm at L = 2 (10 cm), 9.78 cm at L = 4.33 (21.7 cm)."""
+    return margin * max(1.0, float(scale))
+
+
+class _Subset:
+    """The rows ``index`` of a drone state (what :class:`FlightController` reads)."""
+
+    __slots__ = ("position", "velocity", "rotation", "angular_velocity")
+
+    def __init__(self, state: DroneStateLike, index: np.ndarray):
+        self.position = state.position[index]
+        self.velocity = state.velocity[index]
+        self.rotation = state.rotation[index]
+        self.angular_velocity = state.angular_velocity[index]
+
+
+class FleetFlightController:
+    """The flight controller for drones of different sizes: each drone flown with its own
+    vehicle parameters (mass, inertia, thrust limit, mixer from its rotor positions).
+
+    Drones with equal parameters share one :class:`FlightController`'s constants; a call runs
+    each group's rows through its compiled kernel, all groups in one compiled call. The gains are the same for every
+    drone: they are per unit mass and inertia (accelerations), so with the thrust-to-weight
+    ratio kept by the scaling (models/quadrotor/SCALING.md) each drone's ideal closed loop has the
+    same bandwidth; what the larger ones lose is attitude authority (largest angular
+    acceleration ~ 1/L), measured by ``benchmarks/tracking.py --scales``.
+
+    Parameters
+    ----------
+    fleet : sequence of VehicleParams
+        One per drone, length n.
+    scales : sequence of float
+        Each drone's length scale L_i (its gains are :func:`scaled_gains` of ``gains``).
+    altitude, gains, timestep
+        As in :class:`FlightController`.
+    """
+
+    def __init__(
+        self,
+        fleet,
+        scales,
+        altitude: float,
+        gains: FlightGains | None = None,
+        *,
+        timestep: float = 0.002,
+    ):
+        fleet = tuple(fleet)
+        scales = [float(v) for v in scales]
+        if not fleet or len(scales) != len(fleet):
+            raise ValueError("fleet and scales must hold one entry per drone (at least one)")
+        self.n_drones = len(fleet)
+        self.gains = gains if gains is not None else FlightGains()
+        groups: dict[int, list[int]] = {}
+        first: dict[int, int] = {}
+        for i, params in enumerate(fleet):
+            key = next(
+                (
+                    k
+                    for k, j in first.items()
+                    if _same_vehicle(fleet[j], params) and scales[j] == scales[i]
+                ),
+                len(first),
+            )
+            first.setdefault(key, i)
+            groups.setdefault(key, []).append(i)
+        self.groups = [np.array(rows) for rows in groups.values()]
+        self.controllers = [
+            FlightController(
+                fleet[first[key]],
+                len(rows),
+                altitude,
+                scaled_gains(self.gains, scales[first[key]]),
+                timestep=timestep,
+            )
+            for key, rows in groups.items()
+        ]
+        self._group_of = np.empty(self.n_drones, dtype=int)
+        for g, rows in enumerate(self.groups):
+            self._group_of[rows] = g
+        self.params = fleet[0]
+        # one compiled call for all groups (:func:`_control_groups`): each group's kernel inputs
+        # stacked, its drones listed in ``_order[_bounds[g]:_bounds[g + 1]]``
+        self._order = np.concatenate(self.groups).astype(np.intp)
+        self._bounds = np.cumsum([0] + [len(rows) for rows in self.groups]).astype(np.intp)
+        stack = lambda name: np.ascontiguousarray(  # noqa: E731
+            np.stack([getattr(c, name) for c in self.controllers])
+        )
+        self._kernel = tuple(
+            stack(name)
+            for name in (
+                "_kernel_gains", "_thrust_map", "_wrench_map", "mixer", "_collective_direction"
+            )
+        )  # fmt: skip
+        self.reset()
+
+    def gains_of(self, drone: int) -> FlightGains:
+        """The gains drone ``drone`` is flown with."""
+        return self.controllers[self._group_of[drone]].gains
+
+    def reset(self) -> None:
+        """Every drone's motor model at its hover thrust."""
+        self.motor_thrust = np.empty((self.n_drones, 4))
+        for rows, controller in zip(self.groups, self.controllers, strict=True):
+            controller.reset()
+            self.motor_thrust[rows] = controller.motor_thrust
+
+    def __call__(self, state, p_ref, v_ref, a_ref) -> np.ndarray:
+        """Rotor thrust commands for all drones, N, shape (n, 4) (see
+        :meth:`FlightController.__call__`): each group's rows through the same kernel as its
+        :class:`FlightController` (:meth:`call_groups` is that, one Python call per group)."""
+        n = self.n_drones
+        if state.position.shape != (n, 3) or state.rotation.shape != (n, 3, 3):
+            raise ValueError(f"state must describe {n} drones")
+        for name, ref in (("p_ref", p_ref), ("v_ref", v_ref), ("a_ref", a_ref)):
+            if np.shape(ref) != (n, 2):
+                raise ValueError(f"{name} must have shape ({n}, 2), got {np.shape(ref)}")
+        thrusts = np.empty((n, 4))
+        status = _control_groups(
+            _f64(state.position), _f64(state.velocity), _f64(state.rotation),
+            _f64(state.angular_velocity), _f64(p_ref), _f64(v_ref), _f64(a_ref),
+            self._order, self._bounds, *self._kernel, self.motor_thrust, thrusts,
+        )  # fmt: skip
+        if status:
+            raise ValueError("non-finite rotor thrusts: check the state and the references")
+        return thrusts
+
+    def call_groups(self, state, p_ref, v_ref, a_ref) -> np.ndarray:
+        """:meth:`__call__` as one :class:`FlightController` call per group (the reference the
+        tests compare the compiled path with; it advances the groups' own motor models)."""
+        p_ref, v_ref, a_ref = (np.asarray(ref, dtype=float) for ref in (p_ref, v_ref, a_ref))
+        thrusts = np.empty((self.n_drones, 4))
+        for rows, controller in zip(self.groups, self.controllers, strict=True):
+            thrusts[rows] = controller(_Subset(state, rows), p_ref[rows], v_ref[rows], a_ref[rows])
+        return thrusts
+
+
+@njit(cache=True)
+def _control_groups(
+    position,
+    velocity,
+    rotation,
+    omega,
+    p_ref,
+    v_ref,
+    a_ref,
+    order,
+    bounds,
+    gains,
+    thrust_maps,
+    wrench_maps,
+    mixers,
+    directions,
+    motor,
+    out,
+):  # pragma: no cover - compiled; tested against FleetFlightController.call_groups
+    """:func:`_control` for each group of equal drones (rows ``order[bounds[g]:bounds[g + 1]]``
+    with the group's stacked kernel inputs), gathered and scattered back; 1 for non-finite."""
+    for g in range(bounds.size - 1):
+        rows = order[bounds[g] : bounds[g + 1]]
+        k = rows.size
+        mine = np.empty((k, 4))
+        model = np.empty((k, 4))
+        for r in range(k):
+            model[r] = motor[rows[r]]
+        status = _control(
+            position[rows], velocity[rows], rotation[rows], omega[rows], p_ref[rows],
+            v_ref[rows], a_ref[rows], gains[g], thrust_maps[g], wrench_maps[g], mixers[g],
+            directions[g], model, np.zeros((k, _N_FEATURES)), mine,
+        )  # fmt: skip
+        if status:
+            return 1
+        for r in range(k):
+            out[rows[r]] = mine[r]
+            motor[rows[r]] = model[r]
+    return 0
+
+
+def _same_vehicle(a: VehicleParams, b: VehicleParams) -> bool:
+    return (
+        a.mass == b.mass
+        and a.thrust_max == b.thrust_max
+        and a.yaw_torque_coeff == b.yaw_torque_coeff
+        and np.array_equal(a.inertia, b.inertia)
+        and np.array_equal(a.rotor_positions, b.rotor_positions)
+    )

@@ -14,7 +14,12 @@ import numpy as np
 
 from oavc.controllers import registry as controller_registry
 from oavc.controllers.base import ControllerContext
-from oavc.controllers.flight import TRACKING_MARGIN, FlightController
+from oavc.controllers.flight import (
+    TRACKING_MARGIN,
+    FleetFlightController,
+    FlightController,
+    scaled_tracking_margin,
+)
 from oavc.density import configuration_cost
 from oavc.errors import ScenarioError
 from oavc.estimation import TargetEstimator, measure
@@ -122,7 +127,9 @@ class Simulation:
         context = ControllerContext(
             n_agents=int(self.n),
             max_speed=scenario.agents.max_speed,
-            max_accel=min(scenario.agents.max_accel, _accel_limit(params)),
+            max_accel=min(
+                scenario.agents.max_accel, min(_accel_limit(p) for p in self.plant.fleet)
+            ),
             n_halfplanes=MAX_HALFPLANES,
             period=1.0 / ctrl.rate,
         )
@@ -130,13 +137,35 @@ class Simulation:
             ctrl.name, ctrl.options, context, source=scenario.source
         )
         tracking = scenario.physics.tracking_margin
+        radii = self.plant.collision_radii  # each drone's, read from its compiled geoms
+        tracking = TRACKING_MARGIN if tracking is None else tracking
+        scales = self.world.drone_scales  # None: every drone the robot file's
+        trackings = None
+        if scales is not None:  # the tracking share grows with the drone (README "Drones of
+            # different sizes"): one per agent, or one number when they are all alike
+            trackings = tuple(scaled_tracking_margin(tracking, L) for L in scales.tolist())
+            tracking = max(trackings)
+        differ = scales is not None and not np.all(scales == scales[0])
         self.margins = Margins(
-            radius=params.collision_radius,
-            tracking=TRACKING_MARGIN if tracking is None else tracking,
+            radius=float(radii.max()),
+            tracking=tracking,
             discretisation=self.controller.discretisation_margin,
+            radii=tuple(radii.tolist()) if differ else None,
+            trackings=trackings if differ else None,
         )
-        self.metrics = StepMetrics(self.obstacles, self.margins.radius, self.plant.n_drones)
-        self.flight = FlightController(params, self.n, arena.altitude, timestep=self.plant.timestep)
+        self.metrics = StepMetrics(
+            self.obstacles,
+            self.margins.radius if self.margins.radii is None else radii,
+            self.plant.n_drones,
+        )
+        if scales is None:
+            self.flight = FlightController(
+                params, self.n, arena.altitude, timestep=self.plant.timestep
+            )
+        else:  # scaled drones: each flown with its own vehicle parameters and gains
+            self.flight = FleetFlightController(
+                self.plant.fleet, scales, arena.altitude, timestep=self.plant.timestep
+            )
         self.onboard = OnboardEstimator(
             scenario.localization,
             self.n,
@@ -145,6 +174,7 @@ class Simulation:
         )
         self.link_model = LinkModel.from_config(scenario.communication)
         self.margins = self._knowledge_margins(self.margins)
+        self._per_agent_shifts()
         # random starts keep at least r_s (so whether a run starts never depends on the seed);
         # the margin needs the vehicle, so a raised clearance means building the plant again
         layout = scenario.layout(clearance=self.margins.total + START_TOLERANCE)
@@ -179,10 +209,18 @@ class Simulation:
             layout.agents,
             layout.target,
             timestep=sc.physics.timestep,
+            drone_radii=sc.agents.radii(),
         )
         self.plant = Plant(self.world)
         self.hooks = Hooks.from_scenario(
-            sc, HookContext(n_drones=self.plant.n_drones, timestep=self.plant.timestep)
+            sc,
+            HookContext(
+                n_drones=self.plant.n_drones,
+                timestep=self.plant.timestep,
+                drone_scales=None
+                if self.world.drone_scales is None
+                else tuple(self.world.drone_scales.tolist()),
+            ),
         )
         self.hooks.attach(self.plant)
 
@@ -193,19 +231,31 @@ class Simulation:
             self.obstacles,
             self.bounds,
             kind="oavc",
-            agent_radius=self.margins.obstacle_total,
-            neighbour_radius=self.margins.total,
+            agent_radius=self.obstacle_shift,
+            neighbour_radius=self.bisector_shift,
         )
         key = "agents.positions" if self.scenario.agents.positions is not None else "agents.count"
         for i in np.flatnonzero(cells.empty):
             x, y = self.layout.agents[i]
+            r_s = np.broadcast_to(self.bisector_shift, (self.n,))[i]
             raise ScenarioError(
                 self.scenario.source,
                 f"{key}[{i}]" if key == "agents.positions" else key,
                 f"agent {i} at ({x:.3f}, {y:.3f}) has no free cell at the safety margin "
-                f"r_s = {self.margins.total:.3f} m (too close to an obstacle, another agent or "
+                f"r_s = {r_s:.3f} m (too close to an obstacle, another agent or "
                 "the arena edge)",
             )
+
+    def _per_agent_shifts(self) -> None:
+        """The cells' shifts: numbers (every drone the same size: today's floats exactly), or
+        one per agent, shape (n,), for drones of different sizes (README "Drones of different
+        sizes"): r_o,i for the arena and the obstacles, r_a,i for the bisectors."""
+        m = self.margins
+        if m.radii is None:
+            self.obstacle_shift, self.bisector_shift = m.obstacle_total, m.total
+        else:
+            self.obstacle_shift = np.array(m.obstacle_shifts())
+            self.bisector_shift = np.array(m.bisector_shifts())
 
     def _knowledge_margins(self, nominal: Margins) -> Margins:
         """The cell margin of ``[safety] margin`` (README "Safety argument under imperfect
@@ -218,15 +268,20 @@ class Simulation:
         air = sc.disturbances.wind
         wind = 0.0
         if air is not None and air.speed_bound() > 0:
-            wind = wind_term(
-                speed_bound=air.speed_bound(),
-                drag_coefficient=float(DRAG_COEFFICIENTS[0]),
-                mass=float(self.plant.params.mass),
-                position_gain=self.flight.gains.kp_xy,
+            wind = max(
+                wind_term(
+                    speed_bound=air.speed_bound(),
+                    drag_coefficient=float(DRAG_COEFFICIENTS[0]) * factor,
+                    mass=float(params.mass),
+                    position_gain=gain,
+                )
+                for params, factor, gain in self._drag_and_gains()
             )
         terms = derived_terms(
             position_bound=self.onboard.position_bound,
-            tracking=nominal.tracking,
+            # drones of different sizes: the smallest tracking share (the communication term
+            # covers what neighbour j's own share does not: README "Drones of different sizes")
+            tracking=nominal.tracking if nominal.trackings is None else min(nominal.trackings),
             discretisation=nominal.discretisation,
             max_speed=sc.agents.max_speed,
             age_bound=self.link_model.age_bound,
@@ -240,6 +295,16 @@ class Simulation:
             communication=terms.communication,
             wind=terms.wind,
         )
+
+    def _drag_and_gains(self) -> list[tuple]:
+        """Per distinct drone: its vehicle, rotor-drag factor and horizontal position gain (all
+        drones one entry when they are the robot file's: today's wind term exactly)."""
+        if self.world.drone_scales is None:
+            return [(self.plant.params, 1.0, self.flight.gains.kp_xy)]
+        return [
+            (self.plant.fleet[i], float(scale) ** 3, self.flight.gains_of(i).kp_xy)
+            for i, scale in enumerate(self.world.drone_scales)
+        ]
 
     def _reset_link(self) -> None:
         """The link's copies in flight and views (None for the ideal link), no agent held."""
@@ -278,7 +343,12 @@ class Simulation:
                 "planner": self.planner.name,
                 "controller": sc.controller.name,
                 "scenario_text": sc.text,
-            },
+            }
+            | (
+                {}
+                if self.world.drone_scales is None
+                else {"drone_scales": self.world.drone_scales.tolist()}
+            ),
             self.obstacles,
             self.bounds,
             sc.arena.altitude,
@@ -326,7 +396,10 @@ class Simulation:
         self.b = np.ones((n, MAX_HALFPLANES))
         self.reference_plan = None  # what the flight controller tracks (MPC plans)
         self.outside = np.zeros(n, dtype=bool)  # agents outside their cell (for exit onsets)
-        self._allowance = float(self.margins.allowance)
+        allowances = self.margins.allowances()  # per agent for drones of different sizes
+        self._allowance = (
+            float(self.margins.allowance) if allowances is None else np.array(allowances)
+        )
         self._everyone = np.arange(n)
         self._reset_link()
         self.fresh: dict = {}  # what changed since the last recorded frame
@@ -415,17 +488,35 @@ class Simulation:
         exit is counted. Every position a drone plans from goes through here, so every view of
         one drone agrees.
         """
-        return into_free_space(
-            points,
-            self.obstacles,
-            self.bounds,
-            self.margins.obstacle_total + 1e-9,
-            around_obstacles=self.planner.obstacle_safe,
-        )
+        if self.margins.radii is None:
+            return into_free_space(
+                points,
+                self.obstacles,
+                self.bounds,
+                self.margins.obstacle_total + 1e-9,
+                around_obstacles=self.planner.obstacle_safe,
+            )
+        moved = np.array(points, dtype=float)  # (..., n, 2): agent k's rows at its own margin
+        for k, inset in enumerate(self.obstacle_shift):
+            moved[..., k, :] = into_free_space(
+                moved[..., k, :],
+                self.obstacles,
+                self.bounds,
+                float(inset) + 1e-9,
+                around_obstacles=self.planner.obstacle_safe,
+            )
+        return moved
 
     def _conflicts(self, views: np.ndarray, agents: np.ndarray) -> int:
-        """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin."""
-        return view_conflicts(views, agents, 2.0 * self.margins.total)
+        """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin
+        (for drones of different sizes, within r_a,i + r_a,k of neighbour k)."""
+        if self.margins.radii is None:
+            return view_conflicts(views, agents, 2.0 * self.margins.total)
+        r_a = self.bisector_shift
+        gaps = np.linalg.norm(views[agents] - views[agents, agents][:, None, :], axis=-1)
+        gaps -= r_a[agents][:, None] + r_a[None, :]
+        gaps[np.arange(agents.size), agents] = np.inf
+        return int(np.count_nonzero((gaps < 0.0).any(axis=1)))
 
     def _plan_agents(self, agents: np.ndarray, xy: np.ndarray, views: np.ndarray | None) -> None:
         """The planner for ``agents``; their rows of the cells handed to the controller."""
@@ -438,9 +529,9 @@ class Simulation:
                 bounds=self.bounds,
                 means=means,
                 covariances=covs,
-                agent_radius=self.margins.obstacle_total,
+                agent_radius=self.obstacle_shift,
                 sensing_radius=self.scenario.sensing.range,
-                neighbour_radius=self.margins.total,
+                neighbour_radius=self.bisector_shift,
                 agents=None if everyone else agents,
                 views=views,
             )
@@ -574,8 +665,11 @@ class Simulation:
         return self.log.trajectory(self.n) | {
             "obstacles": np.asarray(self.obstacles, dtype=float).reshape(-1, 3),
             "bounds": np.asarray(self.bounds, dtype=float),
-            "agent_radius": np.asarray(self.margins.radius),
-            "safety_radius": np.asarray(self.margins.total),
+            # per agent, shape (n,), for every run (equal values when the drones are equal)
+            "agent_radius": self.plant.collision_radii
+            if self.margins.radii is not None
+            else np.full(self.n, self.margins.radius),
+            "safety_radius": np.broadcast_to(self.bisector_shift, (self.n,)).astype(float),
         }
 
     def _summary(
