@@ -371,6 +371,7 @@ def compute_view_cells(
     neighbour_radius: float | None = None,
     agents=None,
     yield_to_neighbours: bool = False,
+    view_shift=None,
 ) -> CellSet:
     """Each agent's cell from its own view, all in one batched pass.
 
@@ -387,6 +388,13 @@ def compute_view_cells(
         position.
     agents : sequence of int or None
         The agents whose cells are built (strictly increasing); None: all.
+
+    view_shift : array_like, shape (n, n), or None
+        Extra shift of each bisector in each view, m (finite, >= 0): agent ``i``'s bisector with
+        ``k`` moves ``view_shift[i, k]`` further towards ``i`` (``h = d / 2 - r_n - shift``;
+        the buffered kinds only; the diagonal is ignored). The loop grows it with the age of
+        ``i``'s information on ``k`` (README "Safety argument under imperfect knowledge").
+        None: no extra shift.
 
     The other arguments are those of :func:`compute_cells` (``yield_to_neighbours`` applies to
     every listed agent).
@@ -424,6 +432,11 @@ def compute_view_cells(
     if shifts is not None and kind in _BUFFERED:  # view i's agent k: site m + i n + k
         beta = beta.copy()
         beta[m:] = np.tile(shifts[1], n)
+    if view_shift is not None and kind in _BUFFERED:
+        extra = np.asarray(view_shift, dtype=float)
+        if extra.shape != (n, n) or not np.isfinite(extra).all() or np.any(extra < 0.0):
+            raise ValueError(f"view_shift must be finite, >= 0 and of shape ({n}, {n})")
+        beta = np.concatenate([beta[:m], beta[m:] + extra.reshape(-1)])  # a copy: beta is cached
     sites = np.concatenate([obstacle_set.centres, stacked.reshape(-1, 2)])
     world = world._replace(sites=sites, alpha=alpha, beta=beta, gamma=gamma)
     # row of agent i: the obstacles, then view i's agents; its own entry points at site m + i,

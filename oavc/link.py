@@ -273,15 +273,34 @@ class Link:
         self.velocities[i, j] = batch.velocity[pick]
         self.stamps[i, j] = batch.sent[pick]
 
-    def predicted(self, t: float) -> np.ndarray:
+    def predicted(self, t: float, horizon: float | None = None) -> np.ndarray:
         """Every view moved on by dead reckoning to time t, m, shape (n, n, 2).
 
-        ``views[i, j] + velocities[i, j] (t - stamps[i, j])``: where j is now if it kept the
-        velocity it sent. Its error is at most ``eps_v tau + a_max tau^2 / 2`` for information
-        ``tau`` old (eps_v: j's velocity-estimate error, a_max: its acceleration bound), below
-        the ``v_max tau`` the margin allows whenever ``tau <= 2 (v_max - eps_v) / a_max``.
+        ``views[i, j] + velocities[i, j] min(t - stamps[i, j], horizon)``: where j is now if it
+        kept the velocity it sent (for at most ``horizon`` s; None: however old). Its error is
+        at most ``eps_v tau + a_max tau^2 / 2`` for information ``tau`` old (eps_v: j's
+        velocity-estimate error, a_max: its acceleration bound), below the ``v_max tau`` the
+        margin allows whenever ``tau <= 2 (v_max - eps_v) / a_max``. Information older than
+        the horizon (the margin's age bound A) is moved on by A only: its error is at most the
+        error at A plus j's own travel since, ``<= v_max tau`` again (an unbounded extrapolation
+        of an old velocity could be off by ``2 v_max tau``).
         """
-        return self.views + self.velocities * (t - self.stamps)[..., None]
+        ages = t - self.stamps
+        if horizon is not None:
+            ages = np.minimum(ages, horizon)
+        return self.views + self.velocities * ages[..., None]
+
+    def extra_shift(self, t: float, max_speed: float) -> np.ndarray:
+        """The bisector shift that information older than the age bound A needs, m, (n, n).
+
+        ``v_max max(0, tau - A) / 2`` for agent i's information on j ``tau`` old: the margin's
+        communication term covers ``v_max (A + T)`` of a neighbour's travel, shared by the two
+        sides of the bisector; each second beyond A adds ``v_max`` of travel, half of it on
+        i's side (README "Safety argument under imperfect knowledge").
+        """
+        excess = np.maximum(t - self.stamps - self.model.age_bound, 0.0)
+        np.fill_diagonal(excess, 0.0)
+        return 0.5 * max_speed * excess
 
     def ages(self, t: float, i: int) -> np.ndarray:
         """How old agent i's information on each other agent is at time t, s, shape (n - 1,)."""

@@ -310,6 +310,7 @@ class Simulation:
         """The link's copies in flight and views (None for the ideal link), no agent held."""
         self.held = np.zeros(self.n, dtype=bool)  # agents keeping their previous plan
         self.stale_holds = 0
+        self.stale_plans = 0  # agent-ticks planned on old information with grown bisectors
         self.view_conflicts = 0
         self.link = None
         if not self.link_model.ideal:
@@ -443,8 +444,10 @@ class Simulation:
 
         With the ideal link every agent sees the current estimates (one batched pass); over a
         link each agent's cell comes from its own view (own estimate, neighbours' last
-        broadcasts). An agent whose information on some neighbour is older than the margin's
-        age bound keeps its previous cell and plan (``stale_holds``).
+        broadcasts). Information on a neighbour older than the margin's age bound A
+        (``[safety] stale``): "grow" moves that bisector further towards the agent by
+        v_max (age - A) / 2 (``stale_plans`` counts such agent-ticks); "hold" keeps the agent's
+        previous cell and plan (``stale_holds``).
         """
         c0 = time.perf_counter()
         common = step % self.every_plan == 0
@@ -455,20 +458,27 @@ class Simulation:
                 self.target_xy, true_xy, self.every_plan * self.dt, self.rng_target
             )
             self.plant.set_target(self.target_xy)
-        views = None
+        views = shift = None
         if self.link is not None:
             self.link.deliver(t)
+            hold = self.scenario.safety.stale == "hold"
             if self.plan_out is not None:  # the first plan has everyone's start positions
                 stale = self.link.stale(t, agents)
-                self.held[agents[stale]] = True
-                self.stale_holds += int(stale.sum())
-                agents = agents[~stale]
-            views = self._into_arena(self.link.predicted(t))  # dead reckoning from the stamps
+                if hold:
+                    self.held[agents[stale]] = True
+                    self.stale_holds += int(stale.sum())
+                    agents = agents[~stale]
+                elif stale.any():
+                    self.stale_plans += int(stale.sum())
+                    shift = self.link.extra_shift(t, self.scenario.agents.max_speed)
+            # dead reckoning from the stamps (for at most A when old information is planned on)
+            horizon = None if hold else self.link_model.age_bound
+            views = self._into_arena(self.link.predicted(t, horizon))
             views[self._everyone, self._everyone] = xy
-            self.view_conflicts += self._conflicts(views, agents)
+            self.view_conflicts += self._conflicts(views, agents, shift)
         self.held[agents] = False
         if agents.size:
-            self._plan_agents(agents, xy, views)
+            self._plan_agents(agents, xy, views, shift)
         if common:
             mean, cov = self.estimator.estimate()
             self.log.cost(t, configuration_cost(true_xy, self.bounds, mean, cov))
@@ -507,19 +517,31 @@ class Simulation:
             )
         return moved
 
-    def _conflicts(self, views: np.ndarray, agents: np.ndarray) -> int:
+    def _conflicts(
+        self, views: np.ndarray, agents: np.ndarray, shift: np.ndarray | None = None
+    ) -> int:
         """Agents of ``agents`` whose own view puts a neighbour within 2 x the bisector margin
-        (for drones of different sizes, within r_a,i + r_a,k of neighbour k)."""
-        if self.margins.radii is None:
+        (for drones of different sizes, within r_a,i + r_a,k of neighbour k; plus twice the
+        extra ``shift[i, k]`` of old information)."""
+        if self.margins.radii is None and shift is None:
             return view_conflicts(views, agents, 2.0 * self.margins.total)
-        r_a = self.bisector_shift
+        r_a = np.broadcast_to(self.bisector_shift, (self.n,))
         gaps = np.linalg.norm(views[agents] - views[agents, agents][:, None, :], axis=-1)
         gaps -= r_a[agents][:, None] + r_a[None, :]
+        if shift is not None:
+            gaps -= 2.0 * shift[agents]
         gaps[np.arange(agents.size), agents] = np.inf
         return int(np.count_nonzero((gaps < 0.0).any(axis=1)))
 
-    def _plan_agents(self, agents: np.ndarray, xy: np.ndarray, views: np.ndarray | None) -> None:
-        """The planner for ``agents``; their rows of the cells handed to the controller."""
+    def _plan_agents(
+        self,
+        agents: np.ndarray,
+        xy: np.ndarray,
+        views: np.ndarray | None,
+        shift: np.ndarray | None = None,
+    ) -> None:
+        """The planner for ``agents``; their rows of the cells handed to the controller
+        (``shift``: the views' extra bisector shifts, :attr:`PlannerInput.view_shift`)."""
         means, covs = self.estimator.densities()
         everyone = agents.size == self.n
         out = self.planner.plan(
@@ -534,6 +556,7 @@ class Simulation:
                 neighbour_radius=self.bisector_shift,
                 agents=None if everyone else agents,
                 views=views,
+                view_shift=shift,
             )
         )
         self.plan_out = out if everyone else merge_outputs(self.plan_out, agents, out)
@@ -705,6 +728,7 @@ class Simulation:
             error=error,
             cell_overlaps=log.cell_overlaps,
             stale_holds=self.stale_holds,
+            stale_plans=self.stale_plans,
             view_conflicts=self.view_conflicts,
             capture_radius=sc.target.capture_radius,
             time_to_capture=time_to_capture(

@@ -46,6 +46,7 @@ CSV_COLUMNS = (
     "max_cell_excursion",
     "cell_overlaps",
     "stale_holds",
+    "stale_plans",
     "mpc_fallbacks",
     "mpc_solves",
     "mean_tracking_error",

@@ -656,6 +656,12 @@ class SafetyConfig(StrictModel):
         'communication terms the knowledge needs; "nominal": r + tracking + discretisation only '
         "(to study what the terms buy)",
     )
+    stale: Literal["grow", "hold"] = Field(
+        "grow",
+        description="information on a neighbour older than the margin's age bound A: "
+        '"grow" moves that bisector towards the agent by v_max (age - A) / 2 (the neighbour\'s '
+        'travel beyond what the margin covers); "hold" keeps the previous cell and plan',
+    )
 
 
 Disturbances = section_model("disturbances")

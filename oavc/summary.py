@@ -235,7 +235,12 @@ class RunSummary:
         ticks: a pair overlapping at 3 ticks counts 3 (0 when every cell was built from one view).
     stale_holds : int
         Planner ticks at which an agent kept its previous plan because some neighbour's
-        information was older than the margin's age bound (:mod:`oavc.link`).
+        information was older than the margin's age bound (:mod:`oavc.link`;
+        ``[safety] stale = "hold"``).
+    stale_plans : int
+        Agent planner ticks planned on some neighbour's information older than the margin's
+        age bound, with that bisector moved towards the agent by v_max (age - A) / 2
+        (``[safety] stale = "grow"``, the default).
     view_conflicts : int
         Planner ticks at which an agent's own view put a neighbour nearer than twice the agent
         bisector margin: the derived margin's premise broke, and the agent yielded (its cell
@@ -276,6 +281,7 @@ class RunSummary:
     error: str | None = None
     cell_overlaps: int = 0
     stale_holds: int = 0
+    stale_plans: int = 0
     view_conflicts: int = 0
     capture_radius: float | None = None
     time_to_capture: float | None = None

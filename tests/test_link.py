@@ -119,7 +119,8 @@ def test_ideal_synchronous_derived_is_the_nominal_run(base):
         assert np.array_equal(value, nominal.trajectory[key]), key
 
 
-def test_flying_over_a_lossy_late_link_holds_when_information_is_stale(base):
+@pytest.mark.parametrize("stale", ["hold", "grow"])
+def test_flying_over_a_lossy_late_link_acts_on_stale_information(base, stale):
     lossy = _variant(
         base,
         communication__model="custom",
@@ -129,11 +130,14 @@ def test_flying_over_a_lossy_late_link_holds_when_information_is_stale(base):
         communication__rate=20.0,
         communication__max_lost=0,
         planner__phase="staggered",
+        safety__stale=stale,
     )
     result = run(lossy)
     s = result.summary
     assert s.status.value in ("ok", "collision") and s.error is None
-    assert s.stale_holds > 0  # half the copies lost, no lost copy assumed: the bound breaks
+    # half the copies lost, no lost copy assumed: the bound breaks; held or planned on
+    counted, other = (s.stale_holds, s.stale_plans)[:: 1 if stale == "hold" else -1]
+    assert counted > 0 and other == 0
     margin = s.safety_margin.to_json()
     age = 0.05 + 0.02 + 1 / 20.0
     tracking = margin["tracking"]

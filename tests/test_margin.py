@@ -8,7 +8,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from oavc.geometry import compute_cells
+from oavc.geometry import compute_cells, compute_view_cells
 from oavc.margin import communication_term, derived_terms
 
 R, TRACK, DISC = 0.07, 0.04, 0.0025  # drone radius, tracking, discretisation (m)
@@ -178,6 +178,71 @@ def test_the_nominal_margin_breaks_the_property_and_the_derived_one_keeps_it():
     _, broken = _one_sided_clearances(true, views, 0.03, 0.0, *_shifts(0.03, 0.0, derived=False))
     _, kept = _one_sided_clearances(true, views, 0.03, 0.0, *_shifts(0.03, 0.0))
     assert broken < -0.01 and kept >= 0.0
+
+
+def _stale_clearance(true, views, eps, age_bound, ages, *, grown):
+    """Smallest pair clearance minus 2r over the agents with a cell, for views whose entries
+    are ``ages`` old (beyond the bound ``age_bound``): the bisectors grown by
+    v_max (age - A) / 2 (``grown``) or not. Agent i's true position anywhere in its cell grown
+    by tracking + discretisation + eps, neighbour j's within v_max T of its tick position."""
+    obstacle, bisector = _shifts(eps, age_bound)
+    shift = 0.5 * V * np.maximum(ages - age_bound, 0.0) if grown else None
+    cells = compute_view_cells(
+        views, OBSTACLES, BOUNDS, agent_radius=obstacle, neighbour_radius=bisector,
+        view_shift=shift,
+    )  # fmt: skip
+    allowance = TRACK + DISC + eps
+    worst = np.inf
+    for i, poly in enumerate(cells.vertices):
+        if cells.empty[i]:
+            continue
+        for j in range(len(true)):
+            if j != i:
+                d = _point_polygon(true[j], poly) - allowance - V * T
+                worst = min(worst, d - 2 * R)
+    return worst
+
+
+def _stale_views(rng, true, eps, age_bound):
+    """Views with information up to 1 s older than the bound: each neighbour off by
+    eps + v_max age (the capped dead reckoning's bound), its age drawn per pair."""
+    n = len(true)
+    ages = age_bound + rng.uniform(0.0, 1.0, (n, n)) * (rng.random((n, n)) < 0.6)
+    np.fill_diagonal(ages, 0.0)
+    views = np.empty((n, n, 2))
+    for i in range(n):
+        for j in range(n):
+            bound = eps if i == j else eps + V * ages[i, j]
+            views[i, j] = true[j] + _offset(rng, bound)
+    return views, ages
+
+
+@settings(max_examples=150, deadline=None)
+@given(_configurations())
+def test_bisectors_grown_with_the_age_of_old_information_keep_true_positions_apart(config):
+    """``[safety] stale = "grow"``: information older than A, however old, with the bisector
+    moved by v_max (age - A) / 2: every cell still keeps every true neighbour 2r away."""
+    rng, true, eps, age_bound = config
+    pairwise = np.linalg.norm(true[:, None] - true[None], axis=-1) + np.eye(len(true))
+    assume(pairwise.min() > 1e-3)
+    views, ages = _stale_views(rng, true, eps, age_bound)
+    assert _stale_clearance(true, views, eps, age_bound, ages, grown=True) >= -1e-9
+
+
+def test_old_information_without_the_grown_bisector_breaks_the_property():
+    """The same kind of draws, spread out: without the growth many cells reach within 2r of a
+    neighbour's true position, with it none."""
+    failures, with_cells = {False: 0, True: 0}, 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        true = np.clip(1.5 + rng.uniform(-0.8, 0.8, (4, 2)), 0.2, 2.8)
+        views, ages = _stale_views(rng, true, 0.02, 0.1)
+        for grown in failures:
+            worst = _stale_clearance(true, views, 0.02, 0.1, ages, grown=grown)
+            failures[grown] += worst < -1e-9
+            with_cells += grown and np.isfinite(worst)
+    assert failures[True] == 0 and with_cells >= 25  # not by emptying every cell (29 of 40)
+    assert failures[False] >= 10  # 23 of 40
 
 
 def test_the_terms():

@@ -84,6 +84,11 @@ class PlannerInput:
         is built from ``views[i]`` alone. None: every agent sees ``positions``. A neighbour
         nearer than ``2 neighbour_radius`` in a view (the margin's premise broken) does not empty
         the cell: the agent yields to it (``compute_cells(..., yield_to_neighbours=True)``).
+    view_shift : np.ndarray | None
+        With ``views``: extra bisector shift per view, m, shape (n, n) (``view_shift[i, k]``
+        moves agent i's bisector with k towards i; ``compute_view_cells``). The loop sets it
+        for information older than the margin's age bound (``[safety] stale = "grow"``): a cell
+        planner that builds buffered cells must apply it to keep the safety argument.
     """
 
     positions: np.ndarray
@@ -96,6 +101,7 @@ class PlannerInput:
     neighbour_radius: float | np.ndarray | None = None
     agents: np.ndarray | None = None
     views: np.ndarray | None = None
+    view_shift: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -178,6 +184,7 @@ class CentroidPlanner:
                 snapshot.bounds,
                 agents=agents,
                 yield_to_neighbours=True,
+                view_shift=snapshot.view_shift,
                 **arguments,
             )
         if cells.flat is not None:  # the same cells, already stacked
