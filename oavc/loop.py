@@ -29,7 +29,7 @@ from oavc.metrics import StepMetrics, time_to_capture
 from oavc.onboard import OnboardEstimator, finite_estimate
 from oavc.overlap import overlapping_pairs
 from oavc.planners import registry as planner_registry
-from oavc.planners.base import PlannerInput, PlannerOutput, merge_outputs
+from oavc.planners.base import Planner, PlannerInput, PlannerOutput, merge_outputs
 from oavc.plant import Plant
 from oavc.recording import Frame, NullRecorder, Recorder
 from oavc.runlog import CellSnapshot, RunLog
@@ -106,11 +106,27 @@ def prepare(scenario: Scenario) -> Simulation:
 
 
 class Simulation:
-    """One run, set up and checked (:func:`prepare`); ``fly`` is the tick loop."""
+    """One run, set up and checked (:func:`prepare`); ``fly`` is the tick loop.
 
-    def __init__(self, scenario: Scenario):
+    ``fly`` is :meth:`start`, the ticks, :meth:`finish`. The same steps are public for callers
+    that drive the run themselves (the learning environment, :mod:`oavc.env`):
+    :meth:`start`, then :meth:`advance_to_plan` (to the next common planner tick, stopping between
+    its plan and its controller, where :meth:`set_waypoints` may replace the plan's waypoints)
+    or :meth:`step_ticks`, then :meth:`finish`. Stages that raise propagate to that caller.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run.
+    planner : Planner, optional
+        Used instead of the planner the scenario names (default: that one, from the registry).
+    """
+
+    def __init__(self, scenario: Scenario, *, planner: Planner | None = None):
         self.scenario = scenario
-        self.planner = planner_registry.make(
+        # a planner object given by the caller (oavc.env's, which observes the scenario's cells)
+        # stands in for the scenario's named one
+        self.planner = planner or planner_registry.make(
             scenario.planner.name, scenario.planner.options, source=scenario.source
         )
         arena = scenario.arena
@@ -267,10 +283,38 @@ class Simulation:
     # ------------------------------------------------------------------ the tick loop
     def fly(self, recorder: Recorder, *, progress: bool = False) -> RunResult:
         """Fly the run once, reporting to ``recorder``; see :func:`run`."""
+        self.start(recorder)
+        bar = _progress_bar(self.n_steps, self.dt, enabled=progress)
+        status, error = RunStatus.OK, None
+        wall0 = time.perf_counter()
+        try:
+            self._advance(self.n_steps, bar)
+        except KeyboardInterrupt:
+            status = RunStatus.INTERRUPTED
+        except Exception as exc:  # a failing stage ends the run; what came before is kept
+            status, error = RunStatus.ERROR, f"{type(exc).__name__}: {exc}"
+        except BaseException:
+            recorder.end(None)
+            raise
+        finally:
+            if bar is not None:
+                bar.close()
+        return self.finish(status, error, wall=time.perf_counter() - wall0)
+
+    def start(self, recorder: Recorder | None = None) -> None:
+        """Begin the run at t = 0: the logs, the stages' state, ``recorder.begin`` (default: none).
+
+        Everything a previous start of this object did is reset; the world is not (a
+        :class:`Simulation` flies once: build another for another run).
+        """
         sc = self.scenario
+        recorder = recorder or NullRecorder()
         self.recorder = recorder
         self.log = RunLog(self.n_steps)
         self._reset_tick_state()
+        self.next_step = 0  # the next physics step to run
+        self._halfway = False  # True: next_step's plan half ran, its controller half has not
+        self._wall0 = time.perf_counter()
         recorder.begin(
             {
                 "scenario": sc.name,
@@ -283,35 +327,103 @@ class Simulation:
             self.bounds,
             sc.arena.altitude,
         )
-        bar = _progress_bar(self.n_steps, self.dt, enabled=progress)
-        status, error, step = RunStatus.OK, None, 0
-        wall0 = time.perf_counter()
-        try:
+
+    @property
+    def time(self) -> float:
+        """Simulated time of the next physics step, s."""
+        return self.next_step * self.dt
+
+    @property
+    def done(self) -> bool:
+        """True once every physics step of the run's duration has been flown."""
+        return self.next_step >= self.n_steps
+
+    def step_ticks(self, k: int) -> int:
+        """Fly ``k`` more physics steps (fewer at the run's end); returns how many were flown.
+
+        A tick stopped at by :meth:`advance_to_plan` is completed first (it counts as one).
+        """
+        before = self.next_step
+        self._advance(min(self.n_steps, self.next_step + max(int(k), 0)))
+        return self.next_step - before
+
+    def advance_to_plan(self) -> bool:
+        """Fly to the next common planner tick and run its sensing and planning stages.
+
+        The run stops between that tick's plan (``self.plan_out``: cells, centroids, waypoints)
+        and its controller; the next :meth:`advance_to_plan`, :meth:`step_ticks` or
+        :meth:`finish` completes the tick. Returns False, having flown to the end, when no
+        planner tick is left.
+        """
+        first = self.next_step + self._halfway
+        tick = -(-first // self.every_plan) * self.every_plan  # next multiple of every_plan
+        if tick >= self.n_steps:
+            self._advance(self.n_steps)
+            return False
+        self._advance(tick)
+        if tick == 0:
             self._check_estimate(0.0)
-            for step in range(self.n_steps):
-                self._tick(step)
-                if bar is not None and step % self.every_plan == 0:
-                    bar.update(self.every_plan * self.dt)
-                    bar.set_postfix(contacts=self.log.n_contacts, refresh=False)
-            step = self.n_steps
-        except KeyboardInterrupt:
-            status = RunStatus.INTERRUPTED
-        except Exception as exc:  # a failing stage ends the run; what came before is kept
-            status, error = RunStatus.ERROR, f"{type(exc).__name__}: {exc}"
-        except BaseException:
-            recorder.end(None)
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-        wall = time.perf_counter() - wall0
+        self._tick_plan(tick)
+        self._halfway = True
+        return True
+
+    def set_waypoints(self, waypoints: np.ndarray, agents: np.ndarray | None = None) -> None:
+        """Replace the waypoints of the plan :meth:`advance_to_plan` stopped after.
+
+        The controller of that tick then tracks these (the caller keeps them inside the cells:
+        the cells, not the waypoints, carry the guarantee, since the MPC constrains every
+        predicted position to them).
+
+        Parameters
+        ----------
+        waypoints : np.ndarray
+            Shape (k, 2), m: the new waypoints of ``agents`` (default: all n, k = n).
+        agents : np.ndarray, optional
+            Agent indices, shape (k,).
+        """
+        if not self._halfway:
+            raise RuntimeError("set_waypoints: no plan is pending (call advance_to_plan first)")
+        index = self._everyone if agents is None else np.asarray(agents, dtype=np.intp)
+        new = np.asarray(waypoints, dtype=float).reshape(len(index), 2)
+        if not np.isfinite(new).all():
+            raise ValueError("set_waypoints: waypoints must be finite")
+        # in place: the frame and snapshot of this tick see the same array
+        self.plan_out.waypoints[index] = new
+
+    def finish(
+        self, status: RunStatus = RunStatus.OK, error: str | None = None, *, wall: float | None = None
+    ) -> RunResult:
+        """End the run where it stands (a pending tick is not completed); summary, trajectory.
+
+        ``status`` OK becomes COLLISION after a contact; ``wall`` is the flight's wall time, s
+        (default: since :meth:`start`). ``recorder.end`` is called with the summary.
+        """
+        if wall is None:
+            wall = time.perf_counter() - self._wall0
         if status is RunStatus.OK and self.log.n_contacts:
             status = RunStatus.COLLISION
-        summary = self._summary(status, step * self.dt, wall, error)
-        recorder.end(summary.to_json())
+        summary = self._summary(status, self.next_step * self.dt, wall, error)
+        self.recorder.end(summary.to_json())
         return RunResult(
             summary=summary, trajectory=self._trajectory(), snapshots=self.log.snapshots
         )
+
+    def _advance(self, stop: int, bar=None) -> None:
+        """Fly the ticks up to (not including) step ``stop``, completing a pending one first."""
+        step = self.next_step
+        if self._halfway:
+            self._halfway = False
+            self._tick_act(step)
+            step = self.next_step = step + 1
+        elif step == 0:
+            self._check_estimate(0.0)
+        every_plan = self.every_plan
+        for step in range(step, stop):
+            self._tick(step)
+            self.next_step = step + 1
+            if bar is not None and step % every_plan == 0:
+                bar.update(every_plan * self.dt)
+                bar.set_postfix(contacts=self.log.n_contacts, refresh=False)
 
     def _reset_tick_state(self) -> None:
         """What the stages hand each other between ticks."""
@@ -341,6 +453,11 @@ class Simulation:
 
     def _tick(self, step: int) -> None:
         """One physics step, with every stage whose rate falls on it (DESIGN "One tick")."""
+        self._tick_plan(step)
+        self._tick_act(step)
+
+    def _tick_plan(self, step: int) -> None:
+        """The first half of a tick: sense, broadcast, plan (those whose rate falls on it)."""
         t = step * self.dt
         if step % self.every_sense == 0:
             self._sense(step)
@@ -350,6 +467,10 @@ class Simulation:
         planning = self._planning(step)
         if planning is not None:
             self._plan(step, t, planning)
+
+    def _tick_act(self, step: int) -> None:
+        """The second half of a tick: controller (when due), flight control, physics, metrics."""
+        t = step * self.dt
         if step % self.every_mpc == 0:
             self._solve_mpc(t)
         self._fly_step(t)
@@ -443,6 +564,7 @@ class Simulation:
                 neighbour_radius=self.margins.total,
                 agents=None if everyone else agents,
                 views=views,
+                velocities=self.state.velocity[:, :2].copy(),
             )
         )
         self.plan_out = out if everyone else merge_outputs(self.plan_out, agents, out)

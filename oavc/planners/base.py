@@ -82,6 +82,9 @@ class PlannerInput:
         is built from ``views[i]`` alone. None: every agent sees ``positions``. A neighbour
         nearer than ``2 neighbour_radius`` in a view (the margin's premise broken) does not empty
         the cell: the agent yields to it (``compute_cells(..., yield_to_neighbours=True)``).
+    velocities : np.ndarray | None
+        Agent velocity estimates (each agent's own), m/s, shape (n, 2); None when not known
+        (the loop gives them; the cell planners do not use them, the ``learned`` one does).
     """
 
     positions: np.ndarray
@@ -94,6 +97,7 @@ class PlannerInput:
     neighbour_radius: float | None = None
     agents: np.ndarray | None = None
     views: np.ndarray | None = None
+    velocities: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
