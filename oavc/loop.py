@@ -391,7 +391,11 @@ class Simulation:
         self.plan_out.waypoints[index] = new
 
     def finish(
-        self, status: RunStatus = RunStatus.OK, error: str | None = None, *, wall: float | None = None
+        self,
+        status: RunStatus = RunStatus.OK,
+        error: str | None = None,
+        *,
+        wall: float | None = None,
     ) -> RunResult:
         """End the run where it stands (a pending tick is not completed); summary, trajectory.
 
@@ -410,15 +414,15 @@ class Simulation:
 
     def _advance(self, stop: int, bar=None) -> None:
         """Fly the ticks up to (not including) step ``stop``, completing a pending one first."""
-        step = self.next_step
+        first = self.next_step
         if self._halfway:
             self._halfway = False
-            self._tick_act(step)
-            step = self.next_step = step + 1
-        elif step == 0:
+            self._tick_act(first)
+            first = self.next_step = first + 1
+        elif first == 0:
             self._check_estimate(0.0)
         every_plan = self.every_plan
-        for step in range(step, stop):
+        for step in range(first, stop):
             self._tick(step)
             self.next_step = step + 1
             if bar is not None and step % every_plan == 0:

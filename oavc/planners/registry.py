@@ -25,7 +25,7 @@ ENTRY_POINT_GROUP = "oavc.planners"
 
 
 def _builtin() -> dict[str, Callable]:
-    from oavc.planners import bvc, oavc, oavc_geodesic, voronoi, voronoi_obstacles
+    from oavc.planners import bvc, learned, oavc, oavc_geodesic, voronoi, voronoi_obstacles
 
     return {
         "oavc": oavc.make_planner,
@@ -33,6 +33,7 @@ def _builtin() -> dict[str, Callable]:
         "voronoi_obstacles": voronoi_obstacles.make_planner,
         "bvc": bvc.make_planner,
         "oavc_geodesic": oavc_geodesic.make_planner,
+        "learned": learned.make_planner,
     }
 
 
