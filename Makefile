@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 UV_VERSION := 0.13.8
 
-.PHONY: demo test lint lock bench campaign compare clean
+.PHONY: demo test lint lock bench campaign compare train clean
 
 $(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -56,6 +56,12 @@ campaign: $(STAMP)
 # Every registered planner on the moving-target scenario (the baselines do collide: exit 1 is expected).
 compare: $(STAMP)
 	-$(BIN)/oavc compare scenarios/paper_moving_target.toml --seeds 10 --workers 2
+
+# Train a small policy inside the safe cells (issue 16; README "Learning inside the safe cells"):
+# CMA-ES on a linear policy, ~3 minutes, contacts per episode logged; writes out/train/
+# (policy.npz, learning_curve.png, episodes.csv, summary.json).
+train: $(STAMP)
+	$(BIN)/python -m oavc.env.train --minutes 3 --out out/train
 
 clean:
 	rm -rf $(VENV) out build *.egg-info
