@@ -173,6 +173,8 @@ def load_policy(path: str | Path) -> Policy:
         raise PolicyError(
             f"policy file {str(file)!r}: {'not a file' if file.exists() else 'not found'}"
         )
+    if not zipfile.is_zipfile(file):
+        raise PolicyError(f"policy file {str(file)!r}: not an .npz archive (numpy.savez)")
     try:
         with np.load(file, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
