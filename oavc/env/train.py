@@ -109,13 +109,24 @@ def plot(rows: list[dict], path: Path) -> None:
     top.set_ylabel("episode return (sum over agents)")
     top.legend(fontsize=8)
     top.grid(alpha=0.3)
-    bottom.bar(np.arange(len(rows)), [r["contacts"] for r in rows], color="tab:red", width=1.0)
+    episodes = np.arange(len(rows))
+    bottom.plot(
+        episodes, [r["contacts"] for r in rows], "o", ms=4, color="tab:red", label="contacts"
+    )
+    bottom.plot(
+        episodes, [r["cell_exits"] for r in rows], "x", ms=4, color="0.4", label="cell exits"
+    )
+    top_count = max(1, *(max(r["contacts"], r["cell_exits"]) for r in rows))
     bottom.set_xlim(-0.5, len(rows) - 0.5)
-    bottom.set_ylim(0, max(1, max(r["contacts"] for r in rows)) * 1.1)
-    bottom.set_xlabel("episode")
-    bottom.set_ylabel("contacts per episode")
+    bottom.set_ylim(-0.1 * top_count, top_count * 1.1)
+    bottom.set_xlabel("episode (in training order)")
+    bottom.set_ylabel("per episode")
+    bottom.legend(fontsize=8)
+    bottom.grid(alpha=0.3)
     bottom.set_title(
-        f"{len(rows)} episodes, {sum(r['contacts'] for r in rows)} contacts", fontsize=9
+        f"{len(rows)} episodes: {sum(r['contacts'] for r in rows)} contacts, "
+        f"{sum(r['cell_exits'] for r in rows)} cell exits",
+        fontsize=9,
     )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
