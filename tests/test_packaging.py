@@ -96,6 +96,7 @@ def test_the_wheel_holds_every_module_and_data_file_under_oavc_only(wheel):
         "oavc/data/models/quadrotor/quadrotor.xml",
         "oavc/data/scenarios/paper_moving_target.toml",
         "oavc/data/scenarios/scenario.schema.json",
+        "oavc/env/policies/default.npz",  # the learned planner's default policy
     ):
         assert needed in names
 
