@@ -47,14 +47,16 @@ def episode(env, seed: int) -> dict[str, float]:
     }
 
 
-def loop_alone(scenario, seed: int) -> float:
-    """Real-time factor of the plain loop (oavc planner) on the environment's scenario."""
+def loop_alone(scenario, seed: int) -> tuple[float, float]:
+    """Real-time factor (wall, CPU) of the plain loop (oavc planner) on the environment's
+    scenario."""
     from oavc.scenario import vary
 
     simulation = prepare(vary(scenario, {"seed": seed}))
-    w0 = time.perf_counter()
+    w0, c0 = time.perf_counter(), time.process_time()
     simulation.fly(NullRecorder())
-    return scenario.duration / (time.perf_counter() - w0)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    return scenario.duration / wall, scenario.duration / cpu
 
 
 def measure(controller: str, duration: float, repeats: int) -> dict[str, float]:
@@ -69,7 +71,9 @@ def measure(controller: str, duration: float, repeats: int) -> dict[str, float]:
         "steps_per_s": statistics.median(r["steps"] / r["wall"] for r in runs),
         "steps_per_cpu_s": statistics.median(r["steps"] / r["cpu"] for r in runs),
         "rtf": statistics.median(duration / r["wall"] for r in runs),
-        "loop_rtf": statistics.median(loops),
+        "cpu_rtf": statistics.median(duration / r["cpu"] for r in runs),
+        "loop_rtf": statistics.median(w for w, _ in loops),
+        "loop_cpu_rtf": statistics.median(c for _, c in loops),
         "reset": statistics.median(r["reset"] for r in runs),
     }
 
@@ -86,9 +90,10 @@ def main() -> None:
     for controller in ("mpc", "direct"):
         f = measure(controller, args.duration, args.repeats)
         print(
-            f"  {controller:6s}  {f['steps_per_s']:7.1f} env steps/s (cpu {f['steps_per_cpu_s']:.1f})  "
-            f"= {10 * f['steps_per_s']:7.0f} agent decisions/s  real-time factor {f['rtf']:5.2f}x  "
-            f"(oavc run alone {f['loop_rtf']:5.2f}x)  reset {1000 * f['reset']:6.1f} ms"
+            f"  {controller:6s}  {f['steps_per_s']:6.1f} env steps/s (cpu {f['steps_per_cpu_s']:.1f})"
+            f" = {10 * f['steps_per_s']:5.0f} agent decisions/s; real-time factor {f['rtf']:.2f}x "
+            f"(cpu {f['cpu_rtf']:.2f}x), oavc run alone {f['loop_rtf']:.2f}x "
+            f"(cpu {f['loop_cpu_rtf']:.2f}x); reset {1000 * f['reset']:.0f} ms"
         )
 
 
