@@ -329,7 +329,7 @@ class Simulation:
         )
 
     @property
-    def time(self) -> float:
+    def now(self) -> float:
         """Simulated time of the next physics step, s."""
         return self.next_step * self.dt
 

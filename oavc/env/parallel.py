@@ -253,14 +253,18 @@ class OavcParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("step() after the episode ended: call reset()")
         sim, planner = self.simulation, self._planner
-        agents = listed(planner.snapshot)
-        chosen = np.zeros((len(agents), 2))
-        for row, i in enumerate(agents):
-            action = actions.get(self.possible_agents[i])
-            if action is not None:
-                chosen[row] = np.asarray(action, dtype=float).reshape(2)
-        waypoints = waypoints_from_actions(planner.snapshot, planner.output, chosen, self.interface)
-        sim.set_waypoints(waypoints, agents)
+        if planner.snapshot is not None:  # None: the link held every agent at this tick
+            agents = listed(planner.snapshot)
+            chosen = np.zeros((len(agents), 2))
+            for row, i in enumerate(agents):
+                action = actions.get(self.possible_agents[i])
+                if action is not None:
+                    chosen[row] = np.asarray(action, dtype=float).reshape(2)
+            waypoints = waypoints_from_actions(
+                planner.snapshot, planner.output, chosen, self.interface
+            )
+            sim.set_waypoints(waypoints, agents)
+        planner.snapshot = planner.output = None  # set again if the next tick plans anyone
         more = sim.advance_to_plan()
         if more:
             self._refresh_observations()
@@ -307,6 +311,8 @@ class OavcParallelEnv(ParallelEnv):
         """The observations of the agents planned at the pending tick (a held agent keeps its
         last one)."""
         planner = self._planner
+        if planner.snapshot is None:  # nobody planned at this tick: the last observations stand
+            return
         obs = observe(planner.snapshot, planner.output, self.interface)
         for row, i in enumerate(listed(planner.snapshot)):
             self._observations[self.possible_agents[i]] = {k: v[row] for k, v in obs.items()}
@@ -325,7 +331,7 @@ class OavcParallelEnv(ParallelEnv):
         return gap <= self.scenario.target.capture_radius
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        t = self.simulation.time
+        t = self.simulation.now
         return {
             agent: {
                 "contacts": int(self._contacts[self._index(agent)]),
