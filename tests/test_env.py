@@ -186,3 +186,28 @@ def _null():
     from oavc.recording import NullRecorder
 
     return NullRecorder()
+
+
+def test_a_capture_pays_the_bonus_once_and_can_end_the_episode():
+    env = parallel_env(
+        duration=2.0,
+        capture_bonus=5.0,
+        terminate_on_capture=True,
+        **{
+            "target.behavior": "static",
+            "target.position": [4.5, 4.5],
+            "target.capture_radius": 2.0,
+        },
+    )
+    env.reset(seed=0)
+    start = env.simulation.truth.position[:, :2]
+    near = {f"pursuer_{i}" for i in np.flatnonzero(np.hypot(*(start - 4.5).T) < 1.9)}
+    _, rewards, terminations, truncations, infos = env.step({})
+    captured = [a for a, info in infos.items() if info["captured"]]
+    assert near and near <= set(captured), (near, captured)  # within 2 m after one step
+    assert all(terminations.values()) and not any(truncations.values()) and not env.agents
+    free = [a for a in rewards if a not in captured]
+    assert free
+    for a in captured:
+        for b in free:
+            assert rewards[a] - rewards[b] == pytest.approx(5.0)
