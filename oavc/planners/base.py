@@ -89,6 +89,9 @@ class PlannerInput:
         moves agent i's bisector with k towards i; ``compute_view_cells``). The loop sets it
         for information older than the margin's age bound (``[safety] stale = "grow"``): a cell
         planner that builds buffered cells must apply it to keep the safety argument.
+    velocities : np.ndarray | None
+        Agent velocity estimates (each agent's own), m/s, shape (n, 2); None when not known
+        (the loop gives them; the cell planners do not use them, the ``learned`` one does).
     """
 
     positions: np.ndarray
@@ -102,6 +105,7 @@ class PlannerInput:
     agents: np.ndarray | None = None
     views: np.ndarray | None = None
     view_shift: np.ndarray | None = None
+    velocities: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
