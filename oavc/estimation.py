@@ -10,9 +10,17 @@ State x = [x, y, vx, vy] (m, m/s); measurements z = [x, y] + v, v ~ N(0, R) (pap
     H = [I_2 0_2],  R = noise_std^2 I_2,  x_0 = [arena centre, 0, 0],
     P_0 = diag(initial_std^2, initial_std^2, 1, 1).
 
-Two modes: ``"shared"`` (one filter fusing every agent's measurement; every agent sees the same
-density) and ``"per-agent"`` (each agent its own filter fed only its own measurement). The
-densities handed to the planners are always per agent: means (n, 2), covariances (n, 2, 2).
+Three modes: ``"shared"`` (one filter fusing every agent's measurement; every agent sees the same
+density), ``"per-agent"`` (each agent its own filter fed only its own measurement) and ``"fused"``
+(as per-agent here; the loop then fuses each agent's filter with the estimates it received from
+its neighbours, :mod:`oavc.fusion`, and writes the result back with
+:meth:`TargetEstimator.set_states`). The densities handed to the planners are always per agent:
+means (n, 2), covariances (n, 2, 2).
+
+Range-dependent noise. :meth:`TargetEstimator.update` takes an optional per-measurement noise
+std (``[sensing] noise_growth``): measurement i then has ``R_i = std_i^2 I`` (shared mode fuses the
+valid ones by their information, ``z_bar = sum w_i z_i / sum w_i``, ``R = I / sum w_i``,
+``w_i = std_i^-2``, exact for a common H); without it every R is ``noise_std^2 I`` as before.
 
 Outlier gate. Before an update every measurement's innovation ``y = z - H x`` is tested against
 its predicted covariance ``S = H P H' + R`` (of that one measurement, in both modes): with
@@ -49,7 +57,7 @@ __all__ = [
     "ncv_transition",
 ]
 
-ESTIMATION_MODES = ("shared", "per-agent")
+ESTIMATION_MODES = ("shared", "per-agent", "fused")
 GATE_PROBABILITY = 1e-6  # chance that the outlier gate rejects a measurement that fits the model
 GATE_PATIENCE = 5  # sensing ticks of all-rejected measurements after which a filter takes them
 MEASUREMENT_MATRIX = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])  # H = [I 0]
@@ -171,9 +179,11 @@ class TargetEstimator:
         q~ of the NCV model, m^2/s^3, > 0.
     initial_std : float
         Initial position std, m, > 0 (velocity std 1 m/s).
-    mode : {"shared", "per-agent"}
+    mode : {"shared", "per-agent", "fused"}
         ``"shared"``: one filterpy ``KalmanFilter`` fusing all valid measurements;
-        ``"per-agent"``: n independent filters (the same equations, batched in numpy).
+        ``"per-agent"``: n independent filters (the same equations, batched in numpy);
+        ``"fused"``: as ``"per-agent"`` (the fusion between agents is the caller's,
+        :mod:`oavc.fusion`).
     gate : float or None
         Chance that the outlier gate rejects a measurement that fits the model, in (0, 1)
         (module docstring; threshold ``-2 ln(gate)`` on the squared Mahalanobis distance of the
@@ -258,7 +268,12 @@ class TargetEstimator:
             raise ValueError("valid measurements must be finite (mark dropouts invalid)")
         return mask
 
-    def update(self, measurements: np.ndarray, valid: np.ndarray | None = None) -> None:
+    def update(
+        self,
+        measurements: np.ndarray,
+        valid: np.ndarray | None = None,
+        noise_std: np.ndarray | None = None,
+    ) -> None:
         """Correct with one measurement per agent.
 
         Parameters
@@ -267,6 +282,9 @@ class TargetEstimator:
             z_i, m, shape (n, 2). Rows marked invalid are ignored (may be NaN).
         valid : numpy.ndarray, optional
             Bool mask, shape (n,): which agents measured this tick (default: all).
+        noise_std : numpy.ndarray, optional
+            Per-measurement noise std, m, > 0, shape (n,) (module docstring); default: every
+            measurement has the filter's ``noise_std``.
 
         Notes
         -----
@@ -276,24 +294,45 @@ class TargetEstimator:
         """
         mask = self._valid_rows(measurements, valid)
         z = np.asarray(measurements, dtype=float)
-        mask = self._gated(z, mask)
+        variance = self._variances(noise_std)
+        mask = self._gated(z, mask, variance)
         count = int(mask.sum())
         if count == 0:
             return
         if self.mode == "shared":
-            self._filter.update(z[mask].mean(axis=0), R=self._R / count)  # z_bar, R / k
+            if variance is None:
+                self._filter.update(z[mask].mean(axis=0), R=self._R / count)  # z_bar, R / k
+            else:
+                w = 1.0 / variance[mask]  # information weights
+                z_bar = (w[:, None] * z[mask]).sum(axis=0) / w.sum()
+                self._filter.update(z_bar, R=np.eye(2) / w.sum())
         else:
             x, P = self._x[mask], self._P[mask]
-            _batch_update(x, P, z[mask], self._R)
+            R = self._R if variance is None else variance[mask, None, None] * np.eye(2)
+            _batch_update(x, P, z[mask], R)
             self._x[mask], self._P[mask] = x, P
 
-    def mahalanobis2(self, measurements: np.ndarray) -> np.ndarray:
+    def _variances(self, noise_std: np.ndarray | None) -> np.ndarray | None:
+        """Per-measurement variances std_i^2, shape (n,), or None (every R is noise_std^2 I)."""
+        if noise_std is None:
+            return None
+        std = np.asarray(noise_std, dtype=float)
+        if std.shape != (self.n_agents,) or not np.all(np.isfinite(std)) or std.min() <= 0.0:
+            raise ValueError(f"noise_std must be finite and > 0, shape ({self.n_agents},)")
+        return std**2
+
+    def mahalanobis2(
+        self, measurements: np.ndarray, variances: np.ndarray | None = None
+    ) -> np.ndarray:
         """Squared Mahalanobis distance of each agent's measurement from its prediction.
 
         Parameters
         ----------
         measurements : numpy.ndarray
             z_i, m, shape (n, 2).
+        variances : numpy.ndarray, optional
+            Per-measurement noise variances, m^2, shape (n,) (``R_i = variances[i] I``);
+            default: ``R``.
 
         Returns
         -------
@@ -303,15 +342,18 @@ class TargetEstimator:
         """
         x, P = self._states()
         y = np.asarray(measurements, dtype=float) - x[:, :2]
-        S = P[:, :2, :2] + self._R
+        R = self._R if variances is None else variances[:, None, None] * np.eye(2)
+        S = P[:, :2, :2] + R
         return np.einsum("ki,ki->k", y, np.linalg.solve(S, y[..., None])[..., 0])
 
-    def _gated(self, z: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def _gated(
+        self, z: np.ndarray, mask: np.ndarray, variances: np.ndarray | None = None
+    ) -> np.ndarray:
         """``mask`` without the measurements outside the gate (counted in ``rejected``)."""
         if not np.isfinite(self.gate_threshold) or not mask.any():
             return mask
         d2 = np.full(self.n_agents, 0.0)
-        d2[mask] = self.mahalanobis2(np.where(mask[:, None], z, 0.0))[mask]
+        d2[mask] = self.mahalanobis2(np.where(mask[:, None], z, 0.0), variances)[mask]
         outside = mask & (d2 > self.gate_threshold)
         if self.mode == "shared":  # one filter: it missed if it keeps none of this tick's
             missed = np.full(self.n_agents, not (mask & ~outside).any())
@@ -319,7 +361,7 @@ class TargetEstimator:
             missed = outside
         patient = missed & (self._misses >= GATE_PATIENCE)  # locked out: take them ungated
         if patient.any():
-            outside = outside & ~patient if self.mode == "per-agent" else np.zeros_like(outside)
+            outside = outside & ~patient if self.mode != "shared" else np.zeros_like(outside)
             missed = missed & ~patient
         had = mask.any() if self.mode == "shared" else mask
         self._misses = np.where(missed, self._misses + 1, np.where(had, 0, self._misses))
@@ -336,6 +378,28 @@ class TargetEstimator:
         """Full per-agent states: means (n, 4) [m, m, m/s, m/s] and covariances (n, 4, 4)."""
         return self._states()
 
+    def set_states(self, means: np.ndarray, covariances: np.ndarray) -> None:
+        """Replace the per-agent filters' states (``"per-agent"``, ``"fused"``; after fusion).
+
+        Parameters
+        ----------
+        means : numpy.ndarray
+            States [x, y, vx, vy], shape (n, 4).
+        covariances : numpy.ndarray
+            Symmetric positive definite covariances, shape (n, 4, 4).
+        """
+        if self.mode == "shared":
+            raise ValueError("the shared filter has one state; set_states is per agent")
+        x = np.asarray(means, dtype=float)
+        P = np.asarray(covariances, dtype=float)
+        if x.shape != (self.n_agents, 4) or P.shape != (self.n_agents, 4, 4):
+            raise ValueError(
+                f"need means ({self.n_agents}, 4) and covariances ({self.n_agents}, 4, 4)"
+            )
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            raise ValueError("states must be finite")
+        self._x, self._P = x.copy(), P.copy()
+
     def densities(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-agent Gaussian target densities phi_T.
 
@@ -351,7 +415,7 @@ class TargetEstimator:
         return x[:, :2].copy(), 0.5 * (covs + covs.transpose(0, 2, 1))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """One estimate for metrics: the shared filter's, or agent 0's in per-agent mode.
+        """One estimate for metrics: the shared filter's, or agent 0's in per-agent and fused modes.
 
         Returns
         -------

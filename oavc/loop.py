@@ -21,11 +21,13 @@ from oavc.estimation import TargetEstimator, measure
 from oavc.faults.base import Context as HookContext
 from oavc.faults.hooks import Hooks
 from oavc.faults.wind import DRAG_COEFFICIENTS
+from oavc.fusion import fuse_sources, predict
 from oavc.geometry import compute_cells, into_free_space
 from oavc.layout import START_TOLERANCE, Layout
 from oavc.link import Link, LinkModel, view_conflicts
 from oavc.margin import derived_terms, wind_term
 from oavc.metrics import StepMetrics, time_to_capture
+from oavc.occlusion import target_visibility
 from oavc.onboard import OnboardEstimator, finite_estimate
 from oavc.overlap import overlapping_pairs
 from oavc.planners import registry as planner_registry
@@ -154,6 +156,7 @@ class Simulation:
         self.estimator = TargetEstimator.from_scenario(scenario)
         self.target = make_target(scenario.target, self.bounds)
         self.rng_sensing = scenario_rng(scenario.seed, "sensing")
+        self.fused = scenario.sensing.mode == "fused"
         self.rng_target = scenario_rng(scenario.seed, "target")
         dt = self.plant.timestep
         self.dt = dt
@@ -329,6 +332,11 @@ class Simulation:
         self._allowance = float(self.margins.allowance)
         self._everyone = np.arange(n)
         self._reset_link()
+        self.sent_estimates: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # "fused", by stamp
+        self.estimate_error_sum = np.zeros(n)  # each agent's own estimate vs the true target
+        self.estimate_error_ticks = 0
+        self.seen_ticks = 0  # agent-ticks with the target measurable (line of sight, range)
+        self.sight_ticks = 0  # agent-ticks a visibility mask was computed
         self.fresh: dict = {}  # what changed since the last recorded frame
         # wall time per stage: flight = references + flight controller + command, physics =
         # mj_step + reading the state, estimate = on-board estimator + own-state hooks
@@ -347,6 +355,8 @@ class Simulation:
         if self.every_broadcast is not None and step % self.every_broadcast == 0:
             # each agent's own estimates, position and velocity
             self.link.broadcast(t, self.state.position[:, :2], self.state.velocity[:, :2])
+            if self.fused:  # the target estimate rides in the same packet (same loss and delay)
+                self.sent_estimates[t] = self.estimator.states()
         planning = self._planning(step)
         if planning is not None:
             self._plan(step, t, planning)
@@ -356,13 +366,81 @@ class Simulation:
         self._observe(step, t)
 
     def _sense(self, step: int) -> None:
-        """Noisy target measurements (after the measurement hooks), Kalman predict and update."""
+        """Noisy target measurements (after the measurement hooks and the line-of-sight and range
+        mask), Kalman predict and update; in ``"fused"`` mode the fusion with the neighbours."""
+        sensing = self.scenario.sensing
+        t = step * self.dt
         if step:
             self.estimator.predict(self.every_sense * self.dt)
-        z = measure(self.target_xy, self.n, self.scenario.sensing.noise_std, self.rng_sensing)
-        z, valid = self.hooks.measurement(step * self.dt, z)
-        self.estimator.update(z, valid)
+        true_xy = self.truth.position[:, :2]
+        # noise is drawn for every agent, seen or not: the "sensing" stream is used as before
+        z = measure(self.target_xy, self.n, sensing.noise_std, self.rng_sensing)
+        std = None
+        if sensing.noise_growth > 0.0:  # std = noise_std (1 + g d), d the true range
+            growth = 1.0 + sensing.noise_growth * np.hypot(*(true_xy - self.target_xy).T)
+            z = self.target_xy + (z - self.target_xy) * growth[:, None]
+            # the filter's R from the range the drone can know: own estimate to its measurement
+            known = np.hypot(*(z - self.state.position[:, :2]).T)
+            std = sensing.noise_std * (1.0 + sensing.noise_growth * known)
+        seen = target_visibility(
+            true_xy,
+            self.target_xy,
+            self.obstacles,
+            line_of_sight_on=sensing.line_of_sight,
+            max_range=sensing.target_range,
+        )
+        z, valid = self.hooks.measurement(t, z)
+        if seen is not None:  # an unseen target is a lost measurement
+            valid = seen if valid is None else valid & seen
+            self.seen_ticks += int(seen.sum())
+            self.sight_ticks += self.n
+            self.fresh["sight"] = seen
+        self.estimator.update(z, valid, std)
+        if self.fused:
+            self._fuse(t)
         self.fresh["measurements"] = z if valid is None else z[valid]
+        means, _ = self.estimator.densities()
+        self.estimate_error_sum += np.hypot(*(means - self.target_xy).T)
+        self.estimate_error_ticks += 1
+
+    def _fuse(self, t: float) -> None:
+        """Each agent's filter fused (covariance intersection, :mod:`oavc.fusion`) with the
+        target estimates it has of its neighbours within ``fusion_range`` of its own view.
+
+        Over a link: the estimates that arrived in the neighbours' broadcasts (the packet of the
+        view's stamp), predicted to ``t``; the start views (stamp 0) carry none. Ideal link: the
+        neighbours' current estimates (after this tick's update), all fused at once.
+        """
+        x, P = self.estimator.states()
+        own = self.state.position[:, :2]
+        n = self.n
+        if self.link is None:
+            xs = np.broadcast_to(x[None], (n, n, 4))
+            Ps = np.broadcast_to(P[None], (n, n, 4, 4))
+            use = ~np.eye(n, dtype=bool)
+            views = np.broadcast_to(own[None], (n, n, 2))
+        else:
+            stamps = self.link.stamps
+            oldest = np.where(np.eye(n, dtype=bool), np.inf, stamps).min(initial=np.inf)
+            for stamp in [s for s in self.sent_estimates if s < oldest]:
+                del self.sent_estimates[stamp]  # no view refers to it any more
+            use = (stamps > 0.0) & np.isin(stamps, list(self.sent_estimates))
+            np.fill_diagonal(use, False)
+            xs, Ps = np.zeros((n, n, 4)), np.zeros((n, n, 4, 4))
+            i, j = np.nonzero(use)
+            for stamp in np.unique(stamps[i, j]):
+                sel = stamps[i, j] == stamp
+                sent_x, sent_P = self.sent_estimates[float(stamp)]
+                xs[i[sel], j[sel]], Ps[i[sel], j[sel]] = sent_x[j[sel]], sent_P[j[sel]]
+            xs[i, j], Ps[i, j] = predict(
+                xs[i, j], Ps[i, j], t - stamps[i, j], self.scenario.sensing.process_noise
+            )
+            views = self.link.predicted(t)
+        limit = self.scenario.sensing.fusion_range
+        if limit is not None:
+            use = use & (np.hypot(*(views - own[:, None, :]).transpose(2, 0, 1)) <= limit)
+        if use.any():
+            self.estimator.set_states(*fuse_sources(x, P, xs, Ps, use))
 
     def _plan(self, step: int, t: float, agents: np.ndarray) -> None:
         """Move the target (at the common planner ticks), then cells, centroids and waypoints
@@ -553,6 +631,7 @@ class Simulation:
                 estimate_mean=mean,
                 estimate_cov=cov,
                 measurements=fresh.get("measurements"),
+                sight=fresh.get("sight"),
                 cells=None if plan_out is None else plan_out.cells.vertices,
                 centroids=None if plan_out is None else plan_out.centroids,
                 waypoints=None if plan_out is None else plan_out.waypoints,
@@ -616,7 +695,22 @@ class Simulation:
             time_to_capture=time_to_capture(
                 log.track[: log.n_logged], self.dt, sc.target.capture_radius
             ),
+            **self._estimate_figures(),
         )
+
+    def _estimate_figures(self) -> dict:
+        """``mean_estimate_error`` (overall and per agent) and ``target_visible_fraction``."""
+        ticks = self.estimate_error_ticks
+        per_agent = self.estimate_error_sum / ticks if ticks else None
+        return {
+            "mean_estimate_error": None if per_agent is None else float(per_agent.mean()),
+            "estimate_error_by_agent": ()
+            if per_agent is None
+            else tuple(float(v) for v in per_agent),
+            "target_visible_fraction": self.seen_ticks / self.sight_ticks
+            if self.sight_ticks
+            else None,
+        }
 
 
 def _ratio(rate: float, dt: float) -> int:

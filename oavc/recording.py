@@ -39,6 +39,10 @@ class Frame:
         Waypoints, m, shape (n, 2) (with ``cells``).
     predicted_paths : np.ndarray | None
         MPC predicted positions, m, shape (n, N+1, 2), or None if unchanged.
+    sight : np.ndarray | None
+        Which agents could measure the target at the latest sensing tick (line of sight and
+        range), bool, shape (n,); None when neither limit is on or no sensing tick since the
+        last frame.
     overlaps : np.ndarray | None
         Pairs ``(i, j)``, int, shape (P, 2), of ``cells`` that overlap
         (:func:`oavc.overlap.overlapping_pairs`; drawn as their intersections), or None.
@@ -60,6 +64,7 @@ class Frame:
     waypoints: np.ndarray | None = None
     predicted_paths: np.ndarray | None = None
     overlaps: np.ndarray | None = None
+    sight: np.ndarray | None = None
     scalars: dict[str, float] = field(default_factory=dict)
 
 

@@ -435,8 +435,12 @@ class SensingConfig(StrictModel):
 
     noise_std: float = Field(0.1, gt=0.0, description="measurement noise std per axis, m")
     rate: Rate = Field(10.0, description="measurement rate, Hz; divides the physics rate")
-    mode: Literal["shared", "per-agent"] = Field(
-        "shared", description="one fused Kalman filter, or one per agent"
+    mode: Literal["shared", "per-agent", "fused"] = Field(
+        "shared",
+        description='"shared": one Kalman filter on every measurement; "per-agent": one per agent '
+        'on its own measurements; "fused": one per agent, fused by covariance intersection with '
+        'the estimates received from neighbours within fusion_range (README "Line-of-sight '
+        'sensing and fused estimates")',
     )
     process_noise: float = Field(
         0.5, gt=0.0, description="q~ of the near-constant-velocity model, m^2/s^3"
@@ -449,6 +453,30 @@ class SensingConfig(StrictModel):
     )
     range: float | None = Field(
         None, gt=0.0, description="sensing radius for cells, m; absent: global knowledge"
+    )
+    line_of_sight: bool = Field(
+        False,
+        description="an agent measures the target only when the segment between their true "
+        "positions crosses no obstacle cylinder (raw radius)",
+    )
+    target_range: float | None = Field(
+        None,
+        gt=0.0,
+        le=MAX_COORDINATE,
+        description="an agent measures the target only within this distance, m; absent: unlimited",
+    )
+    noise_growth: float = Field(
+        0.0,
+        ge=0.0,
+        le=MAX_COORDINATE,
+        description="measurement noise std grows with range d: noise_std (1 + noise_growth d), 1/m",
+    )
+    fusion_range: float | None = Field(
+        None,
+        gt=0.0,
+        le=MAX_COORDINATE,
+        description='mode = "fused": fuse the estimates of neighbours within this distance (of '
+        "the agent's own view of them), m; absent: every neighbour heard",
     )
 
 

@@ -198,6 +198,16 @@ class RunSummary:
     time_to_capture : float or None
         First time the nearest pursuer was within ``capture_radius`` of the target, s
         (:func:`oavc.metrics.time_to_capture`); None if it never was.
+    mean_estimate_error : float or None
+        Mean distance from each agent's own target estimate (the density its cell's centroid
+        uses) to the true target, m, over agents and sensing ticks (after the update and, in
+        ``"fused"`` mode, the fusion); None if no sensing tick ran.
+    estimate_error_by_agent : tuple of float
+        The same per agent, m, shape (n,) (empty if no sensing tick ran; all equal in
+        ``"shared"`` mode).
+    target_visible_fraction : float or None
+        Share of agent-sensing-ticks at which the target was measurable (``[sensing]
+        line_of_sight``, ``target_range``); None when neither is on.
     """
 
     scenario: str
@@ -231,6 +241,9 @@ class RunSummary:
     view_conflicts: int = 0
     capture_radius: float | None = None
     time_to_capture: float | None = None
+    mean_estimate_error: float | None = None
+    estimate_error_by_agent: tuple[float, ...] = ()
+    target_visible_fraction: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``summary.json`` mapping: every field in order, ``error`` last and only when set."""
