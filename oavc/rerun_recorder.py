@@ -39,6 +39,9 @@ Entity layout (all temporal data on the ``sim_time`` timeline, a duration in sec
 - ``world/cell_overlaps``: red outlines of where two agents' cells overlap (the intersection of
   each overlapping pair, :mod:`oavc.overlap`), with every frame that carries cells (none: empty).
 - ``world/target/{truth,measurements,estimate,covariance}`` (covariance: 2-sigma ellipse).
+- ``world/sight/{visible,occluded}``: with ``[sensing] line_of_sight`` or ``target_range`` on,
+  a segment from each drone to the target at every sensing tick, green where the drone could
+  measure the target, red where an obstacle hid it or it was out of range (absent otherwise).
 - ``world/contacts``: a marker per contact onset, with ``kind``, ``geom1``, ``geom2`` and
   ``penetration`` stored alongside; ``log/events``: the matching warning text log.
 - ``top/map/...``: the same scene in 2D for the top-down view (``top/map`` flips y up).
@@ -94,6 +97,8 @@ _MEASUREMENT_COLOR = (150, 150, 150)
 _CONTACT_COLOR = (255, 0, 255)
 _OBSTACLE_COLOR = (110, 110, 120)
 _OVERLAP_COLOR = (255, 0, 0)
+_VISIBLE_COLOR = (40, 200, 80)  # drone -> target segments: measured
+_OCCLUDED_COLOR = (220, 40, 40)  # hidden by an obstacle or out of range
 #: Arenas within this distance of 0 (every bound), m, are recorded in world coordinates (origin 0).
 WORLD_FRAME_LIMIT = 100.0
 
@@ -258,6 +263,16 @@ def _as_float_array(
     return array
 
 
+def _as_mask(value: Any, n: int, name: str) -> np.ndarray:
+    """A bool array of shape (n,) (a copy)."""
+    mask = np.asarray(value)
+    if mask.shape != (n,) or mask.dtype != bool:
+        raise ValueError(
+            f"{name} must be a bool array of shape ({n},), got {mask.dtype} {mask.shape}"
+        )
+    return mask.copy()
+
+
 def _as_polygon(value: Any, name: str, origin: np.ndarray) -> np.ndarray:
     """Copy cell vertices to float32 (k, 2) relative to ``origin`` (2,), or raise ValueError."""
     array = np.array(value, dtype=float)
@@ -327,6 +342,7 @@ class RerunRecorder:
         self._frames: list[Frame] = []
         self._contacts: list[dict[str, Any]] = []
         self._n_agents: int | None = None
+        self._sight_styled = False  # sight segment colours logged (at the first frame with sight)
         self._overlaps_drawn = False  # overlap regions on screen since the last frame with cells
         self._altitude = 0.0
         self._origin = np.zeros(2)  # set by begin (recording_origin)
@@ -620,6 +636,7 @@ class RerunRecorder:
             waypoints=optional(frame.waypoints, (n, 2), "waypoints"),
             predicted_paths=optional(frame.predicted_paths, (n, -1, 2), "predicted_paths"),
             overlaps=overlaps,
+            sight=None if frame.sight is None else _as_mask(frame.sight, n, "sight"),
             scalars={str(k): float(v) for k, v in frame.scalars.items()},
         )
 
@@ -693,6 +710,7 @@ class RerunRecorder:
             rr.Points2D.columns(positions=positions[..., :2].reshape(-1, 2)).partition(lengths),
         )
         self._send_target(frames, times)
+        self._send_sight(frames)
         self._send_plans(frames)
         self._send_scalars(frames)
 
@@ -715,6 +733,32 @@ class RerunRecorder:
             self._send_points_ragged(
                 "target/measurements", measured, [f.measurements for f in measured]
             )
+
+    def _send_sight(self, frames: list[Frame]) -> None:
+        """Drone -> target segments of the frames with a sight mask, split by visibility."""
+        having = [f for f in frames if f.sight is not None]
+        if not having:
+            return
+        if not self._sight_styled:
+            for prefix, lines in (("world", rr.LineStrips3D), ("top/map", rr.LineStrips2D)):
+                for name, color in (("visible", _VISIBLE_COLOR), ("occluded", _OCCLUDED_COLOR)):
+                    self._stream.log(
+                        f"{prefix}/sight/{name}", lines.from_fields(colors=color), static=True
+                    )
+            self._sight_styled = True
+        times = np.array([f.time for f in having])
+        for name, wanted in (("visible", True), ("occluded", False)):
+            pieces = [
+                np.stack(
+                    [f.positions[f.sight == wanted, :2], np.broadcast_to(f.target, (k, 2))],
+                    axis=1,
+                )
+                for f in having
+                for k in [int((f.sight == wanted).sum())]
+            ]
+            per_frame = np.array([len(p) for p in pieces], dtype=int)
+            xy = np.concatenate(pieces).reshape(-1, 2)
+            self._send_strips(f"sight/{name}", times, xy, np.full(per_frame.sum(), 2), per_frame)
 
     def _send_points_ragged(self, name: str, frames: list[Frame], xy: list[np.ndarray]) -> None:
         times = np.array([f.time for f in frames])
