@@ -18,16 +18,17 @@ correlations", ACC 1997). It never claims more information than its sources:
 P^-1 <= A^-1 + B^-1 (Loewner order), and its P is positive definite whenever A and B are.
 
 The weight ``w`` minimises ``det P`` (equivalently maximises ``log det P^-1``, which is concave in
-w, so the 1-D minimisation has a single minimum): det is invariant to the units of the state
-(metres and metres per second scale it by a constant), trace is not. It is found by a golden-
-section search on [0, 1] (``GOLDEN_ITERATIONS`` steps: the bracket ends below 1e-9), vectorized
-over many pairs at once, and the result compared with the end points w = 0 and w = 1 (keeping one
-source alone), so it is never worse than the better source.
+w, so the 1-D maximisation has a single maximum): det is invariant to the units of the state
+(metres and metres per second scale it by a constant), trace is not. It is found by a grid search
+refined in stages (``GRID_POINTS`` weights on [0, 1], then on the two grid steps around the best,
+``GRID_STAGES`` times: w to 7.6e-6; concavity keeps the maximum inside each refined bracket), one
+batched ``slogdet`` per stage for many pairs at once. The first grid holds w = 0 and w = 1 (one
+source alone), so the result is never worse than the better source.
 
 More than two sources: sequential CI. An agent folds its neighbours in one at a time, in index
 order, each fold a two-source CI of the running result and the next source. Each fold is
 consistent, so the result is; it depends on the order a little (the batch CI with weights on the
-simplex does not), which is the price of a cheap vectorized step (one golden-section per neighbour
+simplex does not), which is the price of a cheap vectorized step (one staged grid search per neighbour
 slot for all agents at once instead of an n-dimensional optimisation per agent).
 
 Received estimates are first predicted to the fusion time with the filter's own near-constant-
@@ -40,10 +41,17 @@ import numpy as np
 
 from oavc.estimation import ncv_process_noise, ncv_transition
 
-__all__ = ["GOLDEN_ITERATIONS", "covariance_intersection", "fuse_pair", "fuse_sources", "predict"]
+__all__ = [
+    "GRID_POINTS",
+    "GRID_STAGES",
+    "covariance_intersection",
+    "fuse_pair",
+    "fuse_sources",
+    "predict",
+]
 
-GOLDEN_ITERATIONS = 48  # golden-section steps on [0, 1]: bracket 0.618^48 < 1e-9
-_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+GRID_POINTS = 33  # weights tried per stage (0 and 1 among them at the first)
+GRID_STAGES = 4  # refinements: w to (1/32) (2/32)^3 = 7.6e-6
 
 
 def predict(
@@ -82,8 +90,9 @@ def predict(
 
 
 def _logdet_information(w: np.ndarray, Ia: np.ndarray, Ib: np.ndarray) -> np.ndarray:
-    """log det (w Ia + (1 - w) Ib), shape (k,) (larger: more information)."""
-    sign, value = np.linalg.slogdet(w[:, None, None] * Ia + (1.0 - w)[:, None, None] * Ib)
+    """log det (w Ia + (1 - w) Ib) for weights w (k, g), shape (k, g) (larger: more information)."""
+    W = w[..., None, None]
+    sign, value = np.linalg.slogdet(W * Ia[:, None] + (1.0 - W) * Ib[:, None])
     return np.where(sign > 0, value, -np.inf)
 
 
@@ -112,23 +121,15 @@ def fuse_pair(
     Ia, Ib = np.linalg.inv(Pa), np.linalg.inv(Pb)
     Ia, Ib = 0.5 * (Ia + Ia.transpose(0, 2, 1)), 0.5 * (Ib + Ib.transpose(0, 2, 1))
     k = len(xa)
+    rows = np.arange(k)
     lo, hi = np.zeros(k), np.ones(k)
-    c = hi - _GOLDEN * (hi - lo)
-    d = lo + _GOLDEN * (hi - lo)
-    fc, fd = _logdet_information(c, Ia, Ib), _logdet_information(d, Ia, Ib)
-    for _ in range(GOLDEN_ITERATIONS):  # maximise the concave log det of the information
-        left = fc > fd  # the maximum lies in [lo, d]: d becomes the upper end, c the new d
-        hi = np.where(left, d, hi)
-        lo = np.where(left, lo, c)
-        kept, kept_f = np.where(left, c, d), np.where(left, fc, fd)  # the probe carried over
-        probe = np.where(left, hi - _GOLDEN * (hi - lo), lo + _GOLDEN * (hi - lo))
-        f_probe = _logdet_information(probe, Ia, Ib)
-        c, fc = np.where(left, probe, kept), np.where(left, f_probe, kept_f)
-        d, fd = np.where(left, kept, probe), np.where(left, kept_f, f_probe)
-    w = 0.5 * (lo + hi)
-    candidates = np.stack([w, np.zeros(k), np.ones(k)])  # the interior optimum or one source alone
-    scores = np.stack([_logdet_information(v, Ia, Ib) for v in candidates])
-    w = candidates[np.argmax(scores, axis=0), np.arange(k)]
+    ticks = np.linspace(0.0, 1.0, GRID_POINTS)
+    for _ in range(GRID_STAGES):  # the concave log det's maximum is within a step of the best
+        grid = lo[:, None] + (hi - lo)[:, None] * ticks
+        best = np.argmax(_logdet_information(grid, Ia, Ib), axis=1)
+        step = (hi - lo) / (GRID_POINTS - 1)
+        w = grid[rows, best]
+        lo, hi = np.maximum(w - step, 0.0), np.minimum(w + step, 1.0)
     info = w[:, None, None] * Ia + (1.0 - w)[:, None, None] * Ib
     P = np.linalg.inv(info)
     P = 0.5 * (P + P.transpose(0, 2, 1))
