@@ -258,6 +258,8 @@ class RunSummary:
                 value = [event.to_json() for event in value]
             elif name == "safety_margin":
                 value = value.to_json()
+            elif name == "estimate_error_by_agent":
+                value = list(value)
             elif isinstance(value, dict):
                 value = dict(value)
             data[name] = value
