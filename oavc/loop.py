@@ -332,7 +332,10 @@ class Simulation:
         self._allowance = float(self.margins.allowance)
         self._everyone = np.arange(n)
         self._reset_link()
-        self.sent_estimates: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # "fused", by stamp
+        # "fused": the estimates each broadcast carried, by its stamp: (x, P, time of x), the
+        # time being the sensing tick the estimate is of (broadcasts outpace sensing)
+        self.sent_estimates: dict[float, tuple[np.ndarray, np.ndarray, float]] = {}
+        self.estimate_time = 0.0  # the last sensing tick, s
         self.estimate_error_sum = np.zeros(n)  # each agent's own estimate vs the true target
         self.estimate_error_ticks = 0
         self.seen_ticks = 0  # agent-ticks with the target measurable (line of sight, range)
@@ -356,7 +359,7 @@ class Simulation:
             # each agent's own estimates, position and velocity
             self.link.broadcast(t, self.state.position[:, :2], self.state.velocity[:, :2])
             if self.fused:  # the target estimate rides in the same packet (same loss and delay)
-                self.sent_estimates[t] = self.estimator.states()
+                self.sent_estimates[t] = (*self.estimator.states(), self.estimate_time)
         planning = self._planning(step)
         if planning is not None:
             self._plan(step, t, planning)
@@ -396,6 +399,7 @@ class Simulation:
             self.sight_ticks += self.n
             self.fresh["sight"] = seen
         self.estimator.update(z, valid, std)
+        self.estimate_time = t
         if self.fused:
             self._fuse(t)
         self.fresh["measurements"] = z if valid is None else z[valid]
@@ -408,7 +412,8 @@ class Simulation:
         target estimates it has of its neighbours within ``fusion_range`` of its own view.
 
         Over a link: the estimates that arrived in the neighbours' broadcasts (the packet of the
-        view's stamp), predicted to ``t``; the start views (stamp 0) carry none. Ideal link: the
+        view's stamp), predicted to ``t`` from the sensing tick each is of; the start views
+        (stamp 0) carry none. Ideal link: the
         neighbours' current estimates (after this tick's update), all fused at once.
         """
         x, P = self.estimator.states()
@@ -428,12 +433,14 @@ class Simulation:
             np.fill_diagonal(use, False)
             xs, Ps = np.zeros((n, n, 4)), np.zeros((n, n, 4, 4))
             i, j = np.nonzero(use)
+            age = np.zeros(i.size)
             for stamp in np.unique(stamps[i, j]):
                 sel = stamps[i, j] == stamp
-                sent_x, sent_P = self.sent_estimates[float(stamp)]
+                sent_x, sent_P, of = self.sent_estimates[float(stamp)]
                 xs[i[sel], j[sel]], Ps[i[sel], j[sel]] = sent_x[j[sel]], sent_P[j[sel]]
+                age[sel] = t - of
             xs[i, j], Ps[i, j] = predict(
-                xs[i, j], Ps[i, j], t - stamps[i, j], self.scenario.sensing.process_noise
+                xs[i, j], Ps[i, j], age, self.scenario.sensing.process_noise
             )
             views = self.link.predicted(t)
         limit = self.scenario.sensing.fusion_range
