@@ -156,3 +156,30 @@ def test_sight_segments_are_recorded_by_visibility(tmp_path):
             for strip in frame_strips:  # drone -> target
                 assert np.allclose(strip[1][:2], [4.0, 5.0], atol=1e-5)
     assert counts == {"visible": [2, 0], "occluded": [1, 3]}
+
+
+def test_measurements_of_unequal_noise_are_fused_by_their_information():
+    """Shared mode with per-measurement stds equals one Kalman update per measurement with its
+    own R (the information-weighted mean is exact for a common H); per-agent mode uses each R."""
+    from filterpy.kalman import KalmanFilter
+
+    from oavc.estimation import TargetEstimator
+
+    z = np.array([[1.0, 2.0], [1.3, 1.8], [0.7, 2.4]])
+    std = np.array([0.1, 0.3, 0.5])
+    shared = TargetEstimator(3, np.zeros(2), 0.1, 0.5, 3.0, gate=None)
+    shared.update(z, noise_std=std)
+    reference = KalmanFilter(dim_x=4, dim_z=2)
+    reference.x = np.zeros(4)
+    reference.P = np.diag([9.0, 9.0, 1.0, 1.0])
+    reference.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    for zi, si in zip(z, std, strict=True):
+        reference.update(zi, R=si**2 * np.eye(2))
+    x, P = shared.states()
+    np.testing.assert_allclose(x[0], reference.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(P[0], reference.P, rtol=1e-9, atol=1e-12)
+    alone = TargetEstimator(3, np.zeros(2), 0.1, 0.5, 3.0, mode="per-agent", gate=None)
+    alone.update(z, noise_std=std)
+    _, covs = alone.densities()
+    expected = 9.0 * std**2 / (9.0 + std**2)  # the posterior variance of each agent's x
+    np.testing.assert_allclose(covs[:, 0, 0], expected, rtol=1e-9)
