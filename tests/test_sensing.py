@@ -11,7 +11,25 @@ from conftest import scenario_path
 from oavc.loop import run
 from oavc.outputs import trajectory_digest
 from oavc.recording import Frame
-from oavc.scenario import load_scenario, vary
+from oavc.scenario import load_scenario, parse_scenario, vary
+
+HIDDEN = """
+name = "hidden"
+duration = 2.0
+seed = 0
+[arena]
+bounds = [0.0, 0.0, 19.0, 4.0]
+[obstacles]
+circles = [[7.0, 2.0, 0.6]]
+[agents]
+positions = [[3.0, 3.0], [9.5, 2.0]]
+[target]
+position = [5.0, 2.0]
+behavior = "static"
+[sensing]
+line_of_sight = true
+initial_std = 3.0
+"""
 
 
 def short(name: str, duration: float, **changes):
@@ -77,24 +95,7 @@ def test_occlusion_loses_the_measurement_and_fusion_spreads_the_estimate():
     """Ideal link, target behind a pillar for agent 1 only: in per-agent mode agent 1 (which
     stays at its prior, the arena centre, in the pillar's shadow) never measures and its filter
     never leaves the prior; fused, it follows agent 0's estimate."""
-    text = """
-name = "hidden"
-duration = 2.0
-seed = 0
-[arena]
-bounds = [0.0, 0.0, 19.0, 4.0]
-[obstacles]
-circles = [[7.0, 2.0, 0.6]]
-[agents]
-positions = [[3.0, 3.0], [9.5, 2.0]]
-[target]
-position = [5.0, 2.0]
-behavior = "static"
-[sensing]
-line_of_sight = true
-initial_std = 3.0
-"""
-    from oavc.scenario import parse_scenario
+    text = HIDDEN
 
     base = parse_scenario(text)
     errors = {}
@@ -108,6 +109,15 @@ initial_std = 3.0
     assert errors["per-agent"][1] > 4.0
     assert errors["fused"][1] < 1.5
     assert errors["fused"][0] < 0.5 and errors["per-agent"][0] < 0.5
+
+
+def test_a_measurement_fault_and_the_occlusion_both_mask():
+    """A target dropout of agent 0 (which sees the target) and the pillar hiding it from agent 1:
+    nobody measures, both filters stay at the prior."""
+    text = HIDDEN + "[faults.target_dropout]\nintervals = [[0.0, 10.0]]\nagents = [0]\n"
+
+    result = run(vary(parse_scenario(text), {"sensing.mode": "per-agent"}))
+    assert min(result.summary.estimate_error_by_agent) > 4.0
 
 
 def test_sight_segments_are_recorded_by_visibility(tmp_path):
