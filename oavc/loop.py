@@ -51,6 +51,9 @@ from oavc.world import build_world
 # never bind: a run without an overflowing cell is byte-identical with 16 or 64 rows).
 MAX_HALFPLANES = 64
 N_SNAPSHOTS = 4  # cells kept for Fig. 3
+# "fused": broadcast estimates kept at most this long (s): a view older than it carries none, so
+# a neighbour never heard again (a dead radio) does not make the store grow for the whole run
+FUSION_HORIZON = 60.0
 
 
 @dataclass
@@ -413,7 +416,7 @@ class Simulation:
 
         Over a link: the estimates that arrived in the neighbours' broadcasts (the packet of the
         view's stamp), predicted to ``t`` from the sensing tick each is of; the start views
-        (stamp 0) carry none. Ideal link: the
+        (stamp 0) and views older than ``FUSION_HORIZON`` carry none. Ideal link: the
         neighbours' current estimates (after this tick's update), all fused at once.
         """
         x, P = self.estimator.states()
@@ -427,8 +430,9 @@ class Simulation:
         else:
             stamps = self.link.stamps
             oldest = np.where(np.eye(n, dtype=bool), np.inf, stamps).min(initial=np.inf)
+            oldest = max(oldest, t - FUSION_HORIZON)
             for stamp in [s for s in self.sent_estimates if s < oldest]:
-                del self.sent_estimates[stamp]  # no view refers to it any more
+                del self.sent_estimates[stamp]  # no view refers to it any more, or too old
             use = (stamps > 0.0) & np.isin(stamps, list(self.sent_estimates))
             np.fill_diagonal(use, False)
             xs, Ps = np.zeros((n, n, 4)), np.zeros((n, n, 4, 4))
