@@ -15,7 +15,7 @@ SUMMARY_KEYS = [
     "status", "contacts", "contacts_by_kind", "contact_events", "min_obstacle_clearance",
     "min_agent_clearance", "cell_exits", "max_cell_excursion", "mpc_fallbacks", "mpc_solves",
     "halfplane_overflows", "mean_tracking_error", "final_cost", "agent_radius", "safety_margin",
-    "n_agents", "n_obstacles", "time_per_stage", "cell_overlaps", "stale_holds",
+    "n_agents", "n_obstacles", "time_per_stage", "cell_overlaps", "stale_holds", "stale_plans",
     "view_conflicts", "capture_radius", "time_to_capture", "mean_estimate_error",
     "estimate_error_by_agent", "target_visible_fraction",
 ]  # fmt: skip
