@@ -684,11 +684,12 @@ class SafetyConfig(StrictModel):
         'communication terms the knowledge needs; "nominal": r + tracking + discretisation only '
         "(to study what the terms buy)",
     )
-    stale: Literal["grow", "hold"] = Field(
-        "grow",
+    stale: Literal["hold", "grow"] = Field(
+        "hold",
         description="information on a neighbour older than the margin's age bound A: "
-        '"grow" moves that bisector towards the agent by v_max (age - A) / 2 (the neighbour\'s '
-        'travel beyond what the margin covers); "hold" keeps the previous cell and plan',
+        '"hold" keeps the previous cell and plan; "grow" plans on, that bisector moved towards '
+        "the agent by v_max (age - A) / 2 (the neighbour's travel beyond what the margin covers; "
+        'README "Safety argument under imperfect knowledge" has both measured)',
     )
 
 

@@ -236,11 +236,11 @@ class RunSummary:
     stale_holds : int
         Planner ticks at which an agent kept its previous plan because some neighbour's
         information was older than the margin's age bound (:mod:`oavc.link`;
-        ``[safety] stale = "hold"``).
+        ``[safety] stale = "hold"``, the default).
     stale_plans : int
         Agent planner ticks planned on some neighbour's information older than the margin's
         age bound, with that bisector moved towards the agent by v_max (age - A) / 2
-        (``[safety] stale = "grow"``, the default).
+        (``[safety] stale = "grow"``).
     view_conflicts : int
         Planner ticks at which an agent's own view put a neighbour nearer than twice the agent
         bisector margin: the derived margin's premise broke, and the agent yielded (its cell
