@@ -189,12 +189,14 @@ class Plant:
         self._setup_indices()
         self._lag_factor = 1.0 - np.exp(-self.timestep / self.params.motor_time_constant)
         self._wrench_map = _rotor_wrench_map(self.params)
-        self._moment_map = np.ascontiguousarray(self._wrench_map[:, 1::2])  # (4, 3) body moments
         self.uniform = world.drone_scales is None  # every drone the robot file's
-        if not self.uniform:  # per drone: (n, 4, 6) wrench maps, (n, 1) thrust limits
+        if self.uniform:  # (n, 4, 3) body moments per rotor thrust, the same for every drone
+            moments = np.broadcast_to(self._wrench_map[:, 1::2], (self.n_drones, 4, 3))
+        else:  # per drone: (n, 4, 6) wrench maps, (n, 1) thrust limits
             self._wrench_maps = np.stack([_rotor_wrench_map(p) for p in self.fleet])
-            self._moment_maps = np.ascontiguousarray(self._wrench_maps[:, :, 1::2])
             self._thrust_limits = np.array([[p.thrust_max] for p in self.fleet])
+            moments = self._wrench_maps[:, :, 1::2]
+        self._moment_maps = np.ascontiguousarray(moments)
         self.reset()
 
     @property
@@ -443,7 +445,7 @@ class Plant:
         model, data = self.model, self.data
         rotations, applied = self._xmat_view, self._applied_view  # views into MjData, live
         thrust, command, lag = self._thrust, self._command, self._lag_factor
-        moment_map = self._moment_map if self.uniform else self._moment_maps
+        moment_maps = self._moment_maps
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         thrust_hook, force_hook = self._thrust_hook, self._force_hook
         for _ in range(nstep):
@@ -453,14 +455,7 @@ class Plant:
             if force_hook is not None:  # fresh copies: a hook may keep what it is given
                 position, velocity = self._position_view.copy(), self._velocity_view.copy()
                 force = np.asarray(force_hook(float(data.time), position, velocity), dtype=float)
-            if moment_map.ndim == 3:
-                _joint_wrench_each(
-                    rotations, np.asarray(acting, dtype=float), moment_map, force, applied
-                )
-            else:
-                _joint_wrench(
-                    rotations, np.asarray(acting, dtype=float), moment_map, force, applied
-                )
+            _joint_wrench(rotations, np.asarray(acting, dtype=float), moment_maps, force, applied)
             step2(model, data)
             _lag(thrust, command, lag)
 
@@ -620,30 +615,11 @@ def _clip_finite(thrusts, thrust_max, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _joint_wrench(rotations, thrust, moment_map, force, applied):  # pragma: no cover - compiled
+def _joint_wrench(rotations, thrust, moment_maps, force, applied):  # pragma: no cover - compiled
     """The free joints' generalized forces (n, 6): ``T R e_z`` (+ ``force`` when given, world
-    frame) on the translational dofs, the rotor moments ``thrust @ moment_map`` (body frame) on
-    the rotational ones. ``rotations`` (n, 9) are MuJoCo's row-major ``xmat``."""
-    with_force = force.shape[0] > 0
-    for d in range(thrust.shape[0]):
-        total = thrust[d, 0] + thrust[d, 1] + thrust[d, 2] + thrust[d, 3]
-        for k in range(3):
-            value = rotations[d, 3 * k + 2] * total
-            if with_force:
-                value += force[d, k]
-            applied[d, k] = value
-            applied[d, 3 + k] = (
-                thrust[d, 0] * moment_map[0, k]
-                + thrust[d, 1] * moment_map[1, k]
-                + thrust[d, 2] * moment_map[2, k]
-                + thrust[d, 3] * moment_map[3, k]
-            )
-
-
-@njit(cache=True)
-def _joint_wrench_each(rotations, thrust, moment_maps, force, applied):  # pragma: no cover
-    """:func:`_joint_wrench` with one ``(4, 3)`` moment map per drone (drones of different
-    sizes), ``moment_maps`` (n, 4, 3)."""
+    frame) on the translational dofs, the rotor moments ``thrust[d] @ moment_maps[d]`` (body
+    frame, one (4, 3) map per drone: drones of different sizes) on the rotational ones.
+    ``rotations`` (n, 9) are MuJoCo's row-major ``xmat``."""
     with_force = force.shape[0] > 0
     for d in range(thrust.shape[0]):
         total = thrust[d, 0] + thrust[d, 1] + thrust[d, 2] + thrust[d, 3]
