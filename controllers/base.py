@@ -59,6 +59,17 @@ class ControllerContext:
         ``0 . q <= 1``).
     period : float
         Time between two controller calls, s (1 / ``controller.rate``).
+    obstacles : np.ndarray or None
+        The run's circular obstacles, rows (x, y, R), m, shape (m, 3); None when the controller
+        is built without a world (the loop gives it only to controllers that declare
+        ``wants_views``, see :class:`Controller`).
+    bounds : tuple of 4 float or None
+        Arena (xmin, ymin, xmax, ymax), m; None without a world.
+    agent_margin : float or None
+        r_s, the shift of the agent bisectors the cells are built with, m (cells keep agent
+        centres 2 r_s apart); None without a world.
+    obstacle_margin : float or None
+        The shift of the obstacle boundaries and the arena sides, m; None without a world.
     """
 
     n_agents: int
@@ -66,6 +77,10 @@ class ControllerContext:
     max_accel: float
     n_halfplanes: int
     period: float
+    obstacles: np.ndarray | None = field(default=None, compare=False)
+    bounds: tuple[float, float, float, float] | None = None
+    agent_margin: float | None = None
+    obstacle_margin: float | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_agents, int) and self.n_agents >= 1):
@@ -76,6 +91,37 @@ class ControllerContext:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        for name in ("agent_margin", "obstacle_margin"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.obstacles is not None:
+            obstacles = np.asarray(self.obstacles, dtype=float)
+            if obstacles.ndim != 2 or obstacles.shape[1] != 3 or not np.isfinite(obstacles).all():
+                raise ValueError("obstacles must be a finite (m, 3) array of rows x, y, R")
+        if self.bounds is not None:
+            xmin, ymin, xmax, ymax = (float(v) for v in self.bounds)
+            if not (xmin < xmax and ymin < ymax):
+                raise ValueError(f"bounds must be (xmin, ymin, xmax, ymax), got {self.bounds!r}")
+
+
+@dataclass(frozen=True)
+class NeighbourViews:
+    """What each agent knows of every other, for controllers that act on their own view.
+
+    Attributes
+    ----------
+    position : np.ndarray
+        ``position[i, j]``: agent i's view of agent j's horizontal position, m, shape (n, n, 2)
+        (over a link: j's last broadcast dead-reckoned to now; ideal link: j's current estimate).
+    velocity : np.ndarray
+        ``velocity[i, j]``: the velocity j sent with it, m/s, shape (n, n, 2).
+
+    The diagonal holds each agent's own estimate.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
 
 
 @dataclass
@@ -218,6 +264,12 @@ class Controller(Protocol):
         How far, m, the continuous reference can bulge beyond the polyline of its grid positions
         (a_max dt^2 / 8 for constant-acceleration steps of length dt). It is part of the cell
         margin r_s (DESIGN "From points to quadrotors").
+    wants_views : bool, optional
+        A class attribute a controller MAY declare (absent means False). When True the loop
+        builds it a second time, once the margins are known, with the world in its context
+        (``obstacles``, ``bounds``, ``agent_margin``, ``obstacle_margin``), and calls ``solve``
+        with the keyword ``views=`` (:class:`NeighbourViews`, each agent's own view of its
+        neighbours). Controllers without it are built and called exactly as before.
     """
 
     name: str

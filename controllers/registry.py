@@ -26,9 +26,13 @@ ENTRY_POINT_GROUP = "oavc.controllers"
 
 
 def _builtin() -> dict[str, Callable]:
-    from oavc.controllers import direct, mpc
+    from oavc.controllers import cbf, direct, mpc
 
-    return {"mpc": mpc.make_controller, "direct": direct.make_controller}
+    return {
+        "mpc": mpc.make_controller,
+        "direct": direct.make_controller,
+        "cbf": cbf.make_controller,
+    }
 
 
 REGISTRY = Registry("controller", ENTRY_POINT_GROUP, Controller, _builtin)
@@ -53,7 +57,7 @@ def make(
     Parameters
     ----------
     name : str
-        Registry name (``"mpc"``, ``"direct"`` or a plug-in's).
+        Registry name (``"mpc"``, ``"direct"``, ``"cbf"`` or a plug-in's).
     options_data : mapping or None
         The ``[controller.options]`` table (None or empty: the controller's defaults).
     context : ControllerContext

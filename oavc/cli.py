@@ -52,7 +52,9 @@ def _parser() -> argparse.ArgumentParser:
         "scenario", type=Path, help="scenario TOML file, or the name of a bundled scenario"
     )
     run.add_argument("--planner", help="planner name (see `oavc planners`)")
-    run.add_argument("--controller", help="controller: mpc or direct")
+    run.add_argument(
+        "--controller", help="controller: mpc, direct, cbf or a plug-in (`oavc controllers`)"
+    )
     run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.add_argument("--duration", type=float, help="override the duration, s")
     run.add_argument("--out", type=Path, help="output folder (default out/<scenario name>)")

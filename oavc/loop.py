@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from oavc.controllers import registry as controller_registry
-from oavc.controllers.base import ControllerContext
+from oavc.controllers.base import ControllerContext, NeighbourViews
 from oavc.controllers.flight import TRACKING_MARGIN, FlightController
 from oavc.density import configuration_cost
 from oavc.errors import ScenarioError
@@ -151,6 +151,9 @@ class Simulation:
         if layout is not self.layout:
             self._build_plant(layout)
         self._check_starts()
+        self.wants_views = bool(getattr(self.controller, "wants_views", False))
+        if self.wants_views:
+            self._rebuild_controller(context)
         self.estimator = TargetEstimator.from_scenario(scenario)
         self.target = make_target(scenario.target, self.bounds)
         self.rng_sensing = scenario_rng(scenario.seed, "sensing")
@@ -185,6 +188,42 @@ class Simulation:
             sc, HookContext(n_drones=self.plant.n_drones, timestep=self.plant.timestep)
         )
         self.hooks.attach(self.plant)
+
+    def _rebuild_controller(self, context: ControllerContext) -> None:
+        """A controller that declares ``wants_views`` built again with the world in its context
+        (obstacles, arena, the margins just derived); its discretisation margin, part of them,
+        must not change."""
+        sc = self.scenario
+        world = replace(
+            context,
+            obstacles=np.asarray(self.obstacles, dtype=float).reshape(-1, 3),
+            bounds=self.bounds,
+            agent_margin=float(self.margins.total),
+            obstacle_margin=float(self.margins.obstacle_total),
+        )
+        margin = self.controller.discretisation_margin
+        self.controller = controller_registry.make(
+            sc.controller.name, sc.controller.options, world, source=sc.source
+        )
+        if self.controller.discretisation_margin != margin:
+            raise ScenarioError(
+                sc.source,
+                "controller.name",
+                f"controller {sc.controller.name!r} changed its discretisation margin when "
+                "built with the world",
+            )
+
+    def _views(self, t: float) -> NeighbourViews:
+        """Every agent's view of everyone now (the diagonal: its own estimate): over a link, the
+        last broadcasts dead-reckoned to t; with the ideal link, the current estimates."""
+        own_p, own_v = self.state.position[:, :2], self.state.velocity[:, :2]
+        if self.link is None:
+            shape = (self.n, self.n, 2)
+            return NeighbourViews(np.broadcast_to(own_p, shape), np.broadcast_to(own_v, shape))
+        position, velocity = self.link.predicted(t), self.link.velocities.copy()
+        position[self._everyone, self._everyone] = own_p
+        velocity[self._everyone, self._everyone] = own_v
+        return NeighbourViews(position, velocity)
 
     def _check_starts(self) -> None:
         """Every agent must start with a non-empty cell at the safety margin r_s."""
@@ -456,6 +495,7 @@ class Simulation:
     def _solve_mpc(self, t: float) -> None:
         """The controller for all agents (the MPC in each cell, the direct law, a plug-in)."""
         c0 = time.perf_counter()
+        extra = {"views": self._views(t)} if self.wants_views else {}
         mpc_step = self.hooks.solve(
             t,
             lambda active: self.controller.solve(
@@ -466,6 +506,7 @@ class Simulation:
                 self.b,
                 self.plan_out.waypoints,
                 active=active,
+                **extra,
             ),
             ~self.plan_out.cells.empty & ~self.held,  # a held agent keeps its previous plan
         )
