@@ -360,9 +360,24 @@ def _add_batch_parsers(sub) -> None:
     batch.add_argument("scenarios", type=Path, nargs="+", help="scenario TOML files")
     batch.add_argument("--planners", help="comma-separated planner names (default: the scenario's)")
     batch.add_argument("--out", type=Path, default=Path("out/batch"), help="output folder")
-    compare = sub.add_parser("compare", help="run every registered planner on one scenario")
-    compare.add_argument("scenario", type=Path, help="scenario TOML file")
-    compare.add_argument("--out", type=Path, help="output folder (default out/compare/<name>)")
+    compare = sub.add_parser(
+        "compare",
+        help="run every registered planner on one scenario, or the standard suite (--suite)",
+    )
+    compare.add_argument("scenario", type=Path, nargs="?", help="scenario TOML file")
+    compare.add_argument(
+        "--out",
+        type=Path,
+        help="output folder (default out/compare/<name>; with --suite out/suite/<version>)",
+    )
+    compare.add_argument(
+        "--suite",
+        help="fly a fixed, versioned suite instead of one scenario: standard (see oavc.suite; "
+        "default 20 seeds)",
+    )
+    compare.add_argument(
+        "--families", help="with --suite: comma-separated families to fly (default: all)"
+    )
     for p in (batch, compare):
         p.add_argument("--seeds", type=int, default=1, help="number of seeds (default 1)")
         p.add_argument("--seed-start", type=int, default=0, help="first seed (default 0)")
@@ -393,6 +408,7 @@ def _add_batch_parsers(sub) -> None:
             help="wall-clock limit of one run; over it the run is stopped, status error "
             "(default: no limit)",
         )
+    compare.set_defaults(seeds=None)  # 1 for a scenario, the suite's 20 with --suite
 
 
 def _names(text: str | None) -> list[str] | None:
@@ -451,10 +467,64 @@ def _cmd_compare(args) -> int:
     from oavc.planners import registry
     from oavc.scenario import load_scenario
 
+    if args.suite is not None:
+        return _cmd_suite(args)
+    if args.scenario is None:
+        raise InputError("compare", "scenario", "give a scenario file or --suite standard")
+    if args.families is not None:
+        raise InputError("--families", "families", "applies only with --suite")
+    if args.seeds is None:
+        args.seeds = 1
     args.scenario = resolve_scenario(args.scenario)
     if args.out is None:
         args.out = Path("out") / "compare" / load_scenario(args.scenario).name
     return _cmd_batch(args, planners=registry.names())
+
+
+def _cmd_suite(args) -> int:
+    from oavc.suite import SUITE_VERSION, run_suite, suite_options
+
+    if args.scenario is not None:
+        raise InputError("compare", "scenario", "give a scenario file or --suite, not both")
+    fixed = {
+        "--set": bool(args.set),
+        "--seed-start": args.seed_start != 0,
+        "--capture-radius": args.capture_radius is not None,
+    }
+    for option, given in fixed.items():
+        if given:
+            raise InputError(
+                option, option[2:], "the suite is fixed; it does not apply with --suite"
+            )
+    options = suite_options(
+        args.suite,
+        seeds=args.seeds,
+        families=_names(args.families),
+        controllers=_names(args.controllers),
+        duration=args.duration,
+    )
+    out = args.out or Path("out") / "suite" / SUITE_VERSION
+    outcome, leaderboard = run_suite(
+        options,
+        out,
+        workers=args.workers,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+        retry_errors=args.retry_errors,
+        run_timeout=args.run_timeout,
+    )
+    records = outcome.records.values()
+    print(
+        f"suite {SUITE_VERSION}: {outcome.ran} run now, {outcome.skipped} already done, "
+        f"{sum(r.get('status') == RunStatus.COLLISION for r in records)} with contacts, "
+        f"{sum(r.get('status') == RunStatus.ERROR for r in records)} errors"
+    )
+    print(f"leaderboard in {leaderboard} and {leaderboard.with_suffix('.csv')}")
+    if outcome.interrupted:
+        print("interrupted: the finished runs are kept; run the same command again to resume")
+        return outcome.exit_code
+    return EXIT_OK  # contacts and errors are results of the suite: they are in the table
 
 
 if __name__ == "__main__":

@@ -657,7 +657,16 @@ class Simulation:
             time_to_capture=time_to_capture(
                 log.track[: log.n_logged], self.dt, sc.target.capture_radius
             ),
+            cost_integral=_integral(log.cost_times, log.cost_values),
         )
+
+
+def _integral(times: list[float], values: list[float]) -> float | None:
+    """Trapezoidal time integral of ``values`` at ``times``; None with fewer than two samples."""
+    if len(times) < 2:
+        return None
+    t, v = np.asarray(times, dtype=float), np.asarray(values, dtype=float)
+    return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)))
 
 
 def _ratio(rate: float, dt: float) -> int:

@@ -198,6 +198,9 @@ class RunSummary:
     time_to_capture : float or None
         First time the nearest pursuer was within ``capture_radius`` of the target, s
         (:func:`oavc.metrics.time_to_capture`); None if it never was.
+    cost_integral : float or None
+        Time integral of the configuration cost H over the run, m^2 s (trapezoids between the
+        planner ticks at which H is evaluated, first to last); None with fewer than two.
     """
 
     scenario: str
@@ -231,6 +234,7 @@ class RunSummary:
     view_conflicts: int = 0
     capture_radius: float | None = None
     time_to_capture: float | None = None
+    cost_integral: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``summary.json`` mapping: every field in order, ``error`` last and only when set."""

@@ -16,7 +16,7 @@ SUMMARY_KEYS = [
     "min_agent_clearance", "cell_exits", "max_cell_excursion", "mpc_fallbacks", "mpc_solves",
     "halfplane_overflows", "mean_tracking_error", "final_cost", "agent_radius", "safety_margin",
     "n_agents", "n_obstacles", "time_per_stage", "cell_overlaps", "stale_holds",
-    "view_conflicts", "capture_radius", "time_to_capture",
+    "view_conflicts", "capture_radius", "time_to_capture", "cost_integral",
 ]  # fmt: skip
 
 EVENT = ContactEvent(
