@@ -35,6 +35,10 @@ then, if that is infeasible too, every barrier row. The agent flies that answer 
 counts it as ``SolveStatus.FAILED``, so ``summary.json`` ``mpc_fallbacks`` counts the agent-ticks
 at which the certificate did not hold. If daqp fails on every relaxation: full braking.
 
+An inactive agent (the loop flags one without a cell or with information on a neighbour older
+than the margin's age bound) brakes to rest, its first input filtered through the obstacle and
+arena barriers (not the neighbours', on which it lacks fresh information).
+
 Plans: the filtered input held for one controller period T, then braking to rest at up to
 ``a_max`` (so a controller tick that does not come, a dropped solve, leaves a plan that stops).
 Each constant-acceleration step bulges at most ``a_max T^2 / 8`` from its chord:
@@ -304,17 +308,21 @@ class CBFController:
         norm = np.linalg.norm(accel, axis=1, keepdims=True)
         return accel * np.minimum(1.0, self.max_accel / np.maximum(norm, 1e-300))
 
-    def rows(self, i: int, own_p, own_v, view_p, view_v) -> tuple[np.ndarray, np.ndarray]:
-        """Agent i's barrier rows ``G a >= g`` from its view: its n - 1 neighbours first, then
-        the obstacles, then the four arena sides."""
+    def rows(
+        self, i: int, own_p, own_v, view_p, view_v, *, neighbours: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Agent i's barrier rows ``G a >= g`` from its view: its n - 1 neighbours first (unless
+        ``neighbours`` is False), then the obstacles, then the four arena sides."""
         o = self.options
-        others = np.arange(view_p.shape[0]) != i
-        parts = [
-            barrier_rows(
-                own_p, own_v, view_p[others], view_v[others], self.agent_distance, o.alpha1,
-                o.alpha2, share=0.5,
-            )
-        ]  # fmt: skip
+        parts = [(np.zeros((0, 2)), np.zeros(0))]
+        if neighbours:
+            others = np.arange(view_p.shape[0]) != i
+            parts.append(
+                barrier_rows(
+                    own_p, own_v, view_p[others], view_v[others], self.agent_distance, o.alpha1,
+                    o.alpha2, share=0.5,
+                )
+            )  # fmt: skip
         if len(self.obstacles):
             parts.append(
                 barrier_rows(
@@ -357,6 +365,21 @@ class CBFController:
                 a = self._braking(velocity[i])
             accel[k] = a
         return accel, feasible
+
+    def braking(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """An inactive agent's first input: full braking filtered through the obstacle and arena
+        barriers (not the neighbours': it is inactive because it lacks fresh information on
+        them, or a cell), so that braking never carries it into an obstacle. Shape (n, 2)."""
+        accel = np.zeros_like(velocity)
+        for i in range(len(velocity)):
+            nominal = self._braking(velocity[i])
+            G, g = self.rows(i, position[i], velocity[i], position, velocity, neighbours=False)
+            L, lim = limit_rows(
+                velocity[i], self.max_accel, self.max_speed, self.period, self.options.input_norm
+            )
+            a, _ = filter_input(nominal, G, g, L, lim, self.options.relax_weight)
+            accel[i] = a if np.isfinite(a).all() else nominal
+        return accel
 
     def _braking(self, velocity: np.ndarray) -> np.ndarray:
         speed = float(np.linalg.norm(velocity))
@@ -413,7 +436,8 @@ class CBFController:
         goal : np.ndarray
             The planner's waypoints, m, shape (n, 2).
         active : np.ndarray, optional
-            Shape (n,), bool; an inactive agent brakes to rest (status ``inactive``).
+            Shape (n,), bool; an inactive agent brakes to rest (status ``inactive``), its first
+            input filtered through the obstacle and arena barriers (:meth:`braking`).
         views : NeighbourViews, optional
             ``views.position[i, j]``, ``views.velocity[i, j]``: what agent i knows of j (the
             diagonal is ignored: i's own estimate is ``position[i]``). None: every agent sees
@@ -441,7 +465,9 @@ class CBFController:
         active = np.ones(n, bool) if active is None else np.asarray(active, bool)
         if active.shape != (n,):
             raise ValueError(f"active must have shape ({n},), got {active.shape}")
-        accel = np.array([self._braking(v) for v in velocity]).reshape(n, 2)
+        accel = np.zeros((n, 2))
+        if not active.all():
+            accel[~active] = self.braking(position[~active], velocity[~active])
         status = [SolveStatus.INACTIVE] * n
         solved = np.flatnonzero(active)
         if solved.size:

@@ -69,6 +69,8 @@ runs otherwise (logs, pipes; :mod:`oavc.progress`).
 ``oavc compare SCENARIO.toml --seeds N`` is a batch of every registered planner (``oavc
 planners``, plug-ins included) on one scenario; it takes the same options (default ``--out
 out/compare/<scenario name>``).
+``oavc compare --suite standard`` flies the fixed, versioned comparison suite through the same
+machinery and writes a leaderboard (:mod:`oavc.suite`).
 
 Plug-in planners registered under the ``oavc.planners`` entry-point group (see
 :mod:`oavc.planners.registry`) take part in batches like built-in ones.

@@ -198,12 +198,13 @@ def suite_options(
 
 
 def plan_suite(options: SuiteOptions):
-    """Every run of the call, as :class:`oavc.batch.RunSpec` (family, pair, seed order)."""
+    """Every run of the call, as :class:`oavc.batch.RunSpec`, seed by seed (then family, pair):
+    a suite stopped early has whole seeds of every family and pair, and ``--seeds k`` on the
+    same folder then tables the first k."""
     from oavc.batch import plan_batch
 
-    paths = [family_path(family) for family in options.families]
     specs = []
-    for path in paths:
+    for path in (family_path(family) for family in options.families):
         for planner, controller in options.pairs:
             specs += plan_batch(
                 [path],
@@ -212,7 +213,7 @@ def plan_suite(options: SuiteOptions):
                 controllers=[controller],
                 duration=options.duration,
             )
-    return specs
+    return sorted(specs, key=lambda spec: spec.seed)  # stable: family, pair order kept
 
 
 def _check_folder(out: Path, options: SuiteOptions) -> None:
