@@ -481,7 +481,7 @@ def _plots(rows: list[dict], folder: Path) -> list[str]:
     ax.legend(fontsize=7, ncol=2)
     fig.savefig(folder / "leaderboard_scatter.png", dpi=110)
     written.append("leaderboard_scatter.png")
-    fig = Figure(figsize=(max(8, 1.3 * len(families) + 2), 4.5), layout="constrained")
+    fig = Figure(figsize=(max(9, 1.3 * len(families) + 3), 4.5), layout="constrained")
     ax = fig.add_subplot()
     width = 0.8 / max(1, len(labels))
     for k, label in enumerate(labels):
@@ -495,7 +495,7 @@ def _plots(rows: list[dict], folder: Path) -> list[str]:
     ax.set_ylabel("collision-free runs (%)")
     ax.set_ylim(0, 105)
     ax.set_title(f"{SUITE_VERSION}: collision-free share per family")
-    ax.legend(fontsize=7, ncol=3, loc="lower left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the bars
     fig.savefig(folder / "collision_free_by_family.png", dpi=110)
     written.append("collision_free_by_family.png")
     return written
