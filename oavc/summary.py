@@ -261,6 +261,9 @@ class RunSummary:
     target_visible_fraction : float or None
         Share of agent-sensing-ticks at which the target was measurable (``[sensing]
         line_of_sight``, ``target_range``); None when neither is on.
+    cost_integral : float or None
+        Time integral of the configuration cost H over the run, m^2 s (trapezoids between the
+        planner ticks at which H is evaluated, first to last); None with fewer than two.
     """
 
     scenario: str
@@ -298,6 +301,7 @@ class RunSummary:
     mean_estimate_error: float | None = None
     estimate_error_by_agent: tuple[float, ...] = ()
     target_visible_fraction: float | None = None
+    cost_integral: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``summary.json`` mapping: every field in order, ``error`` last and only when set."""

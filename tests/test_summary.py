@@ -17,7 +17,7 @@ SUMMARY_KEYS = [
     "halfplane_overflows", "mean_tracking_error", "final_cost", "agent_radius", "safety_margin",
     "n_agents", "n_obstacles", "time_per_stage", "cell_overlaps", "stale_holds", "stale_plans",
     "view_conflicts", "capture_radius", "time_to_capture", "mean_estimate_error",
-    "estimate_error_by_agent", "target_visible_fraction",
+    "estimate_error_by_agent", "target_visible_fraction", "cost_integral",
 ]  # fmt: skip
 
 EVENT = ContactEvent(
