@@ -20,7 +20,9 @@ suite"): the MPC with every built-in planner (it is defined on any cell); the di
 the obstacle-safe planners only (on a cell that is not obstacle-safe it flies into obstacles by
 construction: nothing to measure); the barrier-certificate filter with ``voronoi`` (the
 Robotarium's Lloyd descent through certificates, the literature's baseline) and ``oavc`` (the
-same waypoint as OAVC + MPC, so only the safety layer differs). Plug-ins are not part of the
+same waypoint as OAVC + MPC, so only the safety layer differs); the learned planner
+(``learned``, the shipped policy, ``oavc.env``) with the MPC, as the issue of learned planners
+asks (a policy only picks waypoints inside the cells). Plug-ins are not part of the
 standard suite (it would change with what is installed). :func:`fingerprint` hashes the
 families' files, the seeds and the pairs; ``tests/test_suite.py`` pins it, so changing any of
 them without a new version fails the test.
@@ -63,6 +65,7 @@ PAIRS = (
     ("bvc", "mpc"),
     ("oavc", "mpc"),
     ("oavc_geodesic", "mpc"),
+    ("learned", "mpc"),
     ("oavc", "direct"),
     ("oavc_geodesic", "direct"),
     ("voronoi", "cbf"),
