@@ -445,16 +445,7 @@ def _cmd_batch(args, planners: list[str] | None = None) -> int:
         record_dir=(out / "runs") if args.record else None,
         sweep=parse_sweep(args.set),
     )
-    outcome = run_batch(
-        specs,
-        out,
-        workers=args.workers,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.quiet,
-        retry_errors=args.retry_errors,
-        run_timeout=args.run_timeout,
-    )
+    outcome = run_batch(specs, out, **_execution(args))
     records = outcome.records.values()
     bad = [r for r in records if r.get("status") != RunStatus.OK]
     print(
@@ -468,6 +459,18 @@ def _cmd_batch(args, planners: list[str] | None = None) -> int:
     if outcome.interrupted:
         print("interrupted: the finished runs are kept; run the same command again to resume")
     return outcome.exit_code
+
+
+def _execution(args) -> dict:
+    """How ``batch`` and ``compare`` fly their runs (the options both share)."""
+    return dict(
+        workers=args.workers,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        progress=not args.quiet,
+        retry_errors=args.retry_errors,
+        run_timeout=args.run_timeout,
+    )
 
 
 def _cmd_compare(args) -> int:
@@ -512,16 +515,7 @@ def _cmd_suite(args) -> int:
         duration=args.duration,
     )
     out = args.out or Path("out") / "suite" / SUITE_VERSION
-    outcome, leaderboard = run_suite(
-        options,
-        out,
-        workers=args.workers,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        progress=not args.quiet,
-        retry_errors=args.retry_errors,
-        run_timeout=args.run_timeout,
-    )
+    outcome, leaderboard = run_suite(options, out, **_execution(args))
     records = outcome.records.values()
     print(
         f"suite {SUITE_VERSION}: {outcome.ran} run now, {outcome.skipped} already done, "
