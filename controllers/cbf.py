@@ -295,7 +295,6 @@ class CBFController:
         self.bounds = None if context.bounds is None else tuple(float(v) for v in context.bounds)
         self.total_solves = 0
         self.total_fallbacks = 0
-        self.infeasible = 0
 
     @property
     def discretisation_margin(self) -> float:
@@ -460,8 +459,8 @@ class CBFController:
         if views is not None:
             for name in ("position", "velocity"):
                 array = getattr(views, name)
-                if array.shape != (n, n, 2):
-                    raise ValueError(f"views.{name} must have shape ({n}, {n}, 2)")
+                if array.shape != (n, n, 2) or not np.isfinite(array).all():
+                    raise ValueError(f"views.{name} must be a finite ({n}, {n}, 2) array")
         active = np.ones(n, bool) if active is None else np.asarray(active, bool)
         if active.shape != (n,):
             raise ValueError(f"active must have shape ({n},), got {active.shape}")
@@ -479,7 +478,6 @@ class CBFController:
         fallbacks = int((active & ~ok).sum())
         self.total_solves += int(solved.size)
         self.total_fallbacks += fallbacks
-        self.infeasible += fallbacks
         plan = self.plans(t, position, velocity, accel)
         return ControlStep(plan, ok, fallbacks, time.perf_counter() - start, status)
 

@@ -903,7 +903,6 @@ class FleetFlightController:
         self._group_of = np.empty(self.n_drones, dtype=int)
         for g, rows in enumerate(self.groups):
             self._group_of[rows] = g
-        self.params = fleet[0]
         # one compiled call for all groups (:func:`_control_groups`): each group's kernel inputs
         # stacked, its drones listed in ``_order[_bounds[g]:_bounds[g + 1]]``
         self._order = np.concatenate(self.groups).astype(np.intp)

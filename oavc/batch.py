@@ -624,13 +624,11 @@ def run_batch(
     """
     out = Path(out_dir)
     backend = "dask" if scheduler else backend
-    _check_run_options(out, workers, backend, scheduler, run_timeout)
+    done = check_batch(
+        specs, out, workers=workers, backend=backend, scheduler=scheduler,
+        retry_errors=retry_errors, run_timeout=run_timeout,
+    )  # fmt: skip
     results_path = out / RESULTS_NAME
-    wanted = {
-        spec.run_id: {"requested_duration": spec.duration, "capture_radius": spec.capture_radius}
-        for spec in specs
-    }
-    done = finished(read_results(results_path), wanted, retry_errors)
     outcome = BatchOutcome(records=dict(done), skipped=len(done))
     pending = [spec for spec in specs if spec.run_id not in done]
     bar = _progress(len(specs), len(done), enabled=progress)
@@ -657,6 +655,35 @@ def run_batch(
 
     outcome.report = write_report(out)
     return outcome
+
+
+def check_batch(
+    specs: Sequence[RunSpec],
+    out_dir: str | Path,
+    *,
+    workers: int = 1,
+    backend: str = "local",
+    scheduler: str | None = None,
+    retry_errors: bool = False,
+    run_timeout: float | None = None,
+    progress: bool = True,
+) -> dict[str, dict]:
+    """What :func:`run_batch` checks before any run, writing nothing; the finished records
+    of ``out_dir/results.jsonl`` it would keep, by run id (``progress`` is ignored).
+
+    Raises
+    ------
+    oavc.errors.InputError
+        As :func:`run_batch`.
+    """
+    out = Path(out_dir)
+    backend = "dask" if scheduler else backend
+    _check_run_options(out, workers, backend, scheduler, run_timeout)
+    wanted = {
+        spec.run_id: {"requested_duration": spec.duration, "capture_radius": spec.capture_radius}
+        for spec in specs
+    }
+    return finished(read_results(out / RESULTS_NAME), wanted, retry_errors)
 
 
 def _check_run_options(

@@ -501,6 +501,7 @@ def _cmd_suite(args) -> int:
         "--set": bool(args.set),
         "--seed-start": args.seed_start != 0,
         "--capture-radius": args.capture_radius is not None,
+        "--record": args.record,
     }
     for option, given in fixed.items():
         if given:

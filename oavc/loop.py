@@ -273,6 +273,13 @@ class Simulation:
                 "built with the world",
             )
 
+    @property
+    def _horizon(self) -> float | None:
+        """How long a neighbour's last broadcast is dead-reckoned, s: however old it is when
+        stale information is held, at most the age bound A when it is planned on
+        (``[safety] stale = "grow"``, :meth:`Link.predicted`); planner and controller alike."""
+        return None if self.scenario.safety.stale == "hold" else self.link_model.age_bound
+
     def _views(self, t: float) -> NeighbourViews:
         """Every agent's view of everyone now (the diagonal: its own estimate): over a link, the
         last broadcasts dead-reckoned to t; with the ideal link, the current estimates."""
@@ -280,7 +287,8 @@ class Simulation:
         if self.link is None:
             shape = (self.n, self.n, 2)
             return NeighbourViews(np.broadcast_to(own_p, shape), np.broadcast_to(own_v, shape))
-        position, velocity = self.link.predicted(t), self.link.velocities.copy()
+        position = self.link.predicted(t, self._horizon)
+        velocity = self.link.velocities.copy()
         position[self._everyone, self._everyone] = own_p
         velocity[self._everyone, self._everyone] = own_v
         return NeighbourViews(position, velocity)
@@ -623,9 +631,6 @@ class Simulation:
         if sensing.noise_growth > 0.0:  # std = noise_std (1 + g d), d the true range
             growth = 1.0 + sensing.noise_growth * np.hypot(*(true_xy - self.target_xy).T)
             z = self.target_xy + (z - self.target_xy) * growth[:, None]
-            # the filter's R from the range the drone can know: own estimate to its measurement
-            known = np.hypot(*(z - self.state.position[:, :2]).T)
-            std = sensing.noise_std * (1.0 + sensing.noise_growth * known)
         seen = target_visibility(
             true_xy,
             self.target_xy,
@@ -634,6 +639,13 @@ class Simulation:
             max_range=sensing.target_range,
         )
         z, valid = self.hooks.measurement(t, z)
+        if sensing.noise_growth > 0.0:
+            # the filter's R from the range the drone can know: its own estimate to the
+            # measurement it got (after the hooks: an outlier is weighed as the drone sees it)
+            known = np.hypot(*(z - self.state.position[:, :2]).T)
+            if valid is not None:  # a lost row's value is never used
+                known = np.where(valid, known, 0.0)
+            std = sensing.noise_std * (1.0 + sensing.noise_growth * known)
         if seen is not None:  # an unseen target is a lost measurement
             valid = seen if valid is None else valid & seen
             self.seen_ticks += int(seen.sum())
@@ -724,9 +736,7 @@ class Simulation:
                 elif stale.any():
                     self.stale_plans += int(stale.sum())
                     shift = self.link.extra_shift(t, self.scenario.agents.max_speed)
-            # dead reckoning from the stamps (for at most A when old information is planned on)
-            horizon = None if hold else self.link_model.age_bound
-            views = self._into_arena(self.link.predicted(t, horizon))
+            views = self._into_arena(self.link.predicted(t, self._horizon))
             views[self._everyone, self._everyone] = xy
             self.view_conflicts += self._conflicts(views, agents, shift)
         self.held[agents] = False

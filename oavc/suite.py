@@ -219,8 +219,9 @@ def plan_suite(options: SuiteOptions):
     return sorted(specs, key=lambda spec: spec.seed)  # stable: family, pair order kept
 
 
-def _check_folder(out: Path, options: SuiteOptions) -> None:
-    """Refuse a folder holding another suite version's runs; record this call's options."""
+def _check_folder(out: Path, options: SuiteOptions, *, write: bool = True) -> None:
+    """Refuse a folder holding another suite version's runs; record this call's options
+    (unless ``write`` is False)."""
     meta = out / SUITE_FILE
     if meta.exists():
         try:
@@ -234,6 +235,8 @@ def _check_folder(out: Path, options: SuiteOptions) -> None:
                 f"the folder holds runs of suite {previous.get('version')!r} (another "
                 f"definition); this is {SUITE_VERSION!r}: use another --out",
             )
+    if not write:
+        return
     out.mkdir(parents=True, exist_ok=True)
     meta.write_text(
         json.dumps(
@@ -270,10 +273,12 @@ def run_suite(options: SuiteOptions, out: str | Path, **batch_options: Any):
     (BatchOutcome, Path)
         The batch's outcome and the path of ``leaderboard.md``.
     """
-    from oavc.batch import run_batch
+    from oavc.batch import check_batch, run_batch
 
     out = Path(out)
     specs = plan_suite(options)  # every input checked before anything is written
+    _check_folder(out, options, write=False)
+    check_batch(specs, out, **batch_options)  # workers, backend, the runs already there
     _check_folder(out, options)
     outcome = run_batch(specs, out, **batch_options)
     wanted = {spec.run_id for spec in specs}
@@ -379,6 +384,7 @@ MD_COLUMNS = (
     ("planner", "planner"),
     ("controller", "controller"),
     ("runs", "runs"),
+    ("errors", "errors"),
     ("collision_free", "collision-free"),
     ("min_obstacle_clearance", "min obst. clear. (cm)"),
     ("min_agent_clearance", "min agent clear. (cm)"),

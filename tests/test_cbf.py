@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -152,3 +153,12 @@ def test_registered_with_its_options_and_default_distances_from_the_context():
     assert controller.discretisation_margin == 2.0 * 0.05**2 / 8
     custom = registry.make("cbf", {"agent_distance": 0.5, "obstacle_distance": 0.2}, context)
     assert custom.agent_distance == 0.5 and custom.obstacle_distance == 0.2
+
+
+def test_a_non_finite_view_is_refused_not_flown():
+    controller = _controller(2, np.zeros((0, 3)))
+    p = np.array([[2.0, 3.0], [4.0, 3.0]])
+    views = NeighbourViews(np.stack([p, p]), np.zeros((2, 2, 2)))
+    views.position[0, 1] = np.nan
+    with pytest.raises(ValueError, match="views.position"):
+        controller.solve(0.0, p, np.zeros((2, 2)), goal=p, views=views)

@@ -108,6 +108,34 @@ def test_observation_shapes_masks_and_frames():
     np.testing.assert_allclose(obs["velocity"], snapshot.velocities, rtol=1e-6)
 
 
+def test_the_observation_keeps_only_neighbours_within_the_sensing_range():
+    from dataclasses import replace
+
+    interface = Interface(max_halfplanes=3, max_neighbours=5, neighbour_range=20.0)
+    snapshot = replace(_snapshot(views=True), sensing_radius=3.0)
+    out = CentroidPlanner("oavc", "oavc", True).plan(snapshot)
+    obs = observe(snapshot, out, interface)
+    for i in range(6):
+        offsets = np.delete(snapshot.views[i], i, 0) - snapshot.positions[i]
+        within = int((np.hypot(*offsets.T) <= 3.0).sum())
+        assert int(obs["neighbour_mask"][i].sum()) == min(5, within)
+    assert obs["neighbour_mask"].sum() < 6 * 5  # some neighbour was beyond 3 m
+
+
+def test_the_training_example_refuses_bad_options_without_a_traceback():
+    import subprocess
+    import sys
+
+    for args in (["--popsize", "0"], ["--duration", "-1"], ["--scenario", "nope"]):
+        proc = subprocess.run(
+            [sys.executable, "-m", "oavc.env.train", *args, "--out", "/nonexistent/x"],
+            capture_output=True, text=True,
+        )  # fmt: skip
+        assert proc.returncode == 2, proc.stderr
+        assert "Traceback" not in proc.stderr  # argparse: its usage, then the one error line
+        assert proc.stderr.strip().splitlines()[-1].startswith("python -m oavc.env.train: error:")
+
+
 def test_actions_become_waypoints_inside_the_cells():
     snapshot = _snapshot(seed=3)
     out = CentroidPlanner("oavc", "oavc", True).plan(snapshot)

@@ -107,6 +107,8 @@ def test_a_tiny_suite_writes_the_leaderboard_with_the_version_in_every_row(tmp_p
         (["--suite", "standard", "--seeds", "0"], "--seeds"),
         (["--suite", "standard", "--set", "agents.count=3"], "--set"),
         (["paper_moving_target", "--suite", "standard"], "not both"),
+        (["--suite", "standard", "--workers", "0"], "--workers"),  # no suite.json left behind
+        (["--suite", "standard", "--record"], "--record"),
         ([], "--suite standard"),
     ],
 )

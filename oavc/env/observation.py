@@ -162,10 +162,15 @@ def observe(
             obs["cell_mask"][row, :r] = 1.0
             obs["centroid"][row] = out.centroids[row] - p
         if M:
+            # neighbours the agent knows of: in its own view, within the observation's range
+            # and its sensing range (the cells' rule for which agents count)
+            reach = interface.neighbour_range
+            if snapshot.sensing_radius is not None:
+                reach = min(reach, float(snapshot.sensing_radius))
             view = positions if snapshot.views is None else np.asarray(snapshot.views[i], float)
             offset = np.delete(view, i, axis=0) - p
             distance = np.hypot(offset[:, 0], offset[:, 1])
-            near = np.flatnonzero(distance <= interface.neighbour_range)
+            near = np.flatnonzero(distance <= reach)
             near = near[np.argsort(distance[near], kind="stable")][:M]
             obs["neighbours"][row, : len(near)] = offset[near]
             obs["neighbour_mask"][row, : len(near)] = 1.0

@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import time
 from pathlib import Path
 
@@ -33,6 +34,7 @@ import numpy as np
 
 from oavc.env.observation import Interface
 from oavc.env.policy import Policy
+from oavc.errors import InputError
 
 #: what the shipped policy sees: the oavc centroid, the target estimate, its own velocity
 INPUTS = ("centroid", "target_mean", "velocity")
@@ -146,13 +148,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--evaluate", type=int, default=3, help="held-out seeds flown at the end")
     args = parser.parse_args(argv)
+    for name, value, low in (
+        ("--minutes", args.minutes, 0.0), ("--duration", args.duration, 0.0),
+        ("--sigma", args.sigma, 0.0),
+    ):  # fmt: skip
+        if not (math.isfinite(value) and value > low):
+            parser.error(f"{name} must be a finite number > {low:g}, got {value}")
+    if args.popsize < 2:
+        parser.error(f"--popsize must be >= 2 (CMA-ES needs two candidates), got {args.popsize}")
+    if args.evaluate < 0:
+        parser.error(f"--evaluate must be >= 0, got {args.evaluate}")
     import cma
 
     from oavc.env import parallel_env
 
     args.out.mkdir(parents=True, exist_ok=True)
     interface = Interface()
-    env = parallel_env(args.scenario, duration=args.duration)
+    try:
+        env = parallel_env(args.scenario, duration=args.duration)
+    except InputError as error:  # a scenario that does not load: one line, exit 2
+        parser.error(str(error))
 
     def policy_of(theta) -> Policy:
         return Policy.linear(INPUTS, np.asarray(theta), interface, scale=SCALE)
