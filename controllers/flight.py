@@ -1001,10 +1001,5 @@ def _control_groups(
 
 
 def _same_vehicle(a: VehicleParams, b: VehicleParams) -> bool:
-    return (
-        a.mass == b.mass
-        and a.thrust_max == b.thrust_max
-        and a.yaw_torque_coeff == b.yaw_torque_coeff
-        and np.array_equal(a.inertia, b.inertia)
-        and np.array_equal(a.rotor_positions, b.rotor_positions)
-    )
+    """Every parameter equal (arrays elementwise): the two drones can share one controller."""
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a))
