@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
+import mujoco
 import numpy as np
 
 from oavc.controllers import registry as controller_registry
@@ -23,6 +24,13 @@ from oavc.controllers.flight import (
 from oavc.density import configuration_cost
 from oavc.errors import ScenarioError
 from oavc.estimation import TargetEstimator, measure
+from oavc.fastpath import (
+    DIVERGED,
+    ESTIMATE_NOT_FINITE,
+    FLIGHT_NOT_FINITE,
+    REFERENCE_EARLY,
+    FastPath,
+)
 from oavc.faults.base import Context as HookContext
 from oavc.faults.hooks import Hooks
 from oavc.faults.wind import DRAG_COEFFICIENTS
@@ -37,7 +45,7 @@ from oavc.onboard import OnboardEstimator, finite_estimate
 from oavc.overlap import overlapping_pairs
 from oavc.planners import registry as planner_registry
 from oavc.planners.base import Planner, PlannerInput, PlannerOutput, merge_outputs
-from oavc.plant import Plant
+from oavc.plant import PhysicsDiverged, Plant
 from oavc.recording import Frame, NullRecorder, Recorder
 from oavc.runlog import CellSnapshot, RunLog
 from oavc.scenario import Scenario
@@ -131,6 +139,9 @@ class Simulation:
     planner : Planner, optional
         Used instead of the planner the scenario names (default: that one, from the registry).
     """
+
+    _fast: FastPath | None = None  # the per-step fast path of a started run (oavc.fastpath)
+    _fast_dirty = False  # its buffers hold a newer step than ``truth`` and ``state``
 
     def __init__(self, scenario: Scenario, *, planner: Planner | None = None):
         self.scenario = scenario
@@ -430,7 +441,16 @@ class Simulation:
         recorder = recorder or NullRecorder()
         self.recorder = recorder
         self.log = RunLog(self.n_steps)
+        self._fast_dirty = False
         self._reset_tick_state()
+        # the fast path (oavc.fastpath) stands for _fly_step and _observe: not where those are
+        # replaced (a subclass, or an instance attribute that watches every step)
+        replaced = any(
+            name in vars(self) or getattr(type(self), name) is not getattr(Simulation, name)
+            for name in ("_fly_step", "_observe")
+        )
+        self._fast = None if replaced else FastPath.build(self)
+        self._fast_loaded = False  # its arrays packed since the last general step
         self.next_step = 0  # the next physics step to run
         self._halfway = False  # True: next_step's plan half ran, its controller half has not
         self._wall0 = time.perf_counter()
@@ -528,6 +548,7 @@ class Simulation:
         """
         if wall is None:
             wall = time.perf_counter() - self._wall0
+        self._sync()
         if status is RunStatus.OK and self.log.n_contacts:
             status = RunStatus.COLLISION
         summary = self._summary(status, self.next_step * self.dt, wall, error)
@@ -546,12 +567,15 @@ class Simulation:
         elif first == 0:
             self._check_estimate(0.0)
         every_plan = self.every_plan
-        for step in range(first, stop):
-            self._tick(step)
-            self.next_step = step + 1
-            if bar is not None and step % every_plan == 0:
-                bar.update(every_plan * self.dt)
-                bar.set_postfix(contacts=self.log.n_contacts, refresh=False)
+        try:
+            for step in range(first, stop):
+                self._tick(step)
+                self.next_step = step + 1
+                if bar is not None and step % every_plan == 0:
+                    bar.update(every_plan * self.dt)
+                    bar.set_postfix(contacts=self.log.n_contacts, refresh=False)
+        finally:
+            self._sync()
 
     def _reset_tick_state(self) -> None:
         """What the stages hand each other between ticks."""
@@ -614,6 +638,11 @@ class Simulation:
         t = step * self.dt
         if step % self.every_mpc == 0:
             self._solve_mpc(t)
+        if self._fast is not None and self._fast.plan_pack is not None:
+            self._fast_step(step, t)
+            return
+        self._sync()
+        self._fast_loaded = False
         self._fly_step(t)
         self._observe(step, t)
 
@@ -850,9 +879,105 @@ class Simulation:
             ~self.plan_out.cells.empty & ~self.held,  # a held agent keeps its previous plan
         )
         self.reference_plan = mpc_step.plan
+        if self._fast is not None:
+            self._fast.set_plan(mpc_step.plan)
         self.fresh["paths"] = mpc_step.plan.position
         self.log.mpc(mpc_step)
         self.timers["mpc"] += time.perf_counter() - c0
+
+    @property
+    def truth(self):
+        """The simulator's true drone state after the last physics step (a DroneState)."""
+        if self._fast_dirty:
+            self._sync()
+        return self._truth
+
+    @truth.setter
+    def truth(self, value) -> None:
+        self._truth = value
+
+    @property
+    def state(self):
+        """The drones' own-state estimates after the last physics step (after the hooks)."""
+        if self._fast_dirty:
+            self._sync()
+        return self._state
+
+    @state.setter
+    def state(self, value) -> None:
+        self._state = value
+
+    def _sync(self) -> None:
+        """After fast steps: the truth and the estimate as fresh objects, the estimator's and the
+        log's figures back in their Python objects (what the general path keeps there)."""
+        if not self._fast_dirty:
+            return
+        self._fast_dirty = False
+        fast = self._fast
+        self._truth = fast.truth()
+        self._state = fast.state(self._truth)
+        if fast.realistic:
+            self.onboard.state = self._state
+        fast.store()
+
+    def _fast_step(self, step: int, t: float) -> None:
+        """:meth:`_fly_step` and :meth:`_observe` in three compiled calls around ``mj_step1``
+        and ``mj_step2`` (:mod:`oavc.fastpath`; the same numbers).
+
+        Stage timers: flight = reference, flight controller, command and the rotor wrench
+        (with rotor drag); physics = ``mj_step1`` + ``mj_step2``; estimate = the motor lag, the
+        state read, the on-board estimator and the finite check; metrics = the step metrics,
+        contacts, overlaps and the recording frame.
+        """
+        fast, plant = self._fast, self.plant
+        if not self._fast_loaded:
+            fast.load()
+            self._fast_loaded = True
+        model, data = plant.model, plant.data
+        start = data.time
+        c0 = time.perf_counter()
+        mujoco.mj_step1(model, data)
+        c1 = time.perf_counter()
+        status = fast.fly(t)
+        if status:
+            plan = self.reference_plan
+            raise ValueError(
+                f"reference time {t} is before the plan time {plan.t0}"
+                if status == REFERENCE_EARLY
+                else "non-finite rotor thrusts: check the state and the references"
+                if status == FLIGHT_NOT_FINITE
+                else "thrusts must be finite"
+            )
+        c2 = time.perf_counter()
+        mujoco.mj_step2(model, data)
+        c3 = time.perf_counter()
+        status = fast.own()
+        if status == DIVERGED:
+            raise PhysicsDiverged(start + plant.timestep, plant._bad_state)
+        self._fast_dirty = True
+        if status == ESTIMATE_NOT_FINITE:
+            self._check_estimate(t + self.dt)
+        c4 = time.perf_counter()
+        if not fast.figures(step, self.target_xy, self.A, self.b):
+            fast.renew()  # a drone left its anchor: the metrics' candidate pairs renewed
+            fast.figures(step, self.target_xy, self.A, self.b)
+        log = self.log
+        if step % self.every_plan == 0:  # the cells handed out at this planner tick
+            pairs = overlapping_pairs(self.plan_out.cells.vertices)
+            log.cell_overlaps += len(pairs)
+            log.last_cell_overlaps = len(pairs)
+            self.fresh["overlaps"] = pairs
+        if data.ncon and plant.in_contact():
+            for event in log.contacts(plant.new_contacts()):
+                self.recorder.contact(event.to_json())
+        if step % self.every_record == 0:
+            self._record(t + self.dt)
+            self.fresh = {}
+        timers = self.timers
+        timers["flight"] += c2 - c1
+        timers["physics"] += c1 - c0 + c3 - c2
+        timers["estimate"] += c4 - c3
+        timers["metrics"] += time.perf_counter() - c4
 
     def _fly_step(self, t: float) -> None:
         """Flight controller for all drones on the plans' references, then one mj_step.
