@@ -19,8 +19,13 @@ trajectories (tests/test_fastpath.py flies both). The flight controller runs aft
 instead of before it: ``mj_step1`` reads nothing it writes (the command acts through the motor
 lag after ``mj_step2``; the wrench uses the lagged thrusts).
 
-The arrays a step reads and writes are made once (views into ``MjData`` and the stages' own
-state) and handed to the kernels packed in a few tuples; nothing is allocated per step. The truth
+A kernel's arguments cost about 65 ns each to unbox (a tuple of arrays more), so the state a
+step reads and writes lives in one float64 workspace (the stages' arrays copied in when a run of
+fast steps begins, :meth:`FastPath.load`, and back when Python objects must see them,
+:meth:`FastPath.store`), its layout and the kernels' integers in one int64 array; beside them
+the live ``MjData`` views, the plan, the cells and the metrics' candidate pairs, each packed into
+one array when it changes (controller tick, planner tick, renewal). Nothing is allocated per
+step. The truth
 and the estimate of the last step live in this object's buffers: :meth:`truth` and :meth:`state`
 copy them into fresh :class:`~oavc.plant.DroneState` / :class:`~oavc.onboard.OwnState` objects
 (the loop does so when a Python stage reads them), so an object handed out is never changed
@@ -46,20 +51,79 @@ from oavc.metrics import _figures
 from oavc.onboard import OwnState, _all_finite, _imu_step
 from oavc.plant import DroneState, _clip_finite, _joint_wrench, _lag, _read_state
 
-#: Status codes of the kernels (0: the step went through).
+#: Status codes of :meth:`FastPath.fly` and :meth:`FastPath.own` (0: the step went through).
 REFERENCE_EARLY, FLIGHT_NOT_FINITE, COMMAND_NOT_FINITE = 1, 2, 3
 DIVERGED, ESTIMATE_NOT_FINITE = 1, 2
-#: ``stats`` of :func:`_step_figures`: the log's running figures (:class:`oavc.runlog.RunLog`).
+
+#: The float workspace: (name, shape in units of n drones, written "n") in order. State first
+#: (copied in and out), then scratch, then constants (copied in).
+_FIELDS = (
+    ("motor", ("n", 4)),  # FlightController.motor_thrust
+    ("thrust", ("n", 4)),  # Plant._thrust (lagged)
+    ("command", ("n", 4)),  # Plant._command
+    ("accel_bias", ("n", 3)),  # OnboardEstimator state
+    ("gyro_bias", ("n", 3)),
+    ("attitude_error", ("n", 3)),
+    ("fix_error", ("n", 3)),
+    ("x", ("n", 3, 4)),
+    ("P", (4, 4)),
+    ("true_position", ("n", 3)),  # the truth after the step
+    ("true_velocity", ("n", 3)),
+    ("true_angular", ("n", 3)),
+    ("true_quaternion", ("n", 4)),
+    ("true_rotation", ("n", 3, 3)),
+    ("kinematics", (3, "n", 3)),  # the estimate: position, velocity, measured angular velocity
+    ("own_rotation", ("n", 3, 3)),
+    ("own_quaternion", ("n", 4)),
+    ("stats", (7,)),  # the log's running figures (STATS below)
+    ("reference", (3, "n", 2)),  # scratch
+    ("thrusts", ("n", 4)),
+    ("features", ("n", 20)),
+    ("force", ("n", 3)),
+    ("xy", ("n", 2)),
+    ("readings", (2, "n", 3)),
+    ("out", (5,)),
+    ("excursions", ("n",)),
+    ("gains", (12,)),  # constants
+    ("thrust_map", (20, 4)),
+    ("wrench_map", (20, 4)),
+    ("mixer", (4, 4)),
+    ("direction", (4,)),
+    ("moment_maps", ("n", 4, 3)),
+    ("drag", ("n", 3)),
+    ("F", (4, 4)),
+    ("B", (4,)),
+    ("Q", (4, 4)),
+    ("scalars", (9,)),
+    ("no_fix_noise", (2, "n", 3)),
+    ("allowance", ("n",)),
+    ("misc", (4,)),  # thrust_max, motor lag factor, rotor drag on (1.0), metrics slack
+)
+(
+    _MOTOR, _THRUST, _COMMAND, _ACCEL_BIAS, _GYRO_BIAS, _ATTITUDE_ERROR, _FIX_ERROR, _X, _P,
+    _TRUE_POSITION, _TRUE_VELOCITY, _TRUE_ANGULAR, _TRUE_QUATERNION, _TRUE_ROTATION, _KINEMATICS,
+    _OWN_ROTATION, _OWN_QUATERNION, _STATS, _REFERENCE, _THRUSTS, _FEATURES, _FORCE, _XY,
+    _READINGS, _OUT, _EXCURSIONS, _GAINS, _THRUST_MAP, _WRENCH_MAP, _MIXER, _DIRECTION,
+    _MOMENT_MAPS, _DRAG, _F, _B, _Q, _SCALARS, _NO_FIX_NOISE, _ALLOWANCE, _MISC,
+) = range(len(_FIELDS))  # fmt: skip
+_STATE_END = _REFERENCE  # fields before it are state, copied back by store
+#: The int workspace: the fields' offsets, then these, then the IMU's sensordata indices.
+_N, _PENDING, _COUNT, _EVERY, _REALISTIC, _SENSORS = range(len(_FIELDS), len(_FIELDS) + 6)
+#: ``stats``: the log's running figures (:class:`oavc.runlog.RunLog`).
 LAST_OBSTACLE, LAST_AGENT, MIN_OBSTACLE, MIN_AGENT, MAX_EXCURSION, CELL_EXITS, N_LOGGED = range(7)
 
 
+def _shape(shape: tuple, n: int) -> tuple:
+    return tuple(n if dim == "n" else dim for dim in shape)
+
+
 class FastPath:
-    """The per-step kernels of one :class:`oavc.loop.Simulation` and their packed arrays.
+    """The per-step kernels of one :class:`oavc.loop.Simulation` and their workspaces.
 
     Build with :meth:`build` (None when the run needs the general path). The loop calls
     :meth:`load` before a run of fast steps and :meth:`store` after it (whenever Python objects
-    must see the state), and per physics step ``mj_step1``, :meth:`fly`, ``mj_step2``,
-    :meth:`own`, :meth:`figures`.
+    must see the state), :meth:`set_plan` at every controller tick, and per physics step
+    ``mj_step1``, :meth:`fly`, ``mj_step2``, :meth:`own`, :meth:`figures`.
     """
 
     def __init__(self, sim) -> None:
@@ -67,19 +131,28 @@ class FastPath:
         self.n, self.sim = n, sim
         self.plant, self.onboard, self.metrics = sim.plant, sim.onboard, sim.metrics
         self.realistic = not sim.onboard.perfect
-        # the truth after the last step (the DroneState fields but the thrust)
-        self.true_position, self.true_velocity, self.true_angular = np.zeros((3, n, 3))
-        self.true_quaternion, self.true_rotation = np.zeros((n, 4)), np.zeros((n, 3, 3))
-        if self.realistic:  # the estimate: position, velocity, measured angular velocity
-            self.kinematics = np.zeros((3, n, 3))
-            self.own_rotation, self.own_quaternion = np.zeros((n, 3, 3)), np.zeros((n, 4))
-        self.reference = np.zeros((3, n, 2))
-        self.thrusts = np.zeros((n, 4))
-        self.xy = np.zeros((n, 2))
-        self.stats = np.zeros(7)
-        self.counters = np.zeros(3, dtype=np.int64)  # pending row, step count, fix period
+        shapes = [_shape(shape, n) for _, shape in _FIELDS]
+        sizes = [int(np.prod(shape)) for shape in shapes]
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        self.work = np.zeros(int(offsets[-1]))
+        self.views = {
+            name: self.work[offsets[k] : offsets[k + 1]].reshape(shapes[k])
+            for k, (name, _) in enumerate(_FIELDS)
+        }
+        plant = sim.plant
+        sensors = np.zeros(6 * n, dtype=np.int64)
+        if self.realistic:
+            sensors[: 3 * n] = plant._gyro_idx.ravel()
+            sensors[3 * n :] = plant._accel_idx.ravel()
+        self.ints = np.concatenate(
+            [offsets[:-1], [n, 0, 0, 1, int(self.realistic)], sensors]
+        ).astype(np.int64)
+        self._state_end = int(offsets[_STATE_END])
         self.plan_pack = None  # set by set_plan
-        self._cells = self._target = None
+        self._cells = self._target = self._anchor = None
+        self._pending = None
+        self._left = 0
+        self._imu_noise, self._fix_noise = np.zeros((1, 4, n, 3)), np.zeros((2, n, 3))
 
     @classmethod
     def build(cls, sim) -> FastPath | None:
@@ -99,71 +172,66 @@ class FastPath:
         return cls(sim)
 
     # ------------------------------------------------------------------ runs of fast steps
+    def _pairs(self) -> list[tuple[np.ndarray, object]]:
+        """(workspace view, the object's array) of every state field."""
+        sim, onboard = self.sim, self.onboard
+        v = self.views
+        pairs = [
+            (v["motor"], sim.flight.motor_thrust),
+            (v["thrust"], sim.plant._thrust),
+            (v["command"], sim.plant._command),
+        ]
+        if self.realistic:
+            pairs += [
+                (v["accel_bias"], onboard.accel_bias),
+                (v["gyro_bias"], onboard.gyro_bias),
+                (v["attitude_error"], onboard.attitude_error),
+                (v["fix_error"], onboard.fix_error),
+                (v["x"], onboard.x),
+                (v["P"], onboard.filter.P),
+            ]
+        return pairs
+
     def load(self) -> None:
-        """Pack the arrays of the stages and take what the general path keeps in Python objects
-        (the estimator's counters and draws, the log's running figures): before fast steps."""
-        sim, n = self.sim, self.n
-        plant, flight, onboard, log = sim.plant, sim.flight, self.onboard, sim.log
+        """Copy in the stages' state (their arrays, the estimator's counters and draws, the
+        log's running figures, the last truth and estimate): before fast steps."""
+        sim, v, plant, onboard, log = self.sim, self.views, self.plant, self.onboard, self.sim.log
+        for view, array in self._pairs():
+            view[...] = array
         truth, state = sim.truth, sim.state  # what the next step starts from
-        for buffer, value in (
-            (self.true_position, truth.position), (self.true_velocity, truth.velocity),
-            (self.true_angular, truth.angular_velocity), (self.true_quaternion, truth.quaternion),
-            (self.true_rotation, truth.rotation),
-        ):  # fmt: skip
-            buffer[...] = value
+        v["true_position"][...] = truth.position
+        v["true_velocity"][...] = truth.velocity
+        v["true_angular"][...] = truth.angular_velocity
+        v["true_quaternion"][...] = truth.quaternion
+        v["true_rotation"][...] = truth.rotation
+        v["gains"][...] = sim.flight._kernel_gains
+        v["thrust_map"][...] = sim.flight._thrust_map
+        v["wrench_map"][...] = sim.flight._wrench_map
+        v["mixer"][...] = sim.flight.mixer
+        v["direction"][...] = sim.flight._collective_direction
+        v["moment_maps"][...] = plant._moment_maps
+        drag = plant._force_hook  # RotorDrag (build): -k v, k per axis
+        v["drag"][...] = 0.0 if drag is None else drag.coefficients
+        v["allowance"][...] = sim._allowance
+        v["misc"][:3] = plant.params.thrust_max, plant._lag_factor, float(drag is not None)
+        v["misc"][3] = self.metrics._slack
         if self.realistic:
-            self.kinematics[:] = state.position, state.velocity, state.angular_velocity
-            self.own_rotation[...] = state.rotation
-            self.own_quaternion[...] = state.quaternion
-        true = (
-            self.true_position, self.true_velocity, self.true_quaternion, self.true_angular,
-            self.true_rotation,
-        )  # fmt: skip
-        self._own_head = (
-            plant._thrust, plant._command, float(plant._lag_factor), plant._bad_state,
-            plant._qpos_view, plant._qvel_view, true,
-        )  # fmt: skip
-        if self.realistic:
-            own = (self.kinematics[0], self.kinematics[1], self.own_rotation, self.kinematics[2])
+            v["kinematics"][:] = state.position, state.velocity, state.angular_velocity
+            v["own_rotation"][...] = state.rotation
+            v["own_quaternion"][...] = state.quaternion
             flt = onboard.filter
-            self.counters[:] = onboard._pending_next, onboard.step_count, flt.every
-            self._pending = onboard._pending
-            self._left = 0 if self._pending is None else len(self._pending[0]) - self.counters[0]
-            self._estimator = (
-                onboard.accel_bias, onboard.gyro_bias, onboard.attitude_error, onboard.fix_error,
-                onboard.x, flt.P, flt.F, flt.B, flt.Q, onboard._kernel_scalars,
-                onboard._no_fix_noise,
+            v["F"][...], v["B"][...], v["Q"][...] = flt.F, flt.B, flt.Q
+            v["scalars"][...] = onboard._kernel_scalars
+            ints = self.ints
+            ints[_PENDING], ints[_COUNT], ints[_EVERY] = (
+                onboard._pending_next, onboard.step_count, flt.every,
             )  # fmt: skip
-            self._sensors = (
-                plant.data.sensordata,
-                np.ascontiguousarray(plant._gyro_idx, dtype=np.intp),
-                np.ascontiguousarray(plant._accel_idx, dtype=np.intp),
-            )
-            self._own_outputs = (self.kinematics, self.own_rotation, self.own_quaternion)
+            self._pending = onboard._pending
+            self._left = 0
             if self._pending is not None:
-                self._own_tail = self._tail()
-        else:
-            own = (self.true_position, self.true_velocity, self.true_rotation, self.true_angular)
-        drag = plant._force_hook
-        coefficients = np.zeros((0, 3))
-        if drag is not None:  # RotorDrag (build): -k v, k per axis
-            coefficients = np.ascontiguousarray(
-                np.broadcast_to(np.asarray(drag.coefficients, dtype=float), (n, 3))
-            )
-        self._fly_pack = (
-            own,
-            (
-                flight._kernel_gains, flight._thrust_map, flight._wrench_map, flight.mixer,
-                flight._collective_direction, flight.motor_thrust, flight._kernel_features,
-                self.thrusts, self.reference,
-            ),
-            (
-                float(plant.params.thrust_max), plant._command, plant._xmat_view, plant._thrust,
-                plant._moment_maps, coefficients, plant._qvel_view,
-                np.zeros((len(coefficients), 3)), plant._applied_view,
-            ),
-        )  # fmt: skip
-        stats = self.stats
+                self._left = len(self._pending[0]) - onboard._pending_next
+                self._imu_noise, self._fix_noise = self._pending
+        stats = v["stats"]
         stats[LAST_OBSTACLE] = log.last_obstacle_clearance
         stats[LAST_AGENT] = log.last_agent_clearance
         stats[MIN_OBSTACLE] = log.min_obstacle_clearance
@@ -171,28 +239,23 @@ class FastPath:
         stats[MAX_EXCURSION] = log.max_excursion
         stats[CELL_EXITS] = log.cell_exits
         stats[N_LOGGED] = log.n_logged
-        allowance = sim._allowance
-        if isinstance(allowance, np.ndarray):  # one per drone (drones of different sizes)
-            allowances = np.ascontiguousarray(allowance, dtype=np.float64).reshape(n)
-        else:
-            allowances = np.full(n, float(allowance))
-        self._log_pack = (self.xy, self.true_position, log.track, stats, allowances, sim.outside)
-        self._cells = self._target = None
-
-    def _tail(self) -> tuple:
-        imu_noise, fix_noise = self._pending
-        return (self.counters, *self._own_outputs, *self._sensors, imu_noise, fix_noise,
-                *self._estimator)  # fmt: skip
+        self._flags = np.zeros((2, self.n), dtype=np.bool_)  # outside, empty
+        self._flags[0] = sim.outside
+        self._cells = self._target = self._anchor = None
 
     def store(self) -> None:
-        """Give the Python objects what the fast steps changed (the inverse of :meth:`load`)."""
-        log = self.sim.log
+        """Copy the state back into the stages' arrays (in place) and the log's figures: the
+        inverse of :meth:`load`."""
+        sim, log = self.sim, self.sim.log
+        for view, array in self._pairs():
+            array[...] = view
+        sim.outside[...] = self._flags[0]
         if self.realistic:
             onboard = self.onboard
-            onboard._pending_next = int(self.counters[0])
-            onboard.step_count = int(self.counters[1])
+            onboard._pending_next = int(self.ints[_PENDING])
+            onboard.step_count = int(self.ints[_COUNT])
             onboard._pending = self._pending
-        stats = self.stats
+        stats = self.views["stats"]
         log.last_obstacle_clearance = float(stats[LAST_OBSTACLE])
         log.last_agent_clearance = float(stats[LAST_AGENT])
         log.min_obstacle_clearance = float(stats[MIN_OBSTACLE])
@@ -202,74 +265,95 @@ class FastPath:
         log.n_logged = int(stats[N_LOGGED])
 
     def set_plan(self, plan) -> bool:
-        """Pack the controller's ``plan`` for :meth:`fly`; False (nothing packed) when it is not
-        a plain :class:`~controllers.base.Plan`, whose reference the kernel evaluates."""
+        """Pack the controller's ``plan`` for :meth:`fly` (t0, dt, start times, the position,
+        velocity and input tables of :meth:`Plan.reference`); False (nothing packed) when it
+        is not a plain :class:`~controllers.base.Plan`, whose reference the kernel evaluates."""
         if type(plan) is not Plan:
             self.plan_pack = None
             return False
-        self.plan_pack = (
-            float(plan.t0),
-            np.ascontiguousarray(plan.start_time, dtype=np.float64),
-            float(plan.dt),
-            np.ascontiguousarray(plan.position, dtype=np.float64),
-            np.ascontiguousarray(plan._velocity_table, dtype=np.float64),
-            np.ascontiguousarray(plan._accel_table, dtype=np.float64),
+        self.plan_pack = np.concatenate(
+            [
+                [float(plan.t0), float(plan.dt)],
+                np.asarray(plan.start_time, dtype=np.float64).ravel(),
+                np.asarray(plan.position, dtype=np.float64).ravel(),
+                plan._velocity_table.ravel(),
+                plan._accel_table.ravel(),
+            ]
         )
         return True
 
     # ------------------------------------------------------------------ one step
     def fly(self, t: float) -> int:
         """After ``mj_step1``: reference at ``t``, flight controller, command, rotor wrench."""
-        return _fly(t, self.plan_pack, self._fly_pack)
+        plant = self.plant
+        return _fly(
+            t, self.work, self.ints, self.plan_pack, plant._qvel_view, plant._xmat_view,
+            plant._applied_view,
+        )  # fmt: skip
 
     def own(self) -> int:
         """After ``mj_step2``: motor lag, the true state, the on-board estimate, finite check."""
-        if not self.realistic:
-            return _own_truth(self._own_head)
-        if self._left == 0:  # the draws of the steps to the next fix, as the estimator takes them
-            onboard = self.onboard
-            onboard.step_count = int(self.counters[1])
-            onboard._draw_period()
-            self._pending = onboard._pending
-            self.counters[0] = 0
-            self._left = len(self._pending[0])
-            self._own_tail = self._tail()
-        self._left -= 1
-        return _own(self._own_head, self._own_tail)
+        plant = self.plant
+        if self.realistic:
+            if self._left == 0:  # the draws of the steps to the next fix, as the estimator's
+                onboard = self.onboard
+                onboard.step_count = int(self.ints[_COUNT])
+                onboard._draw_period()
+                self._pending = onboard._pending
+                self._imu_noise, self._fix_noise = self._pending
+                self.ints[_PENDING] = 0
+                self._left = len(self._imu_noise)
+            self._left -= 1
+        return _own(
+            self.work, self.ints, plant._qpos_view, plant._qvel_view, plant.data.sensordata,
+            plant._bad_state, self._imu_noise, self._fix_noise,
+        )  # fmt: skip
 
     def figures(self, step: int, target, A, b) -> bool:
         """The step metrics of step ``step`` into the log's arrays; False when the candidate
         pairs must be renewed first (:meth:`renew`)."""
         if A is not self._cells or target is not self._target:
             self._cells, self._target = A, target
-            self._cell_pack = (
-                np.ascontiguousarray(target, dtype=np.float64),
-                np.ascontiguousarray(A, dtype=np.float64),
-                np.ascontiguousarray(b, dtype=np.float64),
+            self._cell_pack = np.concatenate(
+                [
+                    np.asarray(target, dtype=np.float64).ravel(),
+                    np.asarray(A, dtype=np.float64).ravel(),
+                    np.asarray(b, dtype=np.float64).ravel(),
+                ]
             )
         metrics = self.metrics
         if metrics._anchor is None:
             return False
+        if metrics._anchor is not self._anchor:  # renewed: pack the candidate pairs
+            self._anchor = metrics._anchor
+            agent_of, cx, cy, reach, first, second, pair_reach = metrics._kernel_pairs
+            self._candidates = np.concatenate(
+                [metrics._anchor_xy.ravel(), cx, cy, reach, pair_reach]
+            )
+            self._candidate_rows = np.concatenate(
+                [[agent_of.size, first.size], agent_of, first, second]
+            ).astype(np.int64)
         return _step_figures(
-            step, self._log_pack, self._cell_pack,
-            (metrics._anchor_xy, metrics._slack, metrics._kernel_pairs),
+            step, self.work, self.ints, self._flags, self._cell_pack, self._candidates,
+            self._candidate_rows, self.sim.log.track,
         )  # fmt: skip
 
     def renew(self) -> None:
         """Renew the metrics' candidate pairs at the current true positions."""
-        xy = np.ascontiguousarray(self.true_position[:, :2])
+        xy = np.ascontiguousarray(self.views["true_position"][:, :2])
         self.metrics._refresh(xy[:, 0] + 1j * xy[:, 1])
 
     # ------------------------------------------------------------------ what Python sees
     def truth(self) -> DroneState:
         """The true state after the last step (fresh arrays, as ``Plant.state``)."""
+        v = self.views
         return DroneState(
-            position=self.true_position.copy(),
-            velocity=self.true_velocity.copy(),
-            rotation=self.true_rotation.copy(),
-            quaternion=self.true_quaternion.copy(),
-            angular_velocity=self.true_angular.copy(),
-            thrust=self.plant._thrust.copy(),
+            position=v["true_position"].copy(),
+            velocity=v["true_velocity"].copy(),
+            rotation=v["true_rotation"].copy(),
+            quaternion=v["true_quaternion"].copy(),
+            angular_velocity=v["true_angular"].copy(),
+            thrust=v["thrust"].copy(),
         )
 
     def state(self, truth: DroneState) -> OwnState | DroneState:
@@ -277,105 +361,163 @@ class FastPath:
         ``truth`` object itself when the estimate is the truth)."""
         if not self.realistic:
             return truth
-        kinematics = self.kinematics.copy()
+        v = self.views
+        kinematics = v["kinematics"].copy()
         return OwnState(
-            kinematics[0], kinematics[1], self.own_rotation.copy(), self.own_quaternion.copy(),
+            kinematics[0], kinematics[1], v["own_rotation"].copy(), v["own_quaternion"].copy(),
             kinematics[2],
         )  # fmt: skip
 
 
 @njit(cache=True)
-def _fly(t, plan, pack):  # pragma: no cover - compiled; tested against the general path
+def _v1(work, ints, field, a):  # pragma: no cover - compiled
+    at = ints[field]
+    return work[at : at + a]
+
+
+@njit(cache=True)
+def _v2(work, ints, field, a, b):  # pragma: no cover - compiled
+    at = ints[field]
+    return work[at : at + a * b].reshape((a, b))
+
+
+@njit(cache=True)
+def _v3(work, ints, field, a, b, c):  # pragma: no cover - compiled
+    at = ints[field]
+    return work[at : at + a * b * c].reshape((a, b, c))
+
+
+@njit(cache=True)
+def _fly(
+    t, work, ints, plan, qvel, rotations, applied
+):  # pragma: no cover - compiled; tested against the general path
     """:meth:`FastPath.fly`: ``Plan.reference``, ``FlightController.__call__``,
     ``Plant.command`` and the rotor wrench of ``Plant._step_rotors`` with the rotor drag
     ``-k v``; a status code (0, or the first check that failed, nothing written after it)."""
-    t0, start_time, dt, position, velocity_table, accel_table = plan
-    own, controller, rotor = pack
-    gains, thrust_map, wrench_map, mixer, direction, motor, features, thrusts, ref = controller
-    thrust_max, command, rotations, thrust, moment_maps, drag, qvel, force, applied = rotor
+    n = ints[_N]
+    t0, dt = plan[0], plan[1]
+    start_time = plan[2 : 2 + n]
+    rows = (plan.size - 2 - n) // (6 * n)  # horizon + 1
+    size = n * rows * 2
+    position = plan[2 + n : 2 + n + size].reshape((n, rows, 2))
+    velocity_table = plan[2 + n + size : 2 + n + 2 * size].reshape((n, rows, 2))
+    accel_table = plan[2 + n + 2 * size : 2 + n + 3 * size].reshape((n, rows, 2))
     if not t >= t0 - 1e-9:
         return REFERENCE_EARLY
+    ref = _v3(work, ints, _REFERENCE, 3, n, 2)
     _reference(t, start_time, dt, position, velocity_table, accel_table, ref)
+    if ints[_REALISTIC]:
+        kinematics = _v3(work, ints, _KINEMATICS, 3, n, 3)
+        own_p, own_v, own_w = kinematics[0], kinematics[1], kinematics[2]
+        own_r = _v3(work, ints, _OWN_ROTATION, n, 3, 3)
+    else:
+        own_p = _v2(work, ints, _TRUE_POSITION, n, 3)
+        own_v = _v2(work, ints, _TRUE_VELOCITY, n, 3)
+        own_w = _v2(work, ints, _TRUE_ANGULAR, n, 3)
+        own_r = _v3(work, ints, _TRUE_ROTATION, n, 3, 3)
+    thrusts = _v2(work, ints, _THRUSTS, n, 4)
     if _control(
-        own[0], own[1], own[2], own[3], ref[0], ref[1], ref[2], gains, thrust_map, wrench_map,
-        mixer, direction, motor, features, thrusts,
+        own_p, own_v, own_r, own_w, ref[0], ref[1], ref[2], _v1(work, ints, _GAINS, 12),
+        _v2(work, ints, _THRUST_MAP, 20, 4), _v2(work, ints, _WRENCH_MAP, 20, 4),
+        _v2(work, ints, _MIXER, 4, 4), _v1(work, ints, _DIRECTION, 4),
+        _v2(work, ints, _MOTOR, n, 4), _v2(work, ints, _FEATURES, n, 20), thrusts,
     ):  # fmt: skip
         return FLIGHT_NOT_FINITE
-    if not _clip_finite(thrusts, thrust_max, command):
+    misc = _v1(work, ints, _MISC, 4)
+    if not _clip_finite(thrusts, misc[0], _v2(work, ints, _COMMAND, n, 4)):
         return COMMAND_NOT_FINITE
-    for d in range(force.shape[0]):  # RotorDrag: -k v, world frame (v: qvel after mj_step1)
+    rows = n if misc[2] != 0.0 else 0  # RotorDrag: -k v, world frame (v: qvel after mj_step1)
+    force = _v2(work, ints, _FORCE, rows, 3)
+    drag = _v2(work, ints, _DRAG, n, 3)
+    for d in range(rows):
         for k in range(3):
             force[d, k] = -drag[d, k] * qvel[6 * d + k]
-    _joint_wrench(rotations, thrust, moment_maps, force, applied)
+    _joint_wrench(
+        rotations, _v2(work, ints, _THRUST, n, 4), _v3(work, ints, _MOMENT_MAPS, n, 4, 3), force,
+        applied,
+    )  # fmt: skip
     return 0
 
 
 @njit(cache=True)
-def _own_truth(head):  # pragma: no cover - compiled; tested against the general path
-    """:meth:`FastPath.own` without an estimator: the motor lag, MuJoCo's bad-state counts
-    (``Plant.step``), the state read (``Plant.state``), ``finite_estimate`` of the truth."""
-    thrust, command, lag, bad, qpos, qvel, true = head
-    _lag(thrust, command, lag)
+def _own(
+    work, ints, qpos, qvel, sensordata, bad, imu_noise, fix_noise
+):  # pragma: no cover - compiled; tested against the general path
+    """:meth:`FastPath.own`: the motor lag, MuJoCo's bad-state counts (``Plant.step``), the
+    state read (``Plant.state``), ``OnboardEstimator.step_imu`` (the period's draws
+    ``imu_noise`` row ``ints[_PENDING]``, the fix's when the step count reaches a multiple of
+    the fix period) and ``finite_estimate``."""
+    n = ints[_N]
+    misc = _v1(work, ints, _MISC, 4)
+    _lag(_v2(work, ints, _THRUST, n, 4), _v2(work, ints, _COMMAND, n, 4), misc[1])
     if bad[0] or bad[1] or bad[2]:
         return DIVERGED
-    position, velocity, quaternion, angular, rotation = true
-    _read_state(qpos, qvel, position, velocity, quaternion, angular, rotation)
-    return 0 if _all_finite(position, velocity) else ESTIMATE_NOT_FINITE
-
-
-@njit(cache=True)
-def _own(head, tail):  # pragma: no cover - compiled; tested against the general path
-    """:meth:`FastPath.own`: as :func:`_own_truth`, with ``OnboardEstimator.step_imu`` (the
-    period's draws ``imu_noise`` row ``counters[0]``, the fix's when the step count reaches a
-    multiple of ``counters[2]``) and ``finite_estimate`` of the estimate."""
-    thrust, command, lag, bad, qpos, qvel, true = head
-    _lag(thrust, command, lag)
-    if bad[0] or bad[1] or bad[2]:
-        return DIVERGED
-    position, velocity, quaternion, angular, rotation = true
-    _read_state(qpos, qvel, position, velocity, quaternion, angular, rotation)
-    (
-        counters, kinematics, own_rotation, own_quaternion, sensordata, gyro_idx, accel_idx,
-        imu_noise, fix_noise, accel_bias, gyro_bias, attitude_error, fix_error, x, P, F, B, Q,
-        scalars, no_fix_noise,
-    ) = tail  # fmt: skip
-    n = position.shape[0]
-    readings = np.empty((2, n, 3))  # Plant.imu: the gyro and the accelerometer, body frame
+    position = _v2(work, ints, _TRUE_POSITION, n, 3)
+    velocity = _v2(work, ints, _TRUE_VELOCITY, n, 3)
+    rotation = _v3(work, ints, _TRUE_ROTATION, n, 3, 3)
+    _read_state(
+        qpos, qvel, position, velocity, _v2(work, ints, _TRUE_QUATERNION, n, 4),
+        _v2(work, ints, _TRUE_ANGULAR, n, 3), rotation,
+    )  # fmt: skip
+    if not ints[_REALISTIC]:
+        return 0 if _all_finite(position, velocity) else ESTIMATE_NOT_FINITE
+    readings = _v3(work, ints, _READINGS, 2, n, 3)  # Plant.imu: gyro and accelerometer, body
     for d in range(n):
         for k in range(3):
-            readings[0, d, k] = sensordata[gyro_idx[d, k]]
-            readings[1, d, k] = sensordata[accel_idx[d, k]]
-    noise = imu_noise[counters[0]]
-    counters[0] += 1
-    counters[1] += 1
-    due = counters[1] % counters[2] == 0
+            readings[0, d, k] = sensordata[ints[_SENSORS + 3 * d + k]]
+            readings[1, d, k] = sensordata[ints[_SENSORS + 3 * n + 3 * d + k]]
+    noise = imu_noise[ints[_PENDING]]
+    ints[_PENDING] += 1
+    ints[_COUNT] += 1
+    due = ints[_COUNT] % ints[_EVERY] == 0
+    kinematics = _v3(work, ints, _KINEMATICS, 3, n, 3)
     _imu_step(
-        rotation, position, readings[0], readings[1], noise, fix_noise if due else no_fix_noise,
-        due, accel_bias, gyro_bias, attitude_error, fix_error, x, P, F, B, Q, scalars,
-        kinematics, own_rotation, own_quaternion,
+        rotation, position, readings[0], readings[1], noise,
+        fix_noise if due else _v3(work, ints, _NO_FIX_NOISE, 2, n, 3), due,
+        _v2(work, ints, _ACCEL_BIAS, n, 3), _v2(work, ints, _GYRO_BIAS, n, 3),
+        _v2(work, ints, _ATTITUDE_ERROR, n, 3), _v2(work, ints, _FIX_ERROR, n, 3),
+        _v3(work, ints, _X, n, 3, 4), _v2(work, ints, _P, 4, 4), _v2(work, ints, _F, 4, 4),
+        _v1(work, ints, _B, 4), _v2(work, ints, _Q, 4, 4), _v1(work, ints, _SCALARS, 9),
+        kinematics, _v3(work, ints, _OWN_ROTATION, n, 3, 3),
+        _v2(work, ints, _OWN_QUATERNION, n, 4),
     )  # fmt: skip
     return 0 if _all_finite(kinematics[0], kinematics[1]) else ESTIMATE_NOT_FINITE
 
 
 @njit(cache=True)
-def _step_figures(step, log, cells, candidates):  # pragma: no cover - compiled; tested
+def _step_figures(
+    step, work, ints, flags, cells, candidates, candidate_rows, track
+):  # pragma: no cover - compiled; tested against the general path
     """:meth:`FastPath.figures`: ``StepMetrics.__call__`` at the true positions and
     ``RunLog.step`` (Python's ``min``/``max`` on the running figures); False when a drone left
     its anchor (nothing written)."""
-    xy, position, track, stats, allowance, outside = log
-    target, A, b = cells
-    anchor, slack, pairs = candidates
-    for d in range(xy.shape[0]):
+    n = ints[_N]
+    xy = _v2(work, ints, _XY, n, 2)
+    position = _v2(work, ints, _TRUE_POSITION, n, 3)
+    for d in range(n):
         xy[d, 0] = position[d, 0]
         xy[d, 1] = position[d, 1]
-    n = xy.shape[0]
-    out = np.empty(5)
-    excursions, empty = np.empty(n), np.empty(n, dtype=np.bool_)
+    rows = (cells.size - 2) // (3 * n)
+    A = cells[2 : 2 + 2 * n * rows].reshape((n, rows, 2))
+    b = cells[2 + 2 * n * rows :].reshape((n, rows))
+    k_obstacle, k_agent = candidate_rows[0], candidate_rows[1]
+    agent_of = candidate_rows[2 : 2 + k_obstacle]
+    first = candidate_rows[2 + k_obstacle : 2 + k_obstacle + k_agent]
+    second = candidate_rows[2 + k_obstacle + k_agent : 2 + k_obstacle + 2 * k_agent]
+    anchor = candidates[: 2 * n].reshape((n, 2))
+    at = 2 * n
+    cx = candidates[at : at + k_obstacle]
+    cy = candidates[at + k_obstacle : at + 2 * k_obstacle]
+    reach = candidates[at + 2 * k_obstacle : at + 3 * k_obstacle]
+    pair_reach = candidates[at + 3 * k_obstacle : at + 3 * k_obstacle + k_agent]
+    out = _v1(work, ints, _OUT, 5)
     if not _figures(
-        xy, target[0], target[1], A, b, anchor, slack, pairs, allowance, outside, out,
-        excursions, empty,
+        xy, cells[0], cells[1], A, b, anchor, _v1(work, ints, _MISC, 4)[3],
+        (agent_of, cx, cy, reach, first, second, pair_reach), _v1(work, ints, _ALLOWANCE, n),
+        flags[0], out, _v1(work, ints, _EXCURSIONS, n), flags[1],
     ):  # fmt: skip
         return False
+    stats = _v1(work, ints, _STATS, 7)
     obstacle, agent = out[0], out[1]
     track[step] = out[2]
     stats[LAST_OBSTACLE] = obstacle

@@ -952,9 +952,9 @@ class Simulation:
         mujoco.mj_step2(model, data)
         c3 = time.perf_counter()
         status = fast.own()
+        self._fast_dirty = True
         if status == DIVERGED:
             raise PhysicsDiverged(start + plant.timestep, plant._bad_state)
-        self._fast_dirty = True
         if status == ESTIMATE_NOT_FINITE:
             self._check_estimate(t + self.dt)
         c4 = time.perf_counter()
