@@ -5,7 +5,8 @@ Prints, measured in this one run (medians over repetitions):
 - the real-time factor of physics alone (the same world, drones hovering, no controllers),
 - the share of loop time per stage (plan, MPC, flight control, physics, on-board estimate,
   metrics) and each stage's time per tick of its rate,
-- the flight controller's and the on-board estimator's time per step against one physics step,
+- the flight controller's and the on-board estimator's time per step against one physics step
+  (the general path's calls, and the fast path's two kernels that the default loop calls),
 - the closed loop with the Rerun recording, and its overhead over the unrecorded run,
 - the closed loop with the simulator's truth (``model = "perfect"`` / ``"ideal"``), for what the
   realistic defaults (on-board estimation, radio link) cost.
@@ -74,7 +75,15 @@ def per_step_costs(scenario, steps: int = 2000) -> dict[str, float]:
     estimate_us = timed(lambda: onboard.step_imu(truth, gyro, accel))
     flight.motor_thrust[...] = motor
     physics_us = 1e6 * simulation.dt / physics_alone(scenario, 4.0, time.process_time)
-    return {"flight": flight_us, "estimate": estimate_us, "physics_step": physics_us}
+    costs = {"flight": flight_us, "estimate": estimate_us, "physics_step": physics_us}
+    fast = simulation._fast  # the loop's per-step fast path (oavc/fastpath.py), if it ran
+    if fast is not None and fast.plan_pack is not None:
+        t = simulation.now - simulation.dt  # the last step's time: the last plan's reference
+        # its two kernels as the loop calls them: reference + flight controller + command +
+        # rotor wrench; motor lag + state read + on-board estimator + finite check
+        costs["fast_flight"] = timed(lambda: fast.fly(t))
+        costs["fast_estimate"] = timed(fast.own)
+    return costs
 
 
 def measure(duration: float, repeats: int) -> dict:
@@ -152,8 +161,15 @@ def print_figures(f: dict) -> None:
     print(
         f"  flight controller {s['flight']:.1f} us + on-board estimator {s['estimate']:.1f} us "
         f"per step = {both / s['physics_step']:.2f} x one physics step ({s['physics_step']:.1f} us; "
-        "CPU time)"
+        "CPU time; the calls of the general path)"
     )
+    if "fast_flight" in s:
+        both = s["fast_flight"] + s["fast_estimate"]
+        print(
+            f"  fast path: flight {s['fast_flight']:.1f} us (reference, controller, command, "
+            f"rotor wrench) + estimate {s['fast_estimate']:.1f} us (motor lag, state, estimator) "
+            f"= {both / s['physics_step']:.2f} x one physics step (the loop's calls)"
+        )
 
 
 def main() -> None:

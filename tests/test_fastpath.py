@@ -1,0 +1,125 @@
+"""The loop's per-step fast path (oavc/fastpath.py) flies the general path's trajectory exactly.
+
+The general path is forced by a Python hook that changes nothing: the rotor drag behind a
+wrapper (the same forces, but a callable the kernels cannot see into), or an identity own-state
+hook.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from oavc import loop
+from oavc.controllers.base import Plan
+from oavc.outputs import trajectory_digest
+from oavc.paths import scenarios_dir
+from oavc.recording import NullRecorder
+from oavc.scenario import load_scenario, vary
+
+DURATION = 1.5
+
+
+def scenario(**changes):
+    base = load_scenario(scenarios_dir() / "paper_moving_target.toml", duration=DURATION)
+    return vary(base, changes) if changes else base
+
+
+def general(sim: loop.Simulation) -> loop.Simulation:
+    """``sim`` with the rotor drag behind a Python wrapper (without rotor drag: an identity
+    own-state hook): no fast path."""
+    drag = sim.plant._force_hook
+    if drag is None:
+        sim.hooks._own_state.append(lambda t, estimate: estimate)
+    else:
+        sim.plant.perturb(force=lambda t, p, v: drag(t, p, v))
+    return sim
+
+
+def figures(result) -> dict:
+    summary = result.summary.to_json()
+    for key in ("wall_time", "real_time_factor", "time_per_stage"):
+        summary.pop(key)
+    return summary
+
+
+def test_the_default_scenario_takes_the_fast_path(monkeypatch):
+    def general_step(self, t):
+        raise AssertionError("the general path ran")
+
+    monkeypatch.setattr(loop.Simulation, "_fly_step", general_step)
+    sim = loop.prepare(scenario(duration=0.5))
+    result = sim.fly(NullRecorder())
+    assert sim._fast is not None
+    assert result.summary.status.value == "ok"
+    assert result.summary.time_per_stage["flight"] > 0.0
+
+
+def test_a_python_hook_keeps_the_general_path():
+    sim = general(loop.prepare(scenario(duration=0.1)))
+    sim.start()
+    assert sim._fast is None
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},  # realistic defaults: Lighthouse estimator, radio link, rotor drag
+        {"localization": {"model": "perfect"}, "communication": {"model": "ideal"}},
+        {"disturbances": {"rotor_drag": {"horizontal": 0.0, "vertical": 0.0}}},
+    ],
+    ids=["realistic", "truth", "no-drag"],
+)
+def test_fast_and_general_paths_fly_bit_identical_trajectories(changes):
+    fast = loop.prepare(scenario(**changes))
+    result = fast.fly(NullRecorder())
+    assert fast._fast is not None
+    slow = general(loop.prepare(scenario(**changes)))
+    reference = slow.fly(NullRecorder())
+    assert slow._fast is None
+    assert trajectory_digest(result.trajectory) == trajectory_digest(reference.trajectory)
+    assert figures(result) == figures(reference)
+    for name in ("position", "velocity", "rotation", "quaternion", "angular_velocity", "thrust"):
+        assert np.array_equal(getattr(fast.truth, name), getattr(slow.truth, name)), name
+    for name in ("position", "velocity", "rotation", "quaternion", "angular_velocity"):
+        assert np.array_equal(getattr(fast.state, name), getattr(slow.state, name)), name
+    assert np.array_equal(fast.flight.motor_thrust, slow.flight.motor_thrust)
+    assert np.array_equal(fast.plant._command, slow.plant._command)
+    if not fast.onboard.perfect:
+        assert np.array_equal(fast.onboard.x, slow.onboard.x)
+        assert np.array_equal(fast.onboard.filter.P, slow.onboard.filter.P)
+        assert fast.onboard.step_count == slow.onboard.step_count
+
+
+def test_step_by_step_and_a_switch_to_the_general_path_change_nothing(monkeypatch):
+    """Stepping one physics step at a time (every step hands the state back to the Python
+    objects) and controller ticks whose plan is not a plain Plan (those take the general path,
+    the others the fast one) fly the general path's trajectory."""
+
+    class OtherPlan(Plan):  # the same plan, a type the kernels do not evaluate
+        pass
+
+    solve = loop.Simulation._solve_mpc
+    ticks = []
+
+    def alternating(self, t):
+        solve(self, t)
+        ticks.append(t)
+        if len(ticks) % 2:
+            plan = self.reference_plan
+            self.reference_plan = OtherPlan(
+                plan.t0, plan.accel, plan.position, plan.velocity, plan.dt, plan.start_time
+            )
+            self._fast.set_plan(self.reference_plan)
+
+    reference = general(loop.prepare(scenario(duration=0.6))).fly(NullRecorder())
+    monkeypatch.setattr(loop.Simulation, "_solve_mpc", alternating)
+    sim = loop.prepare(scenario(duration=0.6))
+    sim.start()
+    assert sim._fast is not None
+    while not sim.done:
+        sim.step_ticks(1)
+    result = sim.finish()
+    assert len(ticks) > 4
+    assert trajectory_digest(result.trajectory) == trajectory_digest(reference.trajectory)
+    assert figures(result) == figures(reference)
