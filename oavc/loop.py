@@ -403,6 +403,21 @@ class Simulation:
                 on_delivery=self.hooks.message if self.hooks._message else None,
             )
 
+    def _busy_steps(self) -> np.ndarray:
+        """``out[k]``: the first step from k on (n_steps: none) where a stage other than flight
+        control, the estimator and the step metrics is due (sensing, broadcast, a planner,
+        the controller, overlaps, the recording frame, the progress bar), shape (n_steps + 1,)."""
+        steps = np.arange(self.n_steps + 1)
+        busy = (steps % self.every_sense == 0) | (steps % self.every_plan == 0)
+        busy |= (steps % self.every_mpc == 0) | (steps % self.every_record == 0)
+        if self.every_broadcast is not None:
+            busy |= steps % self.every_broadcast == 0
+        for offset in np.unique(self.plan_offsets):  # staggered planners
+            busy |= (steps - offset) % self.every_plan == 0
+        busy[0] = busy[-1] = True
+        where = np.flatnonzero(busy)
+        return where[np.searchsorted(where, steps)]
+
     def _planning(self, step: int) -> np.ndarray | None:
         """The agents whose planner ticks at ``step`` (every agent at step 0), or None."""
         if not self.plan_offsets.any() or step == 0:
@@ -451,6 +466,8 @@ class Simulation:
         )
         self._fast = None if replaced else FastPath.build(self)
         self._fast_loaded = False  # its arrays packed since the last general step
+        if self._fast is not None:
+            self._next_busy = self._busy_steps()
         self.next_step = 0  # the next physics step to run
         self._halfway = False  # True: next_step's plan half ran, its controller half has not
         self._wall0 = time.perf_counter()
@@ -567,13 +584,22 @@ class Simulation:
         elif first == 0:
             self._check_estimate(0.0)
         every_plan = self.every_plan
+        # fast path: the runs of steps where no Python stage is due in one tight loop
+        quiet = self._next_busy if self._fast is not None else None
+        step = first
         try:
-            for step in range(first, stop):
+            while step < stop:
+                if quiet is not None and quiet[step] > step and self._fast.plan_pack is not None:
+                    end = min(stop, int(quiet[step]))
+                    self._fast_steps(step, end)
+                    step = end
+                    continue
                 self._tick(step)
                 self.next_step = step + 1
                 if bar is not None and step % every_plan == 0:
                     bar.update(every_plan * self.dt)
                     bar.set_postfix(contacts=self.log.n_contacts, refresh=False)
+                step += 1
         finally:
             self._sync()
 
@@ -921,63 +947,91 @@ class Simulation:
         fast.store()
 
     def _fast_step(self, step: int, t: float) -> None:
-        """:meth:`_fly_step` and :meth:`_observe` in three compiled calls around ``mj_step1``
-        and ``mj_step2`` (:mod:`oavc.fastpath`; the same numbers).
-
-        Stage timers: flight = reference, flight controller, command and the rotor wrench
-        (with rotor drag); physics = ``mj_step1`` + ``mj_step2``; estimate = the motor lag, the
-        state read, the on-board estimator and the finite check; metrics = the step metrics,
-        contacts, overlaps and the recording frame.
-        """
-        fast, plant = self._fast, self.plant
-        if not self._fast_loaded:
-            fast.load()
-            self._fast_loaded = True
-        model, data = plant.model, plant.data
-        start = data.time
+        """:meth:`_fly_step` and :meth:`_observe` of a tick's step on the fast path
+        (:meth:`_fast_steps`), with the cell overlaps and the recording frame when due."""
+        self._fast_steps(step, step + 1)
         c0 = time.perf_counter()
-        mujoco.mj_step1(model, data)
-        c1 = time.perf_counter()
-        status = fast.fly(t)
-        if status:
-            plan = self.reference_plan
-            raise ValueError(
-                f"reference time {t} is before the plan time {plan.t0}"
-                if status == REFERENCE_EARLY
-                else "non-finite rotor thrusts: check the state and the references"
-                if status == FLIGHT_NOT_FINITE
-                else "thrusts must be finite"
-            )
-        c2 = time.perf_counter()
-        mujoco.mj_step2(model, data)
-        c3 = time.perf_counter()
-        status = fast.own()
-        self._fast_dirty = True
-        if status == DIVERGED:
-            raise PhysicsDiverged(start + plant.timestep, plant._bad_state)
-        if status == ESTIMATE_NOT_FINITE:
-            self._check_estimate(t + self.dt)
-        c4 = time.perf_counter()
-        if not fast.figures(step, self.target_xy, self.A, self.b):
-            fast.renew()  # a drone left its anchor: the metrics' candidate pairs renewed
-            fast.figures(step, self.target_xy, self.A, self.b)
         log = self.log
         if step % self.every_plan == 0:  # the cells handed out at this planner tick
             pairs = overlapping_pairs(self.plan_out.cells.vertices)
             log.cell_overlaps += len(pairs)
             log.last_cell_overlaps = len(pairs)
             self.fresh["overlaps"] = pairs
-        if data.ncon and plant.in_contact():
-            for event in log.contacts(plant.new_contacts()):
-                self.recorder.contact(event.to_json())
         if step % self.every_record == 0:
             self._record(t + self.dt)
             self.fresh = {}
-        timers = self.timers
-        timers["flight"] += c2 - c1
-        timers["physics"] += c1 - c0 + c3 - c2
-        timers["estimate"] += c4 - c3
-        timers["metrics"] += time.perf_counter() - c4
+        self.timers["metrics"] += time.perf_counter() - c0
+
+    def _fast_steps(self, first: int, stop: int) -> None:
+        """Physics steps ``first`` to ``stop`` (excluded) on the fast path, with no stage but
+        flight control, the estimator and the step metrics due: per step ``mj_step1``, then
+        three compiled calls around ``mj_step2`` (:mod:`oavc.fastpath`; the numbers of
+        :meth:`_fly_step` and :meth:`_observe`), then the contact check.
+
+        Stage timers: flight = reference, flight controller, command and the rotor wrench
+        (with rotor drag); physics = ``mj_step1`` + ``mj_step2``; estimate = the motor lag, the
+        state read, the on-board estimator and the finite check; metrics = the step metrics and
+        contacts (and, in :meth:`_fast_step`, the overlaps and the recording frame).
+        """
+        fast, plant = self._fast, self.plant
+        if not self._fast_loaded:
+            fast.load()
+            self._fast_loaded = True
+        model, data, dt = plant.model, plant.data, self.dt
+        step1, step2, clock = mujoco.mj_step1, mujoco.mj_step2, time.perf_counter
+        fly, own, figures = fast.fly, fast.own, fast.figures
+        target, A, b = self.target_xy, self.A, self.b
+        flight = physics = estimate = metrics = 0.0
+        done = first
+        try:
+            for step in range(first, stop):
+                t = step * dt
+                start = data.time
+                c0 = clock()
+                step1(model, data)
+                c1 = clock()
+                status = fly(t)
+                if status:
+                    self._fast_failed(status, t)
+                c2 = clock()
+                step2(model, data)
+                c3 = clock()
+                status = own()
+                self._fast_dirty = True
+                if status == DIVERGED:
+                    raise PhysicsDiverged(start + plant.timestep, plant._bad_state)
+                if status == ESTIMATE_NOT_FINITE:
+                    self._check_estimate(t + dt)
+                c4 = clock()
+                if not figures(step, target, A, b):
+                    fast.renew()  # a drone left its anchor: the candidate pairs renewed
+                    figures(step, target, A, b)
+                if data.ncon and plant.in_contact():
+                    for event in self.log.contacts(plant.new_contacts()):
+                        self.recorder.contact(event.to_json())
+                c5 = clock()
+                flight += c2 - c1
+                physics += c1 - c0 + c3 - c2
+                estimate += c4 - c3
+                metrics += c5 - c4
+                done = step + 1
+        finally:
+            self.next_step = done
+            timers = self.timers
+            timers["flight"] += flight
+            timers["physics"] += physics
+            timers["estimate"] += estimate
+            timers["metrics"] += metrics
+
+    def _fast_failed(self, status: int, t: float) -> None:
+        """Raise the general path's error for a failed :meth:`FastPath.fly` at ``t``."""
+        if status == REFERENCE_EARLY:
+            message = f"reference time {t} is before the plan time {self.reference_plan.t0}"
+        elif status == FLIGHT_NOT_FINITE:
+            message = "non-finite rotor thrusts: check the state and the references"
+        else:
+            message = "thrusts must be finite"
+        raise ValueError(message)
 
     def _fly_step(self, t: float) -> None:
         """Flight controller for all drones on the plans' references, then one mj_step.
