@@ -41,6 +41,9 @@ hook that is a Python callable (thrust noise, wind, ...) keeps the general path.
 
 from __future__ import annotations
 
+import time
+
+import mujoco
 import numpy as np
 from numba import njit
 
@@ -54,6 +57,8 @@ from oavc.plant import DroneState, _clip_finite, _joint_wrench, _lag, _read_stat
 #: Status codes of :meth:`FastPath.fly` and :meth:`FastPath.own` (0: the step went through).
 REFERENCE_EARLY, FLIGHT_NOT_FINITE, COMMAND_NOT_FINITE = 1, 2, 3
 DIVERGED, ESTIMATE_NOT_FINITE = 1, 2
+#: Why :meth:`FastPath.run` stopped before its last step (with the step it stopped at).
+DONE, CONTACT, FLY_FAILED, OWN_FAILED = 0, 1, 2, 3
 
 #: The float workspace: (name, shape in units of n drones, written "n") in order. State first
 #: (copied in and out), then scratch, then constants (copied in).
@@ -282,7 +287,63 @@ class FastPath:
         )
         return True
 
-    # ------------------------------------------------------------------ one step
+    # ------------------------------------------------------------------ steps
+    def run(self, first: int, stop: int, dt: float, target, A, b, timers: dict) -> tuple:
+        """Physics steps ``first`` to ``stop`` (excluded): per step ``mj_step1``, :meth:`fly`,
+        ``mj_step2``, :meth:`own`, :meth:`figures` (renewing the candidate pairs when asked),
+        with the cells ``A``, ``b`` and the ``target`` fixed; each stage's time added to
+        ``timers`` (flight, physics, estimate, metrics).
+
+        Returns ``(reason, step, status, start)``: DONE (step = stop), CONTACT at ``step`` (its
+        metrics written: the caller handles the contacts), FLY_FAILED / OWN_FAILED at ``step``
+        with the kernel's status and the step's ``data.time`` before it. :attr:`reached` is
+        the first step not completed (also after an exception, a KeyboardInterrupt say).
+        """
+        plant = self.plant
+        model, data = plant.model, plant.data
+        step1, step2, clock = mujoco.mj_step1, mujoco.mj_step2, time.perf_counter
+        fly, own, figures = self.fly, self.own, self.figures
+        flight = physics = estimate = metrics = 0.0
+        reason, step, status, start = DONE, stop, 0, 0.0
+        self.reached = first
+        c0 = clock()
+        try:
+            for k in range(first, stop):
+                start = data.time
+                step1(model, data)
+                c1 = clock()
+                status = fly(k * dt)
+                if status:
+                    reason, step = FLY_FAILED, k
+                    break
+                c2 = clock()
+                step2(model, data)
+                c3 = clock()
+                status = own()
+                if status:
+                    reason, step = OWN_FAILED, k
+                    break
+                c4 = clock()
+                if not figures(k, target, A, b):
+                    self.renew()  # a drone left its anchor: the candidate pairs renewed
+                    figures(k, target, A, b)
+                c5 = clock()
+                flight += c2 - c1
+                physics += c1 - c0 + c3 - c2
+                estimate += c4 - c3
+                metrics += c5 - c4
+                c0 = c5
+                self.reached = k + 1
+                if data.ncon and plant.in_contact():
+                    reason, step = CONTACT, k
+                    break
+        finally:
+            timers["flight"] += flight
+            timers["physics"] += physics
+            timers["estimate"] += estimate
+            timers["metrics"] += metrics
+        return reason, step, status, start
+
     def fly(self, t: float) -> int:
         """After ``mj_step1``: reference at ``t``, flight controller, command, rotor wrench."""
         plant = self.plant

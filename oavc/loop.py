@@ -10,7 +10,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field, replace
 
-import mujoco
 import numpy as np
 
 from oavc.controllers import registry as controller_registry
@@ -25,9 +24,11 @@ from oavc.density import configuration_cost
 from oavc.errors import ScenarioError
 from oavc.estimation import TargetEstimator, measure
 from oavc.fastpath import (
+    CONTACT,
     DIVERGED,
-    ESTIMATE_NOT_FINITE,
     FLIGHT_NOT_FINITE,
+    FLY_FAILED,
+    OWN_FAILED,
     REFERENCE_EARLY,
     FastPath,
 )
@@ -965,63 +966,42 @@ class Simulation:
     def _fast_steps(self, first: int, stop: int) -> None:
         """Physics steps ``first`` to ``stop`` (excluded) on the fast path, with no stage but
         flight control, the estimator and the step metrics due: per step ``mj_step1``, then
-        three compiled calls around ``mj_step2`` (:mod:`oavc.fastpath`; the numbers of
+        three compiled calls around ``mj_step2`` (:meth:`FastPath.run`; the numbers of
         :meth:`_fly_step` and :meth:`_observe`), then the contact check.
 
         Stage timers: flight = reference, flight controller, command and the rotor wrench
         (with rotor drag); physics = ``mj_step1`` + ``mj_step2``; estimate = the motor lag, the
         state read, the on-board estimator and the finite check; metrics = the step metrics and
-        contacts (and, in :meth:`_fast_step`, the overlaps and the recording frame).
+        the contact check (and the contacts, the overlaps and the recording frame).
         """
-        fast, plant = self._fast, self.plant
+        fast = self._fast
         if not self._fast_loaded:
             fast.load()
             self._fast_loaded = True
-        model, data, dt = plant.model, plant.data, self.dt
-        step1, step2, clock = mujoco.mj_step1, mujoco.mj_step2, time.perf_counter
-        fly, own, figures = fast.fly, fast.own, fast.figures
-        target, A, b = self.target_xy, self.A, self.b
-        flight = physics = estimate = metrics = 0.0
-        done = first
-        try:
-            for step in range(first, stop):
-                t = step * dt
-                start = data.time
-                c0 = clock()
-                step1(model, data)
-                c1 = clock()
-                status = fly(t)
-                if status:
-                    self._fast_failed(status, t)
-                c2 = clock()
-                step2(model, data)
-                c3 = clock()
-                status = own()
+        step = first
+        while step < stop:
+            try:
+                reason, at, status, start = fast.run(
+                    step, stop, self.dt, self.target_xy, self.A, self.b, self.timers
+                )
+            finally:  # the steps flown are the state (the workspace written from the first)
+                self.next_step = fast.reached
                 self._fast_dirty = True
+            if reason == CONTACT:
+                c0 = time.perf_counter()
+                for event in self.log.contacts(self.plant.new_contacts()):
+                    self.recorder.contact(event.to_json())
+                self.timers["metrics"] += time.perf_counter() - c0
+                step = at + 1
+                continue
+            if reason == FLY_FAILED:
+                self._fast_failed(status, at * self.dt)
+            if reason == OWN_FAILED:
+                plant = self.plant
                 if status == DIVERGED:
                     raise PhysicsDiverged(start + plant.timestep, plant._bad_state)
-                if status == ESTIMATE_NOT_FINITE:
-                    self._check_estimate(t + dt)
-                c4 = clock()
-                if not figures(step, target, A, b):
-                    fast.renew()  # a drone left its anchor: the candidate pairs renewed
-                    figures(step, target, A, b)
-                if data.ncon and plant.in_contact():
-                    for event in self.log.contacts(plant.new_contacts()):
-                        self.recorder.contact(event.to_json())
-                c5 = clock()
-                flight += c2 - c1
-                physics += c1 - c0 + c3 - c2
-                estimate += c4 - c3
-                metrics += c5 - c4
-                done = step + 1
-        finally:
-            self.next_step = done
-            timers = self.timers
-            timers["flight"] += flight
-            timers["physics"] += physics
-            timers["estimate"] += estimate
-            timers["metrics"] += metrics
+                self._check_estimate(at * self.dt + self.dt)  # raises: not finite
+            break
 
     def _fast_failed(self, status: int, t: float) -> None:
         """Raise the general path's error for a failed :meth:`FastPath.fly` at ``t``."""

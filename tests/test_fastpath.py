@@ -67,8 +67,9 @@ def test_a_python_hook_keeps_the_general_path():
         {},  # realistic defaults: Lighthouse estimator, radio link, rotor drag
         {"localization": {"model": "perfect"}, "communication": {"model": "ideal"}},
         {"disturbances": {"rotor_drag": {"horizontal": 0.0, "vertical": 0.0}}},
+        {"disturbances": {"rotor_drag": {"horizontal": 1e12}}},  # MuJoCo diverges: an error
     ],
-    ids=["realistic", "truth", "no-drag"],
+    ids=["realistic", "truth", "no-drag", "diverging"],
 )
 def test_fast_and_general_paths_fly_bit_identical_trajectories(changes):
     fast = loop.prepare(scenario(**changes))
@@ -77,8 +78,14 @@ def test_fast_and_general_paths_fly_bit_identical_trajectories(changes):
     slow = general(loop.prepare(scenario(**changes)))
     reference = slow.fly(NullRecorder())
     assert slow._fast is None
+    diverging = changes.get("disturbances", {}).get("rotor_drag", {}).get("horizontal", 0) > 1
+    if diverging:
+        assert "physics diverged at t = " in result.summary.error
+        assert result.summary.duration < DURATION
     assert trajectory_digest(result.trajectory) == trajectory_digest(reference.trajectory)
     assert figures(result) == figures(reference)
+    if diverging:  # the outputs are the evidence; after the error the paths' objects may differ
+        return
     for name in ("position", "velocity", "rotation", "quaternion", "angular_velocity", "thrust"):
         assert np.array_equal(getattr(fast.truth, name), getattr(slow.truth, name)), name
     for name in ("position", "velocity", "rotation", "quaternion", "angular_velocity"):
