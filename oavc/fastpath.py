@@ -310,6 +310,7 @@ class FastPath:
         try:
             for k in range(first, stop):
                 start = data.time
+                # (a per-step call before mj_step1, as in Plant._step_rotors, goes here)
                 step1(model, data)
                 c1 = clock()
                 status = fly(k * dt)

@@ -632,8 +632,12 @@ class Simulation:
         self.seen_ticks = 0  # agent-ticks with the target measurable (line of sight, range)
         self.sight_ticks = 0  # agent-ticks a visibility mask was computed
         self.fresh: dict = {}  # what changed since the last recorded frame
-        # wall time per stage: flight = references + flight controller + command, physics =
-        # mj_step + reading the state, estimate = on-board estimator + own-state hooks
+        # wall time per stage. General path: flight = references + flight controller +
+        # command, physics = mj_step (with the physics hooks) + reading the state, estimate =
+        # on-board estimator + own-state hooks + finite check, metrics = step metrics,
+        # overlaps, contacts, frame. Fast path (_fast_steps): flight also the rotor wrench (with
+        # rotor drag), physics mj_step1 + mj_step2 alone, estimate also the motor lag and the
+        # state read; the stages add up to the same whole
         self.timers = dict.fromkeys(
             ("plan", "mpc", "flight", "physics", "estimate", "metrics"), 0.0
         )
