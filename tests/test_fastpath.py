@@ -71,7 +71,8 @@ def test_a_python_hook_keeps_the_general_path():
     ],
     ids=["realistic", "truth", "no-drag", "diverging"],
 )
-def test_fast_and_general_paths_fly_bit_identical_trajectories(changes):
+def test_fast_and_general_paths_fly_bit_identical_trajectories(changes, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings (diverging) to MUJOCO_LOG.TXT here
     fast = loop.prepare(scenario(**changes))
     result = fast.fly(NullRecorder())
     assert fast._fast is not None
