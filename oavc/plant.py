@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from oavc.contact_bound import ContactGate
 from oavc.controllers.vehicle import VehicleParams
 from oavc.world import World, collision_radius  # noqa: F401 (public here too)
 
@@ -153,6 +154,13 @@ class Plant:
         nominal motor model and never read it.
 
     Perturbations (wind, thrust noise, ...) are attached afterwards with :meth:`perturb`.
+
+    Attributes
+    ----------
+    skip_contact_detection : bool
+        True (default): :meth:`step` skips MuJoCo's contact detection on the physics steps where
+        a conservative bound proves that no collision geom can touch (the same step bit for bit,
+        :mod:`oavc.contact_bound`). False: every step detects contacts (the reference).
     """
 
     def __init__(
@@ -197,6 +205,8 @@ class Plant:
             self._thrust_limits = np.array([[p.thrust_max] for p in self.fleet])
             moments = self._wrench_maps[:, :, 1::2]
         self._moment_maps = np.ascontiguousarray(moments)
+        self._contact_gate = ContactGate(self.model, self.data, world.drone_body_ids)
+        self.skip_contact_detection = True
         self.reset()
 
     @property
@@ -414,22 +424,36 @@ class Plant:
             raise ValueError(f"nstep must be an integer >= 1, got {nstep!r}")
         model, data = self.model, self.data
         start = data.time
-        if self._rotor_path:
-            self._step_rotors(int(nstep))
-        elif self.actuation == "actuators" and not self.perturbed:
-            mujoco.mj_step(model, data, int(nstep))
-        else:
-            for _ in range(int(nstep)):
-                mujoco.mj_step1(model, data)
-                self._apply_forces()
-                mujoco.mj_step2(model, data)
-                if self.actuation == "xfrc":
-                    self._thrust += (self._command - self._thrust) * self._lag_factor
+        gate = self._contact_gate  # sets mjDSBL_CONTACT on the steps that cannot touch
+        gated = self.skip_contact_detection and gate.open()
+        try:
+            if self._rotor_path:
+                self._step_rotors(int(nstep), gate if gated else None)
+            elif self.actuation == "actuators" and not self.perturbed and not gated:
+                mujoco.mj_step(model, data, int(nstep))
+            elif self.actuation == "actuators" and not self.perturbed:
+                for _ in range(int(nstep)):
+                    gate.before_step()
+                    mujoco.mj_step(model, data)
+            else:
+                for _ in range(int(nstep)):
+                    if gated:
+                        gate.before_step()
+                    mujoco.mj_step1(model, data)
+                    self._apply_forces()
+                    mujoco.mj_step2(model, data)
+                    if self.actuation == "xfrc":
+                        self._thrust += (self._command - self._thrust) * self._lag_factor
+        finally:
+            if gated:
+                gate.close()
         bad = self._bad_state  # MuJoCo's counts of bad qpos, qvel, qacc (it reset the state)
         if bad[0] or bad[1] or bad[2]:
+            if gated:  # the reset state's contacts, had it been reset on a step that skipped
+                mujoco.mj_forward(model, data)
             raise PhysicsDiverged(start + self.timestep, self._bad_state)
 
-    def _step_rotors(self, nstep: int) -> None:
+    def _step_rotors(self, nstep: int, gate: ContactGate | None = None) -> None:
         """The fast path (xfrc mode, consecutive drones): the same physics as ``step``.
 
         The rotor wrench is written as generalized forces of each drone's free joint instead of
@@ -440,7 +464,8 @@ class Plant:
         perturbations enter the same way: the rotor wrench is built from the thrust hook's acting
         thrusts, and the force hook's world-frame force at the centre of mass is added to the
         translational dofs (what ``xfrc_applied`` gives there, without the Jacobian; equal to the
-        ``xfrc_applied`` path to rounding).
+        ``xfrc_applied`` path to rounding). ``gate`` (opened): contact detection skipped on the
+        steps that cannot touch.
         """
         model, data = self.model, self.data
         rotations, applied = self._xmat_view, self._applied_view  # views into MjData, live
@@ -449,6 +474,8 @@ class Plant:
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
         thrust_hook, force_hook = self._thrust_hook, self._force_hook
         for _ in range(nstep):
+            if gate is not None:
+                gate.before_step()
             step1(model, data)
             acting = thrust if thrust_hook is None else thrust_hook(float(data.time), thrust)
             force = _NO_FORCE
