@@ -7,7 +7,10 @@ one run.
 Rows:
 - ``mj_step (xfrc model)``: bare ``mujoco.mj_step(m, d, N)`` on the actuator-free scene, no forces
   (the floor under the plant's cost).
-- ``plant xfrc`` / ``plant actuators``: ``Plant.step(N)`` holding the hover command.
+- ``plant xfrc`` / ``plant actuators``: ``Plant.step(N)`` holding the hover command (contact
+  detection skipped on the steps where nothing can touch, :mod:`oavc.contact_bound`: here all).
+- ``plant xfrc, detect always``: the same with ``skip_contact_detection = False`` (MuJoCo's
+  contact detection every step).
 - ``plant xfrc + wind``: the same with steady wind and gusts attached through
   :class:`oavc.faults.hooks.Hooks` (what a perturbation costs: the per-step Python path).
 - ``+ flight (xfrc / actuators)``: per step ``state() -> FlightController -> command() -> step()``,
@@ -122,6 +125,9 @@ def main() -> None:
         plants = {mode: Plant(world, actuation=mode) for mode in ("xfrc", "actuators")}
         for mode, plant in plants.items():
             rows.append((f"plant {mode}", plant_only(plant, steps)))
+        detecting = Plant(world)
+        detecting.skip_contact_detection = False
+        rows.append(("plant xfrc, detect always", plant_only(detecting, steps)))
         windy = Plant(world)
         wind = WindOptions(velocity=(1.0, 0.0), gust_std=0.5)
         drag = RotorDragOptions()  # the wind's own-motion part (oavc.faults.wind)

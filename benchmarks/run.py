@@ -2,7 +2,11 @@
 
 Prints, measured in this one run (medians over repetitions):
 - the real-time factor of the closed loop without recording,
-- the real-time factor of physics alone (the same world, drones hovering, no controllers),
+- the real-time factor of physics alone on the same world, drones hovering, no controllers:
+  bare MuJoCo ``mj_step`` (contact detection every step: the honest baseline any alternative
+  would pay, and the one the "loop / physics" ratio is against), and the plant's ``Plant.step``
+  + ``Plant.state`` (which skips contact detection on the steps that cannot touch,
+  :mod:`oavc.contact_bound`),
 - the share of loop time per stage (plan, MPC, flight control, physics, on-board estimate,
   metrics) and each stage's time per tick of its rate,
 - the flight controller's and the on-board estimator's time per step against one physics step,
@@ -21,6 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from oavc.loop import prepare, run
@@ -32,15 +37,36 @@ from oavc.scenario import load_scenario, vary
 from oavc.world import build_world
 
 
-def physics_alone(scenario, duration: float, clock=time.perf_counter) -> float:
-    """Real-time factor of the plant stepping the scenario's world with hover thrust held
-    (``clock``: wall time, or ``time.process_time`` for this process's CPU time)."""
+def scenario_world(scenario):
+    """The scenario's MuJoCo world (layout, obstacles, drones at their starts)."""
     layout = scenario.layout()
-    world = build_world(
+    return build_world(
         scenario.arena.bounds, scenario.arena.altitude, layout.obstacles, layout.agents,
         layout.target,
     )  # fmt: skip
-    plant = Plant(world)
+
+
+def bare_mujoco_alone(scenario, duration: float, clock=time.perf_counter) -> float:
+    """Real-time factor of bare ``mujoco.mj_step`` on the scenario's world (the plant's
+    actuator-free model), each drone held at hover by a constant upward force ``m g`` on its
+    free joint, contact detection on every step (MuJoCo's defaults)."""
+    world = scenario_world(scenario)
+    model = world.model_xfrc
+    data = mujoco.MjData(model)
+    mass = model.body_subtreemass[world.drone_body_ids]
+    data.qfrc_applied[world.drone_qvel_adr + 2] = mass * -model.opt.gravity[2]  # level: hover
+    steps = int(round(duration / model.opt.timestep))
+    mujoco.mj_forward(model, data)
+    t0 = clock()
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    return duration / (clock() - t0)
+
+
+def physics_alone(scenario, duration: float, clock=time.perf_counter) -> float:
+    """Real-time factor of the plant stepping the scenario's world with hover thrust held
+    (``clock``: wall time, or ``time.process_time`` for this process's CPU time)."""
+    plant = Plant(scenario_world(scenario))
     thrust = np.full((plant.n_drones, 4), plant.params.hover_thrust)
     steps = int(round(duration / plant.timestep))
     t0 = clock()
@@ -73,8 +99,12 @@ def per_step_costs(scenario, steps: int = 2000) -> dict[str, float]:
     motor = flight.motor_thrust.copy()
     estimate_us = timed(lambda: onboard.step_imu(truth, gyro, accel))
     flight.motor_thrust[...] = motor
-    physics_us = 1e6 * simulation.dt / physics_alone(scenario, 4.0, time.process_time)
-    return {"flight": flight_us, "estimate": estimate_us, "physics_step": physics_us}
+    physics_us = 1e6 * simulation.dt / bare_mujoco_alone(scenario, 4.0, time.process_time)
+    plant_us = 1e6 * simulation.dt / physics_alone(scenario, 4.0, time.process_time)
+    return {
+        "flight": flight_us, "estimate": estimate_us, "physics_step": physics_us,
+        "plant_step": plant_us,
+    }  # fmt: skip
 
 
 def measure(duration: float, repeats: int) -> dict:
@@ -86,7 +116,17 @@ def measure(duration: float, repeats: int) -> dict:
     run(vary(scenario, {"duration": 0.2}))  # warm-up: the compiled kernels load from their cache
     figures: dict[str, list] = {
         key: []
-        for key in ("loop", "loop_cpu", "recorded", "physics", "physics_cpu", "truth", "stages")
+        for key in (
+            "loop",
+            "loop_cpu",
+            "recorded",
+            "physics",
+            "physics_cpu",
+            "plant",
+            "plant_cpu",
+            "truth",
+            "stages",
+        )  # fmt: skip
     }
     for _ in range(repeats):
         w, c = time.perf_counter(), time.process_time()
@@ -98,8 +138,10 @@ def measure(duration: float, repeats: int) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             rec = RerunRecorder(Path(tmp) / "recording.rrd")
             figures["recorded"].append(run(scenario, recorder=rec).summary.real_time_factor)
-        figures["physics"].append(physics_alone(scenario, duration))
-        figures["physics_cpu"].append(physics_alone(scenario, duration, time.process_time))
+        figures["physics"].append(bare_mujoco_alone(scenario, duration))
+        figures["physics_cpu"].append(bare_mujoco_alone(scenario, duration, time.process_time))
+        figures["plant"].append(physics_alone(scenario, duration))
+        figures["plant_cpu"].append(physics_alone(scenario, duration, time.process_time))
         figures["truth"].append(run(truth).summary.real_time_factor)
     result = {key: statistics.median(values) for key, values in figures.items() if key != "stages"}
     ticks = {
@@ -131,11 +173,16 @@ def print_figures(f: dict) -> None:
     print(f"  closed loop, recording      real-time factor {recorded:7.1f}x")
     print(f"  recording overhead          {loop / recorded - 1:7.1%} of the unrecorded wall time")
     print(
-        f"  physics alone (hover)       real-time factor {physics:7.1f}x (cpu {f['physics_cpu']:.1f}x)"
+        f"  physics alone (hover), bare MuJoCo mj_step, contacts detected every step\n"
+        f"                              real-time factor {physics:7.1f}x (cpu {f['physics_cpu']:.1f}x)"
+    )
+    print(
+        f"  physics alone (hover), Plant.step + state, detection skipped where nothing can touch\n"
+        f"                              real-time factor {f['plant']:7.1f}x (cpu {f['plant_cpu']:.1f}x)"
     )
     print(
         f"  loop cost / physics cost    {physics / loop:7.2f} (cpu "
-        f"{f['physics_cpu'] / f['loop_cpu']:.2f})"
+        f"{f['physics_cpu'] / f['loop_cpu']:.2f}; against bare MuJoCo mj_step)"
     )
     print(f"  closed loop, truth          real-time factor {f['truth']:7.1f}x (perfect / ideal)")
     print("  share of loop time and time per tick of each stage (median):")
@@ -151,8 +198,8 @@ def print_figures(f: dict) -> None:
     both = s["flight"] + s["estimate"]
     print(
         f"  flight controller {s['flight']:.1f} us + on-board estimator {s['estimate']:.1f} us "
-        f"per step = {both / s['physics_step']:.2f} x one physics step ({s['physics_step']:.1f} us; "
-        "CPU time)"
+        f"per step = {both / s['physics_step']:.2f} x one physics step (bare mj_step "
+        f"{s['physics_step']:.1f} us; Plant.step + state {s['plant_step']:.1f} us; CPU time)"
     )
 
 
