@@ -297,12 +297,13 @@ def _may_touch(
 ):  # pragma: no cover - compiled; tested against mj_collision and a numpy reference
     """False only if no drone's sphere reaches a plane, a column or another drone's sphere
     (and ``qpos``, ``qvel`` are finite and within MuJoCo's bounds); True otherwise."""
-    for value in qpos:
-        if not abs(value) <= MAX_VALUE:  # NaN too
-            return True
-    for value in qvel:
-        if not abs(value) <= MAX_VALUE:
-            return True
+    bad = 0  # counted, not returned at the first: a loop without exits runs ~4x faster
+    for i in range(qpos.shape[0]):
+        bad += not abs(qpos[i]) <= MAX_VALUE  # NaN too
+    for i in range(qvel.shape[0]):
+        bad += not abs(qvel[i]) <= MAX_VALUE
+    if bad:
+        return True
     n = adr.shape[0]
     for d in range(n):  # planes
         a = adr[d]
