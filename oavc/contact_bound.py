@@ -136,7 +136,7 @@ class BoundTables:
         (
             self.adr, self.radius, self.planes, self.columns, self.grid, self.cell_start,
             self.cell_items, self.order, self.keys,
-        ) = _unpack(self._ints, self._floats)  # fmt: skip
+        ) = _unpack.py_func(self._ints, self._floats)  # numpy views, the same slicing
 
     def packed(self) -> tuple[np.ndarray, np.ndarray]:
         """The tables as two arrays (int64, float64) for :func:`_may_touch_packed`; the

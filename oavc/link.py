@@ -390,16 +390,25 @@ def view_conflicts(views: np.ndarray, agents: np.ndarray, limit: float) -> int:
 
 @njit(cache=True)
 def _count_conflicts(views, agents, limit):  # pragma: no cover - compiled; tested vs numpy
+    """Per agent: no neighbour's ``math.hypot`` distance NaN and one below ``limit``. The hypot
+    is taken only where the squared distance is NaN or within a loose bound of ``limit**2``
+    (every other distance is farther than ``limit``): the same count, without a hypot per
+    pair."""
     count = 0
+    loose = (limit * (1.0 + 1e-6)) ** 2 if limit > 0.0 else 0.0
     for r in range(agents.size):
         i = agents[r]
         ox, oy = views[i, i, 0], views[i, i, 1]
-        nearest = np.inf
+        near, nan = False, False
         for k in range(views.shape[1]):
             if k != i:
-                gap = math.hypot(views[i, k, 0] - ox, views[i, k, 1] - oy)
-                if gap < nearest or gap != gap:  # a NaN stays (np.min propagates it)
-                    nearest = gap
-        if nearest < limit:
+                dx, dy = views[i, k, 0] - ox, views[i, k, 1] - oy
+                if not dx * dx + dy * dy > loose:  # NaN and overflow to inf (limit inf) too
+                    gap = math.hypot(dx, dy)
+                    if gap != gap:  # a NaN distance: no conflict (np.min propagates it)
+                        nan = True
+                        break
+                    near = near or gap < limit
+        if near and not nan:
             count += 1
     return count

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from oavc.geometry import compute_cells
-from oavc.link import RADIO, Link, LinkModel
+from oavc.link import RADIO, Link, LinkModel, view_conflicts
 from oavc.loop import run
 from oavc.scenario import load_scenario, vary
 
@@ -190,3 +190,33 @@ def test_views_are_moved_on_by_dead_reckoning_from_their_stamps():
     assert np.allclose(predicted[0, 1], START[1] + 0.1 * velocity[1])  # 0.1 s after the stamp
     assert np.allclose(predicted[1, 0], START[0] + 0.1 * velocity[0])
     assert np.array_equal(link.predicted(0.1)[2, 0], START[0])  # at its stamp: as sent
+
+
+def conflicts_numpy(views, agents, limit) -> int:
+    """view_conflicts as np.hypot and np.min (the formulation the kernel replaces)."""
+    own = views[agents, agents][:, None, :]
+    with np.errstate(invalid="ignore", over="ignore"):  # inf - inf, 1e200 squared
+        gaps = np.hypot(*(views[agents] - own).transpose(2, 0, 1))
+    gaps[np.arange(agents.size), agents] = np.inf
+    return int(np.count_nonzero(gaps.min(axis=1, initial=np.inf) < limit))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_view_conflicts_count_at_the_limit_and_with_non_finite_views(seed):
+    """Gaps at the limit to the last bit, tiny, huge, infinite and NaN offsets: the count of
+    the np.hypot / np.min formulation."""
+    rng = np.random.default_rng(seed)
+    n = 12
+    agents = np.arange(n)
+    for _ in range(200):
+        views = rng.uniform(0, 3, (n, n, 2))
+        limit = float(rng.choice([0.0, -1.0, 1e-300, 0.3, 1.0, np.inf, np.nan]))
+        i, k = rng.integers(n, size=2)
+        if i != k and np.isfinite(limit) and limit > 0:  # a gap at the limit, +- a few ulps
+            angle = rng.uniform(0, 2 * np.pi)
+            gap = limit + rng.integers(-3, 4) * np.spacing(limit)
+            views[i, k] = views[i, i] + gap * np.array([np.cos(angle), np.sin(angle)])
+        for _ in range(rng.integers(0, 3)):
+            a, b, c = rng.integers(n), rng.integers(n), rng.integers(2)
+            views[a, b, c] = rng.choice([np.nan, np.inf, -np.inf, 1e200, 1e-200, 0.0])
+        assert view_conflicts(views, agents, limit) == conflicts_numpy(views, agents, limit)
