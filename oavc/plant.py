@@ -447,10 +447,10 @@ class Plant:
         finally:
             if gated:
                 gate.close()
-        bad = self._bad_state  # MuJoCo's counts of bad qpos, qvel, qacc (it reset the state)
+        # MuJoCo's counts of bad qpos, qvel, qacc (it reset the state; a bad qpos or qvel never
+        # skips detection, a bad qacc's reset computes the reset state with this step's flags)
+        bad = self._bad_state
         if bad[0] or bad[1] or bad[2]:
-            if gated:  # the reset state's contacts, had it been reset on a step that skipped
-                mujoco.mj_forward(model, data)
             raise PhysicsDiverged(start + self.timestep, self._bad_state)
 
     def _step_rotors(self, nstep: int, gate: ContactGate | None = None) -> None:
