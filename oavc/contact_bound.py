@@ -133,10 +133,11 @@ class BoundTables:
         )  # fmt: skip
         order = np.arange(len(adr), dtype=np.int64)
         self._ints = np.concatenate([adr, order, cell_start, cell_items]).astype(np.int64)
+        # views into the packed arrays: the kernel's slicing, run by numpy here
         (
             self.adr, self.radius, self.planes, self.columns, self.grid, self.cell_start,
             self.cell_items, self.order, self.keys,
-        ) = _unpack.py_func(self._ints, self._floats)  # numpy views, the same slicing
+        ) = _unpack.py_func(self._ints, self._floats)  # fmt: skip
 
     def packed(self) -> tuple[np.ndarray, np.ndarray]:
         """The tables as two arrays (int64, float64) for :func:`_may_touch_packed`; the
