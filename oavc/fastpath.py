@@ -306,11 +306,15 @@ class FastPath:
         flight = physics = estimate = metrics = 0.0
         reason, step, status, start = DONE, stop, 0, 0.0
         self.reached = first
+        gate = plant._contact_gate  # mjDSBL_CONTACT on the steps that cannot touch
+        gated = plant.skip_contact_detection and gate.open()
+        before = gate.before_step if gated else None
         c0 = clock()
         try:
             for k in range(first, stop):
                 start = data.time
-                # (a per-step call before mj_step1, as in Plant._step_rotors, goes here)
+                if before is not None:
+                    before()
                 step1(model, data)
                 c1 = clock()
                 status = fly(k * dt)
@@ -339,6 +343,8 @@ class FastPath:
                     reason, step = CONTACT, k
                     break
         finally:
+            if gated:
+                gate.close()
             timers["flight"] += flight
             timers["physics"] += physics
             timers["estimate"] += estimate
