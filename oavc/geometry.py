@@ -32,11 +32,11 @@ Defined behaviour at the edges of validity (each is tested):
   satisfies all half-planes (to rounding), so the polygon never exceeds the exact cell.
 
 Speed: candidates are ranked by ``h``; the cell is first cut from the arena box and the ``K``
-nearest candidates of every agent at once (one batched numpy pass over rows sorted by angle, in
-cache-sized groups of agents), then certified exactly by the rho rule: a half-plane at distance
+nearest candidates of every agent at once (rows sorted by angle, then one compiled pass over
+all agents), then certified exactly by the rho rule: a half-plane at distance
 ``h >= rho`` (rho = distance from ``p_i`` to the farthest vertex) cannot cut the cell.
 Uncertified cells are recomputed with the candidates of ``h < rho`` (at most twice as many).
-At small n the cost is numpy's per-call overhead, so the pass is written in few, contiguous
+At small n the cost is numpy's per-call overhead, so the rest is written in few, contiguous
 array operations; obstacles are static in a run, and an :class:`ObstacleSet` passed in place of
 the array skips re-validating them and re-deriving their constants every tick.
 """
@@ -49,7 +49,8 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from oavc.validation import check_bounds, check_obstacles, check_radius
 
@@ -61,7 +62,6 @@ _EDGE_TOLERANCE = 1e-9  # relative to the arena size: shorter edges are merged
 _PARALLEL_TOLERANCE = 1e-13  # |sin| of the angle below which two lines are parallel
 _INITIAL_CANDIDATES = 16  # first-pass candidates per agent (fastest of 12..24, random worlds)
 _DENSE_LIMIT = 20_000  # n (n + m) above which candidates come from k-d trees
-_CHUNK_ELEMENTS = 25_000  # agents x rows^2 per batched intersection (cache-sized temporaries)
 _TREE_AGENTS = 10  # nearest agents per agent from the tree
 _TREE_OBSTACLES = 20  # nearest obstacle centres per agent from the tree
 _ARENA_ROWS = 4  # the arena sides x+, y+, x-, y- come first in every candidate table
@@ -951,7 +951,7 @@ def _certified_cells(world, table, agents, scale):
     while agents.size:
         p = world.p if agents.size == len(world.p) else world.p[agents]  # agents ascend
         frames, offsets, ids, bound = _select_sorted(world, agents, p, table, k)
-        active, lower, rho = _intersect_in_chunks(frames, offsets, _EDGE_TOLERANCE * scale)
+        active, lower, rho = _intersect_halfplanes(frames, offsets, _EDGE_TOLERANCE * scale)
         # a table of every site has outside = inf
         certified = rho <= (bound if table.ids is None else np.minimum(bound, table.outside))
         everything = bool(certified.all())
@@ -967,19 +967,6 @@ def _certified_cells(world, table, agents, scale):
         needed = int(np.count_nonzero(table.h < rho[:, None], axis=1).max(initial=0))
         k = min(max(min(needed, 2 * k), k + 1), table.h.shape[1])
     return passes
-
-
-def _intersect_in_chunks(frames, offsets, edge_tolerance):
-    """:func:`_intersect_halfplanes` over groups of agents small enough to stay in cache."""
-    b, c = offsets.shape
-    size = max(1, _CHUNK_ELEMENTS // (c * c))
-    if b <= size:
-        return _intersect_halfplanes(frames, offsets, edge_tolerance)
-    parts = [
-        _intersect_halfplanes(frames[i : i + size], offsets[i : i + size], edge_tolerance)
-        for i in range(0, b, size)
-    ]
-    return tuple(np.concatenate(arrays) for arrays in zip(*parts, strict=True))
 
 
 def _select_sorted(world, agents, p, table, k):
@@ -1030,7 +1017,8 @@ def _intersect_halfplanes(frames, offsets, edge_tolerance):
     ``f_k = offset_k normal_k`` with ``dir_k = (-n_y, n_x)``; every other row ``l`` bounds t by
     ``t (n_l . dir_k) <= offset_l - n_l . f_k``. A parallel row with a smaller offset (or an
     identical earlier row) shadows line ``k``. Line ``k`` is an edge when its interval is longer
-    than ``edge_tolerance``; the edge starts at the lower end of the interval.
+    than ``edge_tolerance``; the edge starts at the lower end of the interval. One compiled pass
+    (:func:`_intersect_kernel`; its numpy formulation is the reference in the tests).
 
     Parameters
     ----------
@@ -1046,64 +1034,81 @@ def _intersect_halfplanes(frames, offsets, edge_tolerance):
         the row is inactive.
     rho : (b,) distance from x = 0 to the farthest vertex (m).
     """
-    b, c = offsets.shape
-    # Layout [l (bounding row), batch, k (line walked)], contiguous: reductions over axis 0 are
-    # fast. With overshoot = n_l . f_k - offset_l, each row bounds t by -overshoot / slope.
-    overshoot, slope = _pair_products(frames, offsets, b, c)
-    backwards = overshoot / slope  # -t at which line k crosses row l
-    upper_end = np.where(slope > _PARALLEL_TOLERANCE, backwards, -np.inf).max(axis=0)
-    lower_end = np.where(slope < -_PARALLEL_TOLERANCE, backwards, np.inf).min(axis=0)
-    parallel_shadow = (np.abs(slope) <= _PARALLEL_TOLERANCE) & (
-        overshoot > _negated_tie_thresholds(b, c, 1e-3 * edge_tolerance)
+    edge_tolerance = float(edge_tolerance)
+    return _intersect_kernel(
+        frames, offsets, edge_tolerance, 1e-3 * edge_tolerance, _PARALLEL_TOLERANCE
     )
-    interval = lower_end - upper_end  # upper - lower
-    active = (interval > edge_tolerance) & (interval < np.inf) & ~parallel_shadow.any(axis=0)
-    rho_squared = np.where(active, offsets * offsets + lower_end * lower_end, 0.0).max(axis=1)
-    return active, -lower_end, np.sqrt(rho_squared)
 
 
-def _pair_products(frames, offsets, b, c):
-    """``overshoot [l, b, k] = n_l . f_k - offset_l`` (m) with the foot ``f_k = offset_k n_k``
-    and ``slope [l, b, k] = n_l . dir_k``, each a contiguous ``(c, b, c)`` array."""
-    normals = frames[..., :2]
-    feet = np.empty((b, 3, c))
-    np.multiply(normals.transpose(0, 2, 1), offsets[:, None, :], out=feet[:, :2])
-    feet[:, 2] = -1.0
-    overshoot, slope = np.empty((c, b, c)), np.empty((c, b, c))
-    np.matmul(frames[..., :3], feet, out=overshoot.transpose(1, 0, 2))
-    np.matmul(normals, frames[..., 3:].transpose(0, 2, 1), out=slope.transpose(1, 0, 2))
-    return overshoot, slope
+@intrinsic
+def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
+    """``a * b + c`` rounded once (LLVM's fma), in compiled code."""
+    signature = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, sig, args):
+        return builder.fma(*args)
+
+    return signature, codegen
 
 
-@functools.lru_cache(maxsize=16)
-def _negated_tie_thresholds(b, n_rows, tie):
-    """Read-only contiguous ``(C, b, C)`` negated :func:`_tie_thresholds` (shadow if above)."""
-    negated = -np.broadcast_to(_tie_thresholds(n_rows, tie)[:, None, :], (n_rows, b, n_rows))
-    negated.flags.writeable = False
-    return negated
+@njit(cache=True, error_model="numpy")  # x / 0 is inf or NaN, as in numpy
+def _intersect_kernel(
+    frames, offsets, edge_tolerance, tie, parallel
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """:func:`_intersect_halfplanes` entry by entry, in the numpy formulation's operations.
 
-
-@functools.lru_cache(maxsize=64)
-def _tie_thresholds(n_rows, tie):
-    """(C, C) shadow thresholds [l, k]: a parallel row l shadows line k if its offset is smaller
-    by more than ``tie``, or if it is an earlier row (l < k) within ``tie`` (identical lines)."""
-    earlier = np.tri(n_rows, k=-1, dtype=bool).T  # [l, k] True where l < k
-    thresholds = np.where(earlier, tie, -tie)
-    thresholds.flags.writeable = False
-    return thresholds
+    The pair products ``n_l . f_k - offset_l`` and ``n_l . dir_k`` are formed as numpy's
+    ``matmul`` forms them here (OpenBLAS: one multiply, then fused multiply-adds), so the cells
+    are the same to the last bit. ``tie`` is the parallel-shadow tie, ``parallel`` the |sin|
+    below which two lines are parallel; the max/min over the bounding rows keep a NaN, as
+    numpy's reductions do.
+    """
+    b, c = offsets.shape
+    active = np.empty((b, c), dtype=np.bool_)
+    lower = np.empty((b, c))
+    rho = np.empty(b)
+    for i in range(b):
+        rho_squared = 0.0
+        for k in range(c):
+            foot_x = frames[i, k, 0] * offsets[i, k]
+            foot_y = frames[i, k, 1] * offsets[i, k]
+            dir_x, dir_y = frames[i, k, 3], frames[i, k, 4]
+            upper_end, lower_end, shadowed = -np.inf, np.inf, False
+            for row in range(c):
+                n_x, n_y = frames[i, row, 0], frames[i, row, 1]
+                overshoot = _fma(frames[i, row, 2], -1.0, _fma(n_y, foot_y, n_x * foot_x))
+                slope = _fma(n_y, dir_y, n_x * dir_x)
+                backwards = overshoot / slope  # -t at which line k crosses the row
+                if slope > parallel:
+                    if backwards > upper_end or backwards != backwards:  # NaN stays
+                        upper_end = backwards
+                elif slope < -parallel:
+                    if backwards < lower_end or backwards != backwards:
+                        lower_end = backwards
+                if abs(slope) <= parallel and overshoot > (-tie if row < k else tie):
+                    shadowed = True
+            interval = lower_end - upper_end  # upper - lower
+            on = interval > edge_tolerance and interval < np.inf and not shadowed
+            active[i, k] = on
+            lower[i, k] = -lower_end
+            if on:
+                value = offsets[i, k] * offsets[i, k] + lower_end * lower_end
+                if value > rho_squared or value != value:
+                    rho_squared = value
+        rho[i] = math.sqrt(rho_squared)
+    return active, lower, rho
 
 
 def _emit(agents, p, frames, offsets, ids, active, lower, certified):
     """Flatten the edges of the certified agents into a :class:`_Pass`, global coordinates.
 
-    ``p (b, 2)`` are the positions of ``agents``. Only the active rows are gathered, then their
-    vertices and right-hand sides are formed (few, short array operations).
+    ``p (b, 2)`` are the positions of ``agents``. The active rows' vertices and right-hand
+    sides are formed in one compiled pass (:func:`_emit_kernel`); ``offsets`` is the frames'
+    column 2.
     """
     everything = bool(certified.all())
-    rows = active if everything else active & certified[:, None]
-    b, c = rows.shape
-    flat = np.flatnonzero(rows)
-    ends = np.searchsorted(flat, _row_starts(b + 1, c)[1:, 0]).tolist()
+    corners, normals, rhs, sources, ends = _emit_kernel(frames, lower, p, ids, active, certified)
+    ends = ends.tolist()
     starts = [0, *ends[:-1]]
     agents = agents.tolist()
     if not everything:
@@ -1112,15 +1117,40 @@ def _emit(agents, p, frames, offsets, ids, active, lower, certified):
             [value for value, kept in zip(values, keep, strict=True) if kept]
             for values in (agents, starts, ends)
         )
-    edge_frames = frames.reshape(-1, 5).take(flat, axis=0)  # (r, 5)
-    origins = p.take(flat // c, axis=0)  # (r, 2)
-    corners = edge_frames[:, :2] * edge_frames[:, 2:3]  # x = f + lower dir + p
-    corners += lower.take(flat)[:, None] * edge_frames[:, 3:]
-    corners += origins
-    normals = edge_frames[:, :2].copy()
-    origins *= normals
-    rhs = edge_frames[:, 2] + (origins[:, 0] + origins[:, 1])  # b = offset + n . p
-    return _Pass(agents, starts, ends, corners, normals, rhs, ids.take(flat))
+    return _Pass(agents, starts, ends, corners, normals, rhs, sources)
+
+
+@njit(cache=True)
+def _emit_kernel(
+    frames, lower, p, ids, active, certified
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """Vertices ``f + lower dir + p`` (r, 2), normals (r, 2), ``b = offset + n . p`` (r,) and
+    sources (r,) of the active rows of the certified agents, agent by agent, and the end of
+    each agent's rows (b,) (uncertified agents have none)."""
+    b, c = active.shape
+    count = 0
+    for i in range(b):
+        if certified[i]:
+            for k in range(c):
+                count += active[i, k]
+    corners, normals, rhs = np.empty((count, 2)), np.empty((count, 2)), np.empty(count)
+    sources = np.empty(count, dtype=ids.dtype)
+    ends = np.empty(b, dtype=np.int64)
+    row = 0
+    for i in range(b):
+        if certified[i]:
+            px, py = p[i, 0], p[i, 1]
+            for k in range(c):
+                if active[i, k]:
+                    n_x, n_y, offset = frames[i, k, 0], frames[i, k, 1], frames[i, k, 2]
+                    corners[row, 0] = (n_x * offset + lower[i, k] * frames[i, k, 3]) + px
+                    corners[row, 1] = (n_y * offset + lower[i, k] * frames[i, k, 4]) + py
+                    normals[row, 0], normals[row, 1] = n_x, n_y
+                    rhs[row] = offset + (px * n_x + py * n_y)
+                    sources[row] = ids[i, k]
+                    row += 1
+        ends[i] = row
+    return corners, normals, rhs, sources, ends
 
 
 def _assemble(n, passes, empty):

@@ -334,3 +334,121 @@ def test_view_conflicts_kernel_matches_the_numpy_count():
         assert view_conflicts(views, agents, limit) == expected
     views[3, 5] = np.nan  # a NaN distance is no conflict, as with np.min
     assert view_conflicts(views, np.array([3]), 10.0) == 0
+
+
+def _intersect_halfplanes_numpy(frames, offsets, edge_tolerance):
+    """The numpy formulation of ``geometry._intersect_halfplanes`` (the kernel's reference):
+    pair products as (C, b, C) tables from ``np.matmul``, then masked reductions."""
+    b, c = offsets.shape
+    normals = frames[..., :2]
+    feet = np.empty((b, 3, c))
+    np.multiply(normals.transpose(0, 2, 1), offsets[:, None, :], out=feet[:, :2])
+    feet[:, 2] = -1.0
+    overshoot, slope = np.empty((c, b, c)), np.empty((c, b, c))
+    np.matmul(frames[..., :3], feet, out=overshoot.transpose(1, 0, 2))
+    np.matmul(normals, frames[..., 3:].transpose(0, 2, 1), out=slope.transpose(1, 0, 2))
+    parallel, tie = 1e-13, 1e-3 * edge_tolerance
+    with np.errstate(divide="ignore", invalid="ignore"):
+        backwards = overshoot / slope
+    upper_end = np.where(slope > parallel, backwards, -np.inf).max(axis=0)
+    lower_end = np.where(slope < -parallel, backwards, np.inf).min(axis=0)
+    earlier = np.tri(c, k=-1, dtype=bool).T  # [l, k] True where l < k
+    negated = np.where(earlier, -tie, tie)[:, None, :]
+    shadow = (np.abs(slope) <= parallel) & (overshoot > negated)
+    interval = lower_end - upper_end
+    active = (interval > edge_tolerance) & (interval < np.inf) & ~shadow.any(axis=0)
+    rho_squared = np.where(active, offsets * offsets + lower_end * lower_end, 0.0).max(axis=1)
+    return active, -lower_end, np.sqrt(rho_squared)
+
+
+def _emit_numpy(agents, p, frames, ids, active, lower, certified):
+    """The numpy formulation of ``geometry._emit``'s rows (the kernel's reference)."""
+    rows = active & certified[:, None]
+    b, c = rows.shape
+    flat = np.flatnonzero(rows)
+    ends = np.searchsorted(flat, np.arange(c, (b + 1) * c, c))
+    edge_frames = frames.reshape(-1, 5).take(flat, axis=0)
+    origins = p.take(flat // c, axis=0)
+    corners = edge_frames[:, :2] * edge_frames[:, 2:3]
+    corners += lower.take(flat)[:, None] * edge_frames[:, 3:]
+    corners += origins
+    normals = edge_frames[:, :2].copy()
+    origins *= normals
+    rhs = edge_frames[:, 2] + (origins[:, 0] + origins[:, 1])
+    keep = certified.tolist()
+    starts = [0, *ends[:-1].tolist()]
+    listed = [
+        [value for value, kept in zip(values, keep, strict=True) if kept]
+        for values in (agents.tolist(), starts, ends.tolist())
+    ]
+    return (*listed, corners, normals, rhs, ids.take(flat))
+
+
+def _sorted_frames(kind, sensing, seed, n=12, m=8, k=8, duplicate=False):
+    """The angle-sorted frames of a random scene as ``geometry._certified_cells`` builds them."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0.5, 5.5, (n, 2))
+    p[1] = [0.1 + 0.1 * (kind == "voronoi"), 3.0]  # near (or on) the shrunk arena side
+    p[2], p[3] = [3.0, 1.0], [3.0, 2.0]  # axis-aligned bisectors, parallel to arena sides
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.3, m)])
+    if duplicate:  # two identical sites: identical (parallel, equal) rows
+        obstacles[1] = obstacles[0]
+    p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, sensing)
+    world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.1)
+    agents = np.arange(n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table = g._candidate_table(world, agents)
+        k = min(k, table.h.shape[1])
+        frames, offsets, ids, _ = g._select_sorted(world, agents, p, table, k)
+    return p, frames, offsets, ids
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "voronoi_obstacles", "oavc", "bvc"])
+@pytest.mark.parametrize("sensing", [None, 1.5])
+@pytest.mark.parametrize("duplicate", [False, True])
+def test_intersection_kernel_matches_the_numpy_intersection(kind, sensing, duplicate):
+    """Active rows, edge starts and rho bit for bit (the pair products are formed as numpy's
+    matmul forms them), with parallel and identical rows and unusable (zero) rows."""
+    from oavc.geometry import _intersect_halfplanes
+
+    for seed in range(6):
+        _, frames, offsets, _ = _sorted_frames(kind, sensing, seed, duplicate=duplicate)
+        for tolerance in (6e-9, 1e-3):
+            compiled = _intersect_halfplanes(frames, offsets, tolerance)
+            reference = _intersect_halfplanes_numpy(frames, offsets, tolerance)
+            for x, y in zip(compiled, reference, strict=True):
+                assert x.dtype == y.dtype and np.array_equal(x, y)
+
+
+def test_intersection_kernel_keeps_nan_as_numpy_does():
+    """A NaN pair product makes the bounds NaN (the row inactive), as numpy's max/min."""
+    from oavc.geometry import _intersect_halfplanes
+
+    _, frames, offsets, _ = _sorted_frames("oavc", None, 1)
+    frames = frames.copy()
+    frames[2, 5, 2] = np.nan
+    compiled = _intersect_halfplanes(frames, frames[..., 2], 6e-9)
+    reference = _intersect_halfplanes_numpy(frames, frames[..., 2], 6e-9)
+    for x, y in zip(compiled, reference, strict=True):
+        assert np.array_equal(x, y, equal_nan=True)
+    assert not compiled[0][2].any()
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "oavc"])
+def test_emit_kernel_matches_the_numpy_rows(kind):
+    """Vertices, normals, right-hand sides, sources and row ranges of the certified agents."""
+    from oavc.geometry import _emit, _intersect_halfplanes
+
+    rng = np.random.default_rng(5)
+    for seed in range(4):
+        p, frames, offsets, ids = _sorted_frames(kind, 1.5, seed)
+        active, lower, _ = _intersect_halfplanes(frames, offsets, 6e-9)
+        agents = np.arange(len(p))
+        for certified in (np.ones(len(p), dtype=bool), rng.random(len(p)) < 0.5):
+            compiled = _emit(agents, p, frames, offsets, ids, active, lower, certified)
+            reference = _emit_numpy(agents, p, frames, ids, active, lower, certified)
+            assert list(compiled[:3]) == list(reference[:3])
+            for x, y in zip(compiled[3:], reference[3:], strict=True):
+                assert x.dtype == y.dtype and np.array_equal(x, y)
