@@ -33,6 +33,7 @@ Near-singular covariances are regularized: ``cov + COV_REGULARIZATION * trace(co
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -973,11 +974,19 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
     else:  # malformed: cell_costs names the problem
         near = np.ones(len(p), dtype=bool)
     if 2 * np.count_nonzero(near) > len(p):  # most cells needed: one batched pass is cheaper
-        cells = geometry.cells(p, np.zeros((0, 3)), bounds, kind="voronoi")
+        cells = geometry.cells(p, _no_obstacles(), bounds, kind="voronoi")
     else:
         agents = np.flatnonzero(near)
         cells = geometry.compute_cells(
-            p, np.zeros((0, 3)), bounds, kind="voronoi", agents=agents
+            p, _no_obstacles(), bounds, kind="voronoi", agents=agents
         ).vertices
         p = p[agents]
     return float(np.sum(cell_costs(cells, p, mean, cov)))
+
+
+@functools.cache
+def _no_obstacles():
+    """The empty :class:`oavc.geometry.ObstacleSet` of H's plain Voronoi cells (built once)."""
+    from oavc import geometry
+
+    return geometry.ObstacleSet(np.zeros((0, 3)))

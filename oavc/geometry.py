@@ -458,7 +458,7 @@ def compute_view_cells(
         blocked = (world.arena_h[selected].min(axis=1) < 0.0) | _blocked(table)
         free_rows = np.flatnonzero(~blocked)
         scale = max(box[2] - box[0], box[3] - box[1])
-        passes = _certified_cells(world, table.rows(free_rows), selected[free_rows], scale)
+        passes = _certified_cells(world, *_free_rows(table, selected, free_rows), scale)
     passes = [
         result._replace(
             sources=np.where(result.sources >= m, m + (result.sources - m) % n, result.sources)
@@ -596,10 +596,18 @@ def _subset_cells(p, obstacle_set, box, kind, r_s, s, r_n, agents, yielding=Fals
         blocked = (world.arena_h[selected].min(axis=1) < 0.0) | _blocked(table)
         free_rows = np.flatnonzero(~blocked)
         scale = max(box[2] - box[0], box[3] - box[1])
-        passes = _certified_cells(world, table.rows(free_rows), selected[free_rows], scale)
+        passes = _certified_cells(world, *_free_rows(table, selected, free_rows), scale)
     empty = np.zeros(n, dtype=bool)
     empty[selected[blocked]] = True
     return _listed(_assemble(n, passes, empty), selected)
+
+
+def _free_rows(table, selected, free_rows):
+    """The table rows and agents of ``free_rows`` (positions in ``selected``), without copying
+    the table when every agent is free (at large n its rows are megabytes)."""
+    if free_rows.size == selected.size:
+        return table, selected
+    return table.rows(free_rows), selected[free_rows]
 
 
 @functools.lru_cache(maxsize=16)
