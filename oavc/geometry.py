@@ -683,6 +683,14 @@ def _shifts(agent_radius, neighbour_radius, n):
     (n,). When every agent has the same values they are scalars (today's cells exactly) and
     ``per_agent`` is None; else ``r_s = r_n = 0`` and ``per_agent = (r_o (n,), r_a / 2 (n,))``.
     """
+    if n and np.ndim(agent_radius) == 0 and np.ndim(neighbour_radius) == 0:  # two numbers
+        r_s = check_radius(agent_radius, "agent_radius")
+        r_n = (
+            r_s if neighbour_radius is None else check_radius(neighbour_radius, "neighbour_radius")
+        )
+        if r_n < r_s:
+            raise ValueError(f"neighbour_radius {r_n} must be >= agent_radius {r_s}")
+        return r_s, r_n, None
     r_o = _radius_values(agent_radius, "agent_radius", n)
     r_a = (
         r_o if neighbour_radius is None else _radius_values(neighbour_radius, "neighbour_radius", n)
@@ -991,31 +999,73 @@ def _select_sorted(world, agents, p, table, k):
     """
     b, width = table.h.shape
     if k >= width:
-        h, dist, ids, bound = table.h, table.dist, table.ids, np.full(b, np.inf)
-        if ids is None:
-            ids = np.broadcast_to(np.arange(width), (b, width))
+        columns = _all_columns(b, width)
     else:
-        part = np.argpartition(table.h, k, axis=1)
-        chosen = part[:, : k + 1] + _row_starts(b, width)  # indices into the raveled table
-        h = table.h.take(chosen)
-        h, bound, chosen = h[:, :k], h[:, k], chosen[:, :k]
-        dist = table.dist.take(chosen)
-        ids = part[:, :k] if table.ids is None else table.ids.take(chosen)
-    c = _ARENA_ROWS + h.shape[1]
-    normals = (world.sites.take(ids, axis=0) - p[:, None, :]) / dist[..., None]
-    frames = np.empty((b, c, 5))
-    frames[:, :_ARENA_ROWS] = _ARENA_FRAMES
-    np.matmul(normals, _NORMAL_AND_DIRECTION, out=frames[:, _ARENA_ROWS:])
-    offsets = frames[..., 2]
-    offsets[:, :_ARENA_ROWS] = world.arena_h if b == len(world.p) else world.arena_h[agents]
-    offsets[:, _ARENA_ROWS:] = np.where(h < np.inf, h, 1.0)
-    sources = np.empty((b, c), dtype=np.intp)
-    sources[:, :_ARENA_ROWS] = ARENA_SOURCE
-    sources[:, _ARENA_ROWS:] = ids
-    order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
-    order += _row_starts(b, c)
+        columns = np.argpartition(table.h, k, axis=1)[:, : k + 1]
+    frames, sources, angles, bound = _frame_rows(
+        world.sites, p, table.h, table.dist, _NO_IDS if table.ids is None else table.ids,
+        columns, min(k, width), world.arena_h if b == len(world.p) else world.arena_h[agents],
+        _ARENA_FRAMES,
+    )  # fmt: skip
+    order = np.argsort(angles, axis=1)
+    order += _row_starts(b, frames.shape[1])
     frames = frames.reshape(-1, 5).take(order, axis=0)
     return frames, frames[..., 2], sources.take(order), bound
+
+
+_NO_IDS = np.zeros((0, 0), dtype=np.intp)  # a table whose column j is site j
+
+
+@functools.lru_cache(maxsize=16)
+def _all_columns(rows, width):
+    """Read-only ``(rows, width)`` column indices ``0..width-1`` of every row."""
+    columns = np.ascontiguousarray(np.broadcast_to(np.arange(width), (rows, width)))
+    columns.flags.writeable = False
+    return columns
+
+
+@njit(cache=True, error_model="numpy")
+def _frame_rows(
+    sites, p, h, dist, ids, columns, k, arena_h, arena_frames
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """The unsorted frames (b, 4 + k, 5), sources (b, 4 + k), normal angles (b, 4 + k) and
+    bound (b,) of :func:`_select_sorted`: the arena rows, then the table columns
+    ``columns[:, :k]`` of each row (``columns[:, k]``, if present, gives the bound; else it is
+    inf). ``ids`` (b, M) are the table's site ids, or empty when column j is site j.
+
+    The normal's frame ``(n_x, n_y, 0, -n_y, n_x)`` is formed as numpy's ``matmul`` with
+    ``_NORMAL_AND_DIRECTION`` forms it (fused multiply-adds from +0: the signs of zeros,
+    which the angle sort sees, are the same).
+    """
+    b = columns.shape[0]
+    c = arena_frames.shape[0] + k
+    frames, angles = np.empty((b, c, 5)), np.empty((b, c))
+    sources = np.empty((b, c), dtype=np.intp)
+    bound = np.full(b, np.inf)
+    for i in range(b):
+        for row in range(arena_frames.shape[0]):
+            for col in range(5):
+                frames[i, row, col] = arena_frames[row, col]
+            frames[i, row, 2] = arena_h[i, row]
+            sources[i, row] = -1
+            angles[i, row] = math.atan2(frames[i, row, 1], frames[i, row, 0])
+        px, py = p[i, 0], p[i, 1]
+        for j in range(k):
+            column = columns[i, j]
+            site = column if ids.shape[0] == 0 else ids[i, column]
+            d, offset = dist[i, column], h[i, column]
+            n_x, n_y = (sites[site, 0] - px) / d, (sites[site, 1] - py) / d
+            row = arena_frames.shape[0] + j
+            frames[i, row, 0] = _fma(n_y, 0.0, _fma(n_x, 1.0, 0.0))
+            frames[i, row, 1] = _fma(n_y, 1.0, _fma(n_x, 0.0, 0.0))
+            frames[i, row, 2] = offset if offset < np.inf else 1.0
+            frames[i, row, 3] = _fma(n_y, -1.0, _fma(n_x, 0.0, 0.0))
+            frames[i, row, 4] = _fma(n_y, 0.0, _fma(n_x, 1.0, 0.0))
+            sources[i, row] = site
+            angles[i, row] = math.atan2(frames[i, row, 1], frames[i, row, 0])
+        if columns.shape[1] > k:
+            bound[i] = h[i, columns[i, k]]
+    return frames, sources, angles, bound
 
 
 def _intersect_halfplanes(frames, offsets, edge_tolerance):
@@ -1066,7 +1116,7 @@ def _intersect_kernel(
     """:func:`_intersect_halfplanes` entry by entry, in the numpy formulation's operations.
 
     The pair products ``n_l . f_k - offset_l`` and ``n_l . dir_k`` are formed as numpy's
-    ``matmul`` forms them here (OpenBLAS: one multiply, then fused multiply-adds), so the cells
+    ``matmul`` forms them here (OpenBLAS: fused multiply-adds from +0), so the cells
     are the same to the last bit. ``tie`` is the parallel-shadow tie, ``parallel`` the |sin|
     below which two lines are parallel; the max/min over the bounding rows keep a NaN, as
     numpy's reductions do.
@@ -1084,8 +1134,8 @@ def _intersect_kernel(
             upper_end, lower_end, shadowed = -np.inf, np.inf, False
             for row in range(c):
                 n_x, n_y = frames[i, row, 0], frames[i, row, 1]
-                overshoot = _fma(frames[i, row, 2], -1.0, _fma(n_y, foot_y, n_x * foot_x))
-                slope = _fma(n_y, dir_y, n_x * dir_x)
+                overshoot = _fma(frames[i, row, 2], -1.0, _fma(n_y, foot_y, _fma(n_x, foot_x, 0.0)))
+                slope = _fma(n_y, dir_y, _fma(n_x, dir_x, 0.0))
                 backwards = overshoot / slope  # -t at which line k crosses the row
                 if slope > parallel:
                     if backwards > upper_end or backwards != backwards:  # NaN stays

@@ -420,6 +420,7 @@ def test_intersection_kernel_matches_the_numpy_intersection(kind, sensing, dupli
             reference = _intersect_halfplanes_numpy(frames, offsets, tolerance)
             for x, y in zip(compiled, reference, strict=True):
                 assert x.dtype == y.dtype and np.array_equal(x, y)
+                assert np.array_equal(np.signbit(x), np.signbit(y))  # zeros' signs too
 
 
 def test_intersection_kernel_keeps_nan_as_numpy_does():
@@ -452,3 +453,67 @@ def test_emit_kernel_matches_the_numpy_rows(kind):
             assert list(compiled[:3]) == list(reference[:3])
             for x, y in zip(compiled[3:], reference[3:], strict=True):
                 assert x.dtype == y.dtype and np.array_equal(x, y)
+
+
+def _select_sorted_numpy(world, agents, p, table, k):
+    """The numpy formulation of ``geometry._select_sorted`` (the frame kernel's reference)."""
+    from oavc import geometry as g
+
+    b, width = table.h.shape
+    if k >= width:
+        h, dist, ids, bound = table.h, table.dist, table.ids, np.full(b, np.inf)
+        if ids is None:
+            ids = np.broadcast_to(np.arange(width), (b, width))
+    else:
+        part = np.argpartition(table.h, k, axis=1)
+        chosen = part[:, : k + 1] + g._row_starts(b, width)
+        h = table.h.take(chosen)
+        h, bound, chosen = h[:, :k], h[:, k], chosen[:, :k]
+        dist = table.dist.take(chosen)
+        ids = part[:, :k] if table.ids is None else table.ids.take(chosen)
+    c = 4 + h.shape[1]
+    normals = (world.sites.take(ids, axis=0) - p[:, None, :]) / dist[..., None]
+    frames = np.empty((b, c, 5))
+    frames[:, :4] = g._ARENA_FRAMES
+    np.matmul(normals, g._NORMAL_AND_DIRECTION, out=frames[:, 4:])
+    offsets = frames[..., 2]
+    offsets[:, :4] = world.arena_h if b == len(world.p) else world.arena_h[agents]
+    offsets[:, 4:] = np.where(h < np.inf, h, 1.0)
+    sources = np.empty((b, c), dtype=np.intp)
+    sources[:, :4] = -1
+    sources[:, 4:] = ids
+    order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
+    order += g._row_starts(b, c)
+    frames = frames.reshape(-1, 5).take(order, axis=0)
+    return frames, frames[..., 2], sources.take(order), bound
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "voronoi_obstacles", "oavc"])
+@pytest.mark.parametrize("sensing", [None, 1.5])
+@pytest.mark.parametrize("view", [False, True])
+def test_frame_kernel_matches_the_numpy_selection(kind, sensing, view):
+    """Selected, angle-sorted frames, offsets, sources and bounds bit for bit (zero normals of
+    unusable rows keep their signs), from every site and from per-agent site rows."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(7)
+    n, m = 12, 8
+    for _ in range(4):
+        p = rng.uniform(0.3, 5.7, (n, 2))
+        obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.3, m)])
+        p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, sensing)
+        world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.1)
+        agents = np.arange(n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if view:
+                site_ids = rng.integers(0, m + n, (n, 14))
+                site_ids[:, 0] = m + agents
+                table = g._candidate_table(world, agents, site_ids)
+            else:
+                table = g._candidate_table(world, agents)
+            for k in (1, 5, 16, table.h.shape[1]):
+                compiled = g._select_sorted(world, agents, p, table, k)
+                reference = _select_sorted_numpy(world, agents, p, table, k)
+                for x, y in zip(compiled, reference, strict=True):
+                    assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
+                    assert np.array_equal(np.signbit(x), np.signbit(y))
