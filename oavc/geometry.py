@@ -458,13 +458,8 @@ def compute_view_cells(
         blocked = (world.arena_h[selected].min(axis=1) < 0.0) | _blocked(table)
         free_rows = np.flatnonzero(~blocked)
         scale = max(box[2] - box[0], box[3] - box[1])
-        passes = _certified_cells(world, *_free_rows(table, selected, free_rows), scale)
-    passes = [
-        result._replace(
-            sources=np.where(result.sources >= m, m + (result.sources - m) % n, result.sources)
-        )
-        for result in passes
-    ]
+        # view sites m + i n + k name agent k: their sources become m + k
+        passes = _certified_cells(world, *_free_rows(table, selected, free_rows), scale, (m, n))
     empty = np.zeros(n, dtype=bool)
     empty[selected[blocked]] = True
     return _listed(_assemble(n, passes, empty), selected)
@@ -683,7 +678,7 @@ def _shifts(agent_radius, neighbour_radius, n):
     (n,). When every agent has the same values they are scalars (today's cells exactly) and
     ``per_agent`` is None; else ``r_s = r_n = 0`` and ``per_agent = (r_o (n,), r_a / 2 (n,))``.
     """
-    if n and np.ndim(agent_radius) == 0 and np.ndim(neighbour_radius) == 0:  # two numbers
+    if n and _is_number(agent_radius) and _is_number(neighbour_radius):  # two numbers (or None)
         r_s = check_radius(agent_radius, "agent_radius")
         r_n = (
             r_s if neighbour_radius is None else check_radius(neighbour_radius, "neighbour_radius")
@@ -703,6 +698,11 @@ def _shifts(agent_radius, neighbour_radius, n):
         r_n = float(r_a[0]) if r_a.size else r_s
         return r_s, r_n, None
     return 0.0, 0.0, (r_o, 0.5 * r_a)
+
+
+def _is_number(value) -> bool:
+    """True for a Python number, None or any other 0-d value (np.ndim is slow on floats)."""
+    return isinstance(value, float | int) or value is None or np.ndim(value) == 0
 
 
 def _radius_values(value, name, n):
@@ -949,7 +949,7 @@ class _Pass(NamedTuple):
     sources: np.ndarray
 
 
-def _certified_cells(world, table, agents, scale):
+def _certified_cells(world, table, agents, scale, views=(0, 0)):
     """Cut the cells of ``agents`` from their nearest candidates until certified exact.
 
     A cell cut from the arena and the k nearest candidates is exact once its rho (farthest
@@ -957,6 +957,9 @@ def _certified_cells(world, table, agents, scale):
     uncertified cell is redone with every candidate of h < rho (which then certifies it, since
     rho can only shrink), but at most twice as many as before, from all sites if its table row
     was truncated (k-d tree path).
+
+    ``views = (m, n)`` (the per-agent views' sites, :func:`compute_view_cells`) maps the row
+    sources ``s >= m`` to ``m + (s - m) % n``; ``n = 0``: sources as they are.
 
     Returns the list of :class:`_Pass` results.
     """
@@ -972,7 +975,7 @@ def _certified_cells(world, table, agents, scale):
         certified = rho <= (bound if table.ids is None else np.minimum(bound, table.outside))
         everything = bool(certified.all())
         if everything or certified.any():
-            passes.append(_emit(agents, p, frames, offsets, ids, active, lower, certified))
+            passes.append(_emit(agents, p, frames, offsets, ids, active, lower, certified, views))
         if everything:
             break
         agents, table, rho = agents[~certified], table.rows(~certified), rho[~certified]
@@ -1157,58 +1160,59 @@ def _intersect_kernel(
     return active, lower, rho
 
 
-def _emit(agents, p, frames, offsets, ids, active, lower, certified):
+def _emit(agents, p, frames, offsets, ids, active, lower, certified, views=(0, 0)):
     """Flatten the edges of the certified agents into a :class:`_Pass`, global coordinates.
 
     ``p (b, 2)`` are the positions of ``agents``. The active rows' vertices and right-hand
     sides are formed in one compiled pass (:func:`_emit_kernel`); ``offsets`` is the frames'
-    column 2.
+    column 2; ``views`` as in :func:`_certified_cells`.
     """
-    everything = bool(certified.all())
-    corners, normals, rhs, sources, ends = _emit_kernel(frames, lower, p, ids, active, certified)
-    ends = ends.tolist()
-    starts = [0, *ends[:-1]]
-    agents = agents.tolist()
-    if not everything:
-        keep = certified.tolist()
-        agents, starts, ends = (
-            [value for value, kept in zip(values, keep, strict=True) if kept]
-            for values in (agents, starts, ends)
-        )
-    return _Pass(agents, starts, ends, corners, normals, rhs, sources)
+    corners, normals, rhs, sources, owners, starts, ends = _emit_kernel(
+        frames, lower, p, ids, active, certified, agents, *views
+    )
+    return _Pass(owners.tolist(), starts.tolist(), ends.tolist(), corners, normals, rhs, sources)
 
 
 @njit(cache=True)
 def _emit_kernel(
-    frames, lower, p, ids, active, certified
+    frames, lower, p, ids, active, certified, agents, view_m, view_n
 ):  # pragma: no cover - compiled; tested against the numpy formulation
     """Vertices ``f + lower dir + p`` (r, 2), normals (r, 2), ``b = offset + n . p`` (r,) and
-    sources (r,) of the active rows of the certified agents, agent by agent, and the end of
-    each agent's rows (b,) (uncertified agents have none)."""
+    sources (r,) of the active rows of the certified agents, agent by agent, and those agents
+    with the start and end of their rows (each (c,)). With ``view_n > 0`` a source
+    ``s >= view_m`` becomes ``view_m + (s - view_m) % view_n``."""
     b, c = active.shape
-    count = 0
+    count, listed = 0, 0
     for i in range(b):
         if certified[i]:
+            listed += 1
             for k in range(c):
                 count += active[i, k]
     corners, normals, rhs = np.empty((count, 2)), np.empty((count, 2)), np.empty(count)
     sources = np.empty(count, dtype=ids.dtype)
-    ends = np.empty(b, dtype=np.int64)
-    row = 0
+    owners = np.empty(listed, dtype=np.int64)
+    starts, ends = np.empty(listed, dtype=np.int64), np.empty(listed, dtype=np.int64)
+    row, cell = 0, 0
     for i in range(b):
-        if certified[i]:
-            px, py = p[i, 0], p[i, 1]
-            for k in range(c):
-                if active[i, k]:
-                    n_x, n_y, offset = frames[i, k, 0], frames[i, k, 1], frames[i, k, 2]
-                    corners[row, 0] = (n_x * offset + lower[i, k] * frames[i, k, 3]) + px
-                    corners[row, 1] = (n_y * offset + lower[i, k] * frames[i, k, 4]) + py
-                    normals[row, 0], normals[row, 1] = n_x, n_y
-                    rhs[row] = offset + (px * n_x + py * n_y)
-                    sources[row] = ids[i, k]
-                    row += 1
-        ends[i] = row
-    return corners, normals, rhs, sources, ends
+        if not certified[i]:
+            continue
+        owners[cell], starts[cell] = agents[i], row
+        px, py = p[i, 0], p[i, 1]
+        for k in range(c):
+            if active[i, k]:
+                n_x, n_y, offset = frames[i, k, 0], frames[i, k, 1], frames[i, k, 2]
+                corners[row, 0] = (n_x * offset + lower[i, k] * frames[i, k, 3]) + px
+                corners[row, 1] = (n_y * offset + lower[i, k] * frames[i, k, 4]) + py
+                normals[row, 0], normals[row, 1] = n_x, n_y
+                rhs[row] = offset + (px * n_x + py * n_y)
+                source = ids[i, k]
+                if view_n > 0 and source >= view_m:
+                    source = view_m + (source - view_m) % view_n
+                sources[row] = source
+                row += 1
+        ends[cell] = row
+        cell += 1
+    return corners, normals, rhs, sources, owners, starts, ends
 
 
 def _assemble(n, passes, empty):

@@ -8,6 +8,7 @@ bits may differ; the tolerance is a few ulps of the values' size).
 
 from __future__ import annotations
 
+import itertools
 from types import SimpleNamespace
 
 import numpy as np
@@ -361,7 +362,7 @@ def _intersect_halfplanes_numpy(frames, offsets, edge_tolerance):
     return active, -lower_end, np.sqrt(rho_squared)
 
 
-def _emit_numpy(agents, p, frames, ids, active, lower, certified):
+def _emit_numpy(agents, p, frames, ids, active, lower, certified, views=(0, 0)):
     """The numpy formulation of ``geometry._emit``'s rows (the kernel's reference)."""
     rows = active & certified[:, None]
     b, c = rows.shape
@@ -381,7 +382,11 @@ def _emit_numpy(agents, p, frames, ids, active, lower, certified):
         [value for value, kept in zip(values, keep, strict=True) if kept]
         for values in (agents.tolist(), starts, ends.tolist())
     ]
-    return (*listed, corners, normals, rhs, ids.take(flat))
+    sources = ids.take(flat)
+    m, n = views
+    if n:
+        sources = np.where(sources >= m, m + (sources - m) % n, sources)
+    return (*listed, corners, normals, rhs, sources)
 
 
 def _sorted_frames(kind, sensing, seed, n=12, m=8, k=8, duplicate=False):
@@ -439,7 +444,8 @@ def test_intersection_kernel_keeps_nan_as_numpy_does():
 
 @pytest.mark.parametrize("kind", ["voronoi", "oavc"])
 def test_emit_kernel_matches_the_numpy_rows(kind):
-    """Vertices, normals, right-hand sides, sources and row ranges of the certified agents."""
+    """Vertices, normals, right-hand sides, sources (views' sources mapped to their agents) and
+    row ranges of the certified agents."""
     from oavc.geometry import _emit, _intersect_halfplanes
 
     rng = np.random.default_rng(5)
@@ -447,9 +453,11 @@ def test_emit_kernel_matches_the_numpy_rows(kind):
         p, frames, offsets, ids = _sorted_frames(kind, 1.5, seed)
         active, lower, _ = _intersect_halfplanes(frames, offsets, 6e-9)
         agents = np.arange(len(p))
-        for certified in (np.ones(len(p), dtype=bool), rng.random(len(p)) < 0.5):
-            compiled = _emit(agents, p, frames, offsets, ids, active, lower, certified)
-            reference = _emit_numpy(agents, p, frames, ids, active, lower, certified)
+        masks = (np.ones(len(p), dtype=bool), rng.random(len(p)) < 0.5)
+        for certified, views in itertools.product(masks, [(0, 0), (8, 5)]):
+            args = (p, frames, offsets, ids, active, lower, certified, views)
+            compiled = _emit(agents, *args)
+            reference = _emit_numpy(agents, *args[:2], *args[3:])
             assert list(compiled[:3]) == list(reference[:3])
             for x, y in zip(compiled[3:], reference[3:], strict=True):
                 assert x.dtype == y.dtype and np.array_equal(x, y)
