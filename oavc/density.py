@@ -861,8 +861,8 @@ def flat_mass_centroids(flat, n: int, mean, cov) -> tuple[np.ndarray, np.ndarray
         if len(set(owners)) != len(owners) or not all(0 <= i < n for i in owners):
             raise ValueError(f"flat owners must be distinct indices in 0..{n - 1}")
         filled = np.array(owners)
-    fast = None
-    if np.isfinite(verts).all():
+    fast, tried = None, bool(np.isfinite(verts).all())
+    if tried:
         mean = _collapse_identical(mean, n, (2,))
         cov = _collapse_identical(cov, n, (2, 2))
         means, chol = _as_means(mean, n), _as_cholesky(cov, n)
@@ -872,7 +872,22 @@ def flat_mass_centroids(flat, n: int, mean, cov) -> tuple[np.ndarray, np.ndarray
     cells = [np.zeros((0, 2))] * n
     for owner, start, end in zip(owners, starts, ends, strict=True):
         cells[owner] = verts[start:end]
+    if tried and _restacks_alike(starts, ends, owners, len(verts)):
+        # gaussian_mass_centroids would stack the same rows again and fail the same way
+        moments = _Moments(cells, mean, cov)
+        return moments.mass(), moments.centroid()
     return gaussian_mass_centroids(cells, mean, cov)
+
+
+def _restacks_alike(starts, ends, owners, rows: int) -> bool:
+    """True when the cells' rows fill ``0..rows-1`` in ascending owner order, one cell after
+    the other: restacking the cells (:func:`_flat_cells`) gives exactly these arrays."""
+    return (
+        starts[0] == 0
+        and ends[-1] == rows
+        and all(ends[c] == starts[c + 1] for c in range(len(starts) - 1))
+        and all(owners[c] < owners[c + 1] for c in range(len(owners) - 1))
+    )
 
 
 def gaussian_mass_centroid(vertices, mean, cov) -> tuple[float, np.ndarray]:

@@ -531,3 +531,34 @@ def test_flat_mass_centroids_reorder_owners_and_reject_bad_input():
         flat_mass_centroids(flat._replace(owners=[0, 0]), 3, [0.0, 0.0], np.eye(2))
     with pytest.raises(ValueError, match="at least 3"):
         flat_mass_centroids(flat._replace(ends=[2, 8]), 3, [0.0, 0.0], np.eye(2))
+
+
+@pytest.mark.parametrize("reordered", [False, True])
+def test_flat_mass_centroids_equal_the_list_form_where_the_fast_path_gives_up(reordered):
+    """A mean on a cell's vertex (the general path), the cells stacked in agent order (the
+    general path is taken at once) or not (the list form is tried again): the same numbers."""
+    from oavc import density
+    from oavc.density import flat_mass_centroids
+    from oavc.geometry import FlatVertices
+
+    cells = _clutter_cells(3)
+    flat = cells.flat
+    if reordered:
+        order = [4, 0, 9, 1, 2, 3, 5, 6, 7, 8]
+        counts = [flat.ends[c] - flat.starts[c] for c in order]
+        ends = np.cumsum(counts).tolist()
+        flat = FlatVertices(
+            np.concatenate([flat.vertices[flat.starts[c] : flat.ends[c]] for c in order]),
+            [0, *ends[:-1]],
+            ends,
+            [flat.owners[c] for c in order],
+        )
+    first = cells.vertices[0]
+    mean = first[0].copy()  # a vertex of the first cell: on two of its edge lines
+    cov = np.array([[0.8, 0.1], [0.1, 0.5]])
+    assert density._fast_mass_centroids(cells.vertices, mean, cov) is None
+    masses, centroids = flat_mass_centroids(flat, 10, mean, cov)
+    listed = gaussian_mass_centroids(cells.vertices, mean, cov)
+    np.testing.assert_array_equal(masses, listed[0])
+    np.testing.assert_array_equal(centroids, listed[1])
+    assert np.isfinite(centroids).all() and masses.sum() > 0.0
