@@ -40,6 +40,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import erfc, owens_t
 
+from oavc import density_kernels
+
 __all__ = [
     "COV_REGULARIZATION",
     "FAR_DISTANCE",
@@ -60,7 +62,6 @@ NEGLIGIBLE_SIGMAS = 40.0
 FAR_DISTANCE = 5.0
 
 _TWO_PI = 2.0 * np.pi
-_FLUX_SIGN = np.array([-1.0, 1.0])
 _SQRT_HALF = np.sqrt(0.5)
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(20)
@@ -194,6 +195,15 @@ _T_A, _T_B, _H, _UY, _UX, _AX, _AY, _LENGTH = range(8)
 _SIDES = np.array([1.0, -1.0])
 
 
+def _edge_table(padded: np.ndarray, means: np.ndarray, chol) -> tuple[np.ndarray, np.ndarray]:
+    """The (8, n, K) edge table from padded world vertices (n, K + 1, 2), and per cell whether
+    it is clockwise; one compiled pass (:func:`oavc.density_kernels.edge_table`)."""
+    l00, l10, l11 = (np.atleast_1d(np.asarray(c, dtype=float)) for c in chol)
+    return density_kernels.edge_table(
+        np.ascontiguousarray(padded, dtype=float), np.ascontiguousarray(means), l00, l10, l11
+    )
+
+
 class _Edges:
     """Whitened edges of all cells in the padded (n, K) layout, and per-cell distances.
 
@@ -209,10 +219,9 @@ class _Edges:
         padded, counts = _padded_vertices(cells)
         self.n = len(counts)
         self.nonempty = counts > 0
-        table = self._table(padded, means, chol)
-        clockwise = (table[_LENGTH] * table[_H]).sum(axis=1) < 0.0  # twice the signed area
+        table, clockwise = _edge_table(padded, means, chol)  # clockwise: twice the area < 0
         if clockwise.any():
-            table = self._table(_reversed(padded, counts, clockwise), means, chol)
+            table, _ = _edge_table(_reversed(padded, counts, clockwise), means, chol)
         # padded / zero-length edges: h = +inf makes every edge formula give 0 for them
         t_a, t_b, h = table[_T_A], table[_T_B], table[_H]
         h[table[_LENGTH] == 0.0] = np.inf
@@ -228,25 +237,6 @@ class _Edges:
             self.inside[point] = False
             dist2[point] = table[_AX, point, 0] ** 2 + table[_AY, point, 0] ** 2
         self.dist2 = dist2
-
-    @staticmethod
-    def _table(padded: np.ndarray, means: np.ndarray, chol) -> np.ndarray:
-        """The (8, n, K) edge table from padded world vertices (n, K + 1, 2)."""
-        l00, l10, l11 = (c[:, None] if isinstance(c, np.ndarray) else c for c in chol)
-        wx = (padded[:, :, 0] - means[:, :1]) / l00
-        wy = (padded[:, :, 1] - means[:, 1:] - l10 * wx) / l11
-        table = np.empty((8,) + (wx.shape[0], wx.shape[1] - 1))
-        ax, ay = wx[:, :-1], wy[:, :-1]
-        table[_AX], table[_AY] = ax, ay
-        ex, ey = wx[:, 1:] - ax, wy[:, 1:] - ay
-        length = np.hypot(ex, ey, out=table[_LENGTH])
-        safe = length + (length == 0.0)
-        ux = np.divide(ex, safe, out=table[_UX])
-        uy = np.divide(ey, safe, out=table[_UY])
-        t_a = np.add(ax * ux, ay * uy, out=table[_T_A])
-        np.add(t_a, length, out=table[_T_B])
-        np.subtract(ax * uy, ay * ux, out=table[_H])
-        return table
 
     def closest(self, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
         """Closest polygon point (n, 2) to one query point per cell (qx, qy of shape (n,))."""
@@ -369,22 +359,19 @@ def _near_moments(table: np.ndarray, winding: np.ndarray, second: bool):
     Returns
     -------
     mass (r,), first (r, 2), second (r, 2, 2) or None.
+
+    ``M = winding - sum sign * (T(h, t_b / h) - T(h, t_a / h))`` (a line through the origin adds
+    0), the first moment ``-sum n g`` with ``g = int_edge phi ds = phi(h) (Phi(t_b) - Phi(t_a))``
+    and the outward normal ``n = (uy, -ux)``, the second from ``int_edge w phi ds = foot * g +
+    u * (phi(a) - phi(b))``: one compiled pass (:func:`oavc.density_kernels.near_moments`, the
+    operations of the numpy formulation kept in the tests).
     """
-    h = table[_H]
-    # M = winding - sum sign * (T(h, t_b / h) - T(h, t_a / h)); a line through the origin adds 0
-    mass_terms, tails, sigma = _near_edge_terms(table[:2], np.where(h == 0.0, np.inf, h))
-    mass = winding + mass_terms.sum(axis=1)
-    # g = int_edge phi ds = phi(h) (Phi(t_b) - Phi(t_a))
-    g = np.exp(-0.5 * h * h) * (0.5 * _INV_SQRT_2PI / _SQRT_HALF) * sigma * tails
-    # first moment -sum n g with the outward normal n = (uy, -ux)
-    first = (table[_UY : _UX + 1] * g).sum(axis=2).T * _FLUX_SIGN
-    if not second:
-        return mass, first, None
-    # int_edge w phi ds = foot * g + u * (phi(a) - phi(b))
-    ax, ay = table[_AX], table[_AY]
-    phi_a = np.exp(-0.5 * (ax * ax + ay * ay)) / _TWO_PI
-    dphi = phi_a - np.roll(phi_a, -1, axis=1)
-    return mass, first, _second_from_edges(table, mass, g, dphi)
+    density_kernels.special_functions()
+    mass, first, moments = density_kernels.near_moments(
+        np.ascontiguousarray(table), np.asarray(winding, dtype=float), second,
+        _SQRT_HALF, 0.5 * _INV_SQRT_2PI / _SQRT_HALF, _TWO_PI,
+    )  # fmt: skip
+    return mass, first, moments if second else None
 
 
 def _second_from_edges(table: np.ndarray, mass, g: np.ndarray, tphi: np.ndarray) -> np.ndarray:

@@ -525,3 +525,116 @@ def test_frame_kernel_matches_the_numpy_selection(kind, sensing, view):
                 for x, y in zip(compiled, reference, strict=True):
                     assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
                     assert np.array_equal(np.signbit(x), np.signbit(y))
+
+
+def _edge_table_numpy(padded, means, chol):
+    """The numpy formulation of ``density._Edges._table`` and its clockwise test (the edge
+    table kernel's reference)."""
+    from oavc import density as d
+
+    l00, l10, l11 = (c[:, None] if isinstance(c, np.ndarray) else c for c in chol)
+    wx = (padded[:, :, 0] - means[:, :1]) / l00
+    wy = (padded[:, :, 1] - means[:, 1:] - l10 * wx) / l11
+    table = np.empty((8,) + (wx.shape[0], wx.shape[1] - 1))
+    ax, ay = wx[:, :-1], wy[:, :-1]
+    table[d._AX], table[d._AY] = ax, ay
+    ex, ey = wx[:, 1:] - ax, wy[:, 1:] - ay
+    length = np.hypot(ex, ey, out=table[d._LENGTH])
+    safe = length + (length == 0.0)
+    ux = np.divide(ex, safe, out=table[d._UX])
+    uy = np.divide(ey, safe, out=table[d._UY])
+    t_a = np.add(ax * ux, ay * uy, out=table[d._T_A])
+    np.add(t_a, length, out=table[d._T_B])
+    np.subtract(ax * uy, ay * ux, out=table[d._H])
+    return table, (table[d._LENGTH] * table[d._H]).sum(axis=1) < 0.0
+
+
+def _near_moments_numpy(table, winding, second):
+    """The numpy formulation of ``density._near_moments`` (the near-moment kernel's reference)."""
+    from oavc import density as d
+
+    h = table[d._H]
+    mass_terms, tails, sigma = d._near_edge_terms(table[:2], np.where(h == 0.0, np.inf, h))
+    mass = winding + mass_terms.sum(axis=1)
+    g = np.exp(-0.5 * h * h) * (0.5 * d._INV_SQRT_2PI / d._SQRT_HALF) * sigma * tails
+    first = (table[d._UY : d._UX + 1] * g).sum(axis=2).T * np.array([-1.0, 1.0])
+    if not second:
+        return mass, first, None
+    ax, ay = table[d._AX], table[d._AY]
+    phi_a = np.exp(-0.5 * (ax * ax + ay * ay)) / d._TWO_PI
+    dphi = phi_a - np.roll(phi_a, -1, axis=1)
+    return mass, first, d._second_from_edges(table, mass, g, dphi)
+
+
+def _first_cell(cells):
+    """The first non-empty cell."""
+    return next(cell for cell in cells if len(cell))
+
+
+def _random_cells(rng, n=9, m=6):
+    """OAVC cells of a random scene, with an empty one, and the padded vertices."""
+    from oavc import density as d
+    from oavc.geometry import compute_cells
+
+    p = rng.uniform(0.3, 5.7, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.4, m)])
+    cells = compute_cells(p, obstacles, (0, 0, 6, 6), "oavc", 0.1).vertices
+    cells = [
+        *cells,
+        np.zeros((0, 2)),
+        _first_cell(cells)[::-1].copy(),
+    ]  # an empty and a clockwise cell
+    padded, counts = d._padded_vertices(cells)
+    return cells, padded, counts
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_edge_table_kernel_matches_the_numpy_table(shared):
+    """The whitened edge table and the clockwise flags, bit for bit, shared or per-cell
+    densities, with an empty (all one vertex) and a clockwise cell."""
+    from oavc import density as d
+
+    rng = np.random.default_rng(21)
+    for _ in range(5):
+        cells, padded, counts = _random_cells(rng)
+        n = len(cells)
+        if shared:
+            means = rng.uniform(0, 6, (1, 2))
+            chol = d._as_cholesky(np.array([[0.6, 0.2], [0.2, 0.4]]) * rng.uniform(0.01, 3), n)
+        else:
+            means = rng.uniform(0, 6, (n, 2))
+            a = rng.uniform(0.01, 2.0, (n, 1, 1))
+            chol = d._as_cholesky(np.array([[0.5, -0.1], [-0.1, 0.3]]) * a, n)
+        table, clockwise = d._edge_table(padded, means, chol)
+        expected, expected_clockwise = _edge_table_numpy(padded, means, chol)
+        assert np.array_equal(table, expected) and np.array_equal(clockwise, expected_clockwise)
+        assert clockwise[-1] and not clockwise[:-1].any()
+
+
+@pytest.mark.parametrize("second", [True, False])
+def test_near_moment_kernel_matches_the_numpy_moments(second):
+    """Masses, first and second moments of the closed-form path bit for bit (scipy's own Owen's
+    T and erfc, numpy's pairwise row sums), with padded edges, a boundary winding and an edge
+    line through the origin."""
+    from oavc import density as d
+
+    rng = np.random.default_rng(22)
+    for trial in range(6):
+        cells, _, _ = _random_cells(rng)
+        cells = cells[:-2]
+        mean = _first_cell(cells)[0].copy() if trial == 0 else rng.uniform(1, 5, 2)  # on a vertex
+        cov = np.array([[0.9, 0.3], [0.3, 0.7]]) * rng.uniform(0.05, 4.0)
+        n = len(cells)
+        edges = d._Edges(cells, d._as_means(mean, n), d._as_cholesky(cov, n))
+        winding = edges.inside.astype(float)
+        winding[1] = 0.25 if trial == 0 else winding[1]
+        table = edges.table
+        if trial == 1:  # an edge line through the origin on the outside of a cell
+            table = table.copy()
+            table[d._H, 2, 0] = 0.0
+        mass, first, moments = d._near_moments(table, winding, second)
+        expected = _near_moments_numpy(table, winding, second)
+        assert np.array_equal(mass, expected[0]) and np.array_equal(first, expected[1])
+        assert (moments is None) == (not second)
+        if second:
+            assert np.array_equal(moments, expected[2])

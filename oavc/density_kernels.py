@@ -1,0 +1,207 @@
+"""Compiled kernels of :mod:`oavc.density`: the whitened edge table and the closed-form moments.
+
+Each kernel does the operations of the numpy formulation it replaces (kept in
+``tests/test_kernels.py`` as the reference), in the same order, so the results are the same to
+the last bit: a row sum is numpy's pairwise sum (:func:`_row_sum`), Owen's T and erfc are
+scipy's own functions (``scipy.special.cython_special``, the code behind the ufuncs), and the
+exponentials, square roots and hypotenuses are the C library's, as numpy's are here.
+:func:`special_functions` registers scipy's functions for the kernels; the density code calls
+it before the first kernel call.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import math
+
+import numpy as np
+from numba import njit, types
+
+#: Rows of the edge table (as ``oavc.density``).
+_T_A, _T_B, _H, _UY, _UX, _AX, _AY, _LENGTH = range(8)
+
+_owens_t = types.ExternalFunction(
+    "oavc_owens_t", types.float64(types.float64, types.float64, types.intc)
+)
+_erfc = types.ExternalFunction("oavc_erfc", types.float64(types.float64, types.intc))
+
+
+@functools.cache
+def special_functions() -> bool:
+    """Register scipy's Owen's T and erfc under the names the kernels call (once a process)."""
+    import llvmlite.binding as llvm
+    from scipy.special import cython_special
+
+    get_name = ctypes.pythonapi.PyCapsule_GetName
+    get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+    get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+    get_pointer.restype = ctypes.c_void_p
+    get_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+    for symbol, name in (("oavc_owens_t", "owens_t"), ("oavc_erfc", "__pyx_fuse_1erfc")):
+        capsule = cython_special.__pyx_capi__[name]  # double f(double[, double], int)
+        llvm.add_symbol(symbol, get_pointer(capsule, get_name(capsule)))
+    return True
+
+
+@njit(cache=True)
+def _pairwise(values, start, count):  # pragma: no cover - compiled
+    """numpy's pairwise sum of ``values[start:start + count]``."""
+    if count <= 128:
+        return _pairwise_block(values, start, count)
+    return _pairwise_long(values, start, count)
+
+
+@njit(cache=True)
+def _pairwise_block(values, start, count):  # pragma: no cover - compiled
+    """numpy's pairwise sum of at most 128 values: in order below 8, else 8 running sums."""
+    if count < 8:
+        total = 0.0
+        for i in range(count):
+            total += values[start + i]
+        return total
+    r0, r1, r2, r3 = values[start], values[start + 1], values[start + 2], values[start + 3]
+    r4, r5, r6, r7 = values[start + 4], values[start + 5], values[start + 6], values[start + 7]
+    i = 8
+    while i < count - count % 8:
+        r0 += values[start + i]
+        r1 += values[start + i + 1]
+        r2 += values[start + i + 2]
+        r3 += values[start + i + 3]
+        r4 += values[start + i + 4]
+        r5 += values[start + i + 5]
+        r6 += values[start + i + 6]
+        r7 += values[start + i + 7]
+        i += 8
+    total = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < count:
+        total += values[start + i]
+        i += 1
+    return total
+
+
+@njit(cache=True)
+def _pairwise_long(values, start, count):  # pragma: no cover - compiled
+    """More than 128 values: numpy halves the run (at a multiple of 8) and adds the halves'
+    sums; the same tree, walked with an explicit stack (a recursive kernel did not load from
+    numba's cache)."""
+    starts, counts = np.empty(64, dtype=np.int64), np.empty(64, dtype=np.int64)
+    stage, sums = np.zeros(64, dtype=np.int64), np.zeros(64)
+    depth = 0
+    starts[0], counts[0], stage[0] = start, count, 0
+    result = 0.0
+    while depth >= 0:
+        s, c = starts[depth], counts[depth]
+        if c <= 128:
+            result = _pairwise_block(values, s, c)  # a leaf
+            depth -= 1
+        elif stage[depth] == 0:  # descend into the left half
+            half = c // 2
+            half -= half % 8
+            stage[depth] = 1
+            depth += 1
+            starts[depth], counts[depth], stage[depth] = s, half, 0
+            continue
+        elif stage[depth] == 1:  # the left half is done: descend into the right half
+            half = c // 2
+            half -= half % 8
+            sums[depth], stage[depth] = result, 2
+            depth += 1
+            starts[depth], counts[depth], stage[depth] = s + half, c - half, 0
+            continue
+        else:  # both halves done
+            result = sums[depth] + result
+            depth -= 1
+        while depth >= 0 and stage[depth] == 2:  # finish the parents whose right half ended
+            result = sums[depth] + result
+            depth -= 1
+    return result
+
+
+@njit(cache=True)
+def _row_sum(values):  # pragma: no cover - compiled
+    """``values.sum()`` of one contiguous row, as numpy sums it."""
+    return _pairwise(values, 0, values.shape[0])
+
+
+@njit(cache=True, error_model="numpy")
+def edge_table(padded, means, l00, l10, l11):  # pragma: no cover - compiled
+    """The (8, n, K) edge table of :meth:`oavc.density._Edges._table` and the clockwise flags.
+
+    ``padded (n, K + 1, 2)`` world vertices; ``means (1 or n, 2)``; ``l00, l10, l11`` the
+    Cholesky entries, each (1,) shared or (n,). Clockwise: twice the signed area
+    ``sum(length * h) < 0`` (before the zero-length edges get ``h = inf``).
+    """
+    n, k = padded.shape[0], padded.shape[1] - 1
+    table = np.empty((8, n, k))
+    clockwise = np.empty(n, dtype=np.bool_)
+    wx, wy, area = np.empty(k + 1), np.empty(k + 1), np.empty(k)
+    for i in range(n):
+        s = i if means.shape[0] > 1 else 0
+        c = i if l00.shape[0] > 1 else 0
+        for j in range(k + 1):
+            wx[j] = (padded[i, j, 0] - means[s, 0]) / l00[c]
+            wy[j] = (padded[i, j, 1] - means[s, 1] - l10[c] * wx[j]) / l11[c]
+        for j in range(k):
+            ax, ay = wx[j], wy[j]
+            ex, ey = wx[j + 1] - ax, wy[j + 1] - ay
+            length = np.hypot(ex, ey)
+            safe = length + (1.0 if length == 0.0 else 0.0)
+            ux, uy = ex / safe, ey / safe
+            t_a = ax * ux + ay * uy
+            h = ax * uy - ay * ux
+            table[_T_A, i, j], table[_T_B, i, j], table[_H, i, j] = t_a, t_a + length, h
+            table[_UY, i, j], table[_UX, i, j] = uy, ux
+            table[_AX, i, j], table[_AY, i, j], table[_LENGTH, i, j] = ax, ay, length
+            area[j] = length * h
+        clockwise[i] = _row_sum(area) < 0.0
+    return table, clockwise
+
+
+@njit(cache=True, error_model="numpy")
+def near_moments(table, winding, second, sqrt_half, g_scale, two_pi):  # pragma: no cover - compiled
+    """:func:`oavc.density._near_moments`: mass (r,), first (r, 2), second (r, 2, 2) moments.
+
+    The constants are the numpy formulation's: ``sqrt(1/2)``, ``g_scale = 0.5 / sqrt(2 pi) /
+    sqrt(1/2)`` and ``2 pi``; with ``second`` False the second moments are zeros.
+    """
+    r, k = table.shape[1], table.shape[2]
+    mass = np.empty(r)
+    first = np.empty((r, 2))
+    moments = np.zeros((r, 2, 2))
+    terms, g = np.empty(k), np.empty(k)
+    flux_y, flux_x, phi_a = np.empty(k), np.empty(k), np.empty(k)
+    sums = np.empty((4, k))
+    for i in range(r):
+        for j in range(k):
+            h = table[_H, i, j]
+            t_a, t_b = table[_T_A, i, j], table[_T_B, i, j]
+            safe_h = np.inf if h == 0.0 else h
+            scale = abs(safe_h)
+            terms[j] = _owens_t(scale, t_a / safe_h, 0) - _owens_t(scale, t_b / safe_h, 0)
+            sigma = math.copysign(sqrt_half, t_b)
+            tails = _erfc(sigma * t_a, 0) - _erfc(sigma * t_b, 0)
+            g[j] = np.exp(-0.5 * h * h) * g_scale * sigma * tails
+            flux_y[j] = table[_UY, i, j] * g[j]
+            flux_x[j] = table[_UX, i, j] * g[j]
+            ax, ay = table[_AX, i, j], table[_AY, i, j]
+            phi_a[j] = np.exp(-0.5 * (ax * ax + ay * ay)) / two_pi
+        mass[i] = winding[i] + _row_sum(terms)
+        first[i, 0] = _row_sum(flux_y) * -1.0
+        first[i, 1] = _row_sum(flux_x) * 1.0
+        if not second:
+            continue
+        for j in range(k):
+            tphi = phi_a[j] - phi_a[(j + 1) % k]
+            t_a, ux, uy = table[_T_A, i, j], table[_UX, i, j], table[_UY, i, j]
+            line_x = (table[_AX, i, j] - t_a * ux) * g[j] + ux * tphi
+            line_y = (table[_AY, i, j] - t_a * uy) * g[j] + uy * tphi
+            sums[0, j], sums[1, j] = uy * line_x, uy * line_y
+            sums[2, j], sums[3, j] = -ux * line_x, -ux * line_y
+        o00 = mass[i] * 1.0 - _row_sum(sums[0])
+        o01 = mass[i] * 0.0 - _row_sum(sums[1])
+        o10 = mass[i] * 0.0 - _row_sum(sums[2])
+        o11 = mass[i] * 1.0 - _row_sum(sums[3])
+        moments[i, 0, 0], moments[i, 1, 1] = 0.5 * (o00 + o00), 0.5 * (o11 + o11)
+        moments[i, 0, 1], moments[i, 1, 0] = 0.5 * (o01 + o10), 0.5 * (o10 + o01)
+    return mass, first, moments
