@@ -29,7 +29,16 @@ _erfc = types.ExternalFunction("oavc_erfc", types.float64(types.float64, types.i
 
 @functools.cache
 def special_functions() -> bool:
-    """Register scipy's Owen's T and erfc under the names the kernels call (once a process)."""
+    """Register scipy's Owen's T and erfc under the names the kernels call (once a process).
+
+    The functions are scipy's exported C functions (``scipy.special.cython_special``), found by
+    name and C signature (the real erfc is one of the fused variants).
+
+    Raises
+    ------
+    RuntimeError
+        scipy does not export them in the expected form.
+    """
     import llvmlite.binding as llvm
     from scipy.special import cython_special
 
@@ -38,9 +47,19 @@ def special_functions() -> bool:
     get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
     get_pointer.restype = ctypes.c_void_p
     get_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
-    for symbol, name in (("oavc_owens_t", "owens_t"), ("oavc_erfc", "__pyx_fuse_1erfc")):
-        capsule = cython_special.__pyx_capi__[name]  # double f(double[, double], int)
-        llvm.add_symbol(symbol, get_pointer(capsule, get_name(capsule)))
+    wanted = {
+        "oavc_owens_t": ("owens_t", b"double (double, double, int __pyx_skip_dispatch)"),
+        "oavc_erfc": ("erfc", b"double (double, int __pyx_skip_dispatch)"),
+    }
+    for symbol, (function, signature) in wanted.items():
+        for name, capsule in cython_special.__pyx_capi__.items():
+            if name.removeprefix("__pyx_fuse_").lstrip("0123456789") == function and (
+                get_name(capsule) == signature
+            ):
+                llvm.add_symbol(symbol, get_pointer(capsule, signature))
+                break
+        else:
+            raise RuntimeError(f"scipy.special.cython_special exports no {function}{signature}")
     return True
 
 
