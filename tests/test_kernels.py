@@ -8,6 +8,7 @@ bits may differ; the tolerance is a few ulps of the values' size).
 
 from __future__ import annotations
 
+import itertools
 from types import SimpleNamespace
 
 import numpy as np
@@ -334,3 +335,306 @@ def test_view_conflicts_kernel_matches_the_numpy_count():
         assert view_conflicts(views, agents, limit) == expected
     views[3, 5] = np.nan  # a NaN distance is no conflict, as with np.min
     assert view_conflicts(views, np.array([3]), 10.0) == 0
+
+
+def _intersect_halfplanes_numpy(frames, offsets, edge_tolerance):
+    """The numpy formulation of ``geometry._intersect_halfplanes`` (the kernel's reference):
+    pair products as (C, b, C) tables from ``np.matmul``, then masked reductions."""
+    b, c = offsets.shape
+    normals = frames[..., :2]
+    feet = np.empty((b, 3, c))
+    np.multiply(normals.transpose(0, 2, 1), offsets[:, None, :], out=feet[:, :2])
+    feet[:, 2] = -1.0
+    overshoot, slope = np.empty((c, b, c)), np.empty((c, b, c))
+    np.matmul(frames[..., :3], feet, out=overshoot.transpose(1, 0, 2))
+    np.matmul(normals, frames[..., 3:].transpose(0, 2, 1), out=slope.transpose(1, 0, 2))
+    parallel, tie = 1e-13, 1e-3 * edge_tolerance
+    with np.errstate(divide="ignore", invalid="ignore"):
+        backwards = overshoot / slope
+    upper_end = np.where(slope > parallel, backwards, -np.inf).max(axis=0)
+    lower_end = np.where(slope < -parallel, backwards, np.inf).min(axis=0)
+    earlier = np.tri(c, k=-1, dtype=bool).T  # [l, k] True where l < k
+    negated = np.where(earlier, -tie, tie)[:, None, :]
+    shadow = (np.abs(slope) <= parallel) & (overshoot > negated)
+    interval = lower_end - upper_end
+    active = (interval > edge_tolerance) & (interval < np.inf) & ~shadow.any(axis=0)
+    rho_squared = np.where(active, offsets * offsets + lower_end * lower_end, 0.0).max(axis=1)
+    return active, -lower_end, np.sqrt(rho_squared)
+
+
+def _emit_numpy(agents, p, frames, ids, active, lower, certified, views=(0, 0)):
+    """The numpy formulation of ``geometry._emit``'s rows (the kernel's reference)."""
+    rows = active & certified[:, None]
+    b, c = rows.shape
+    flat = np.flatnonzero(rows)
+    ends = np.searchsorted(flat, np.arange(c, (b + 1) * c, c))
+    edge_frames = frames.reshape(-1, 5).take(flat, axis=0)
+    origins = p.take(flat // c, axis=0)
+    corners = edge_frames[:, :2] * edge_frames[:, 2:3]
+    corners += lower.take(flat)[:, None] * edge_frames[:, 3:]
+    corners += origins
+    normals = edge_frames[:, :2].copy()
+    origins *= normals
+    rhs = edge_frames[:, 2] + (origins[:, 0] + origins[:, 1])
+    keep = certified.tolist()
+    starts = [0, *ends[:-1].tolist()]
+    listed = [
+        [value for value, kept in zip(values, keep, strict=True) if kept]
+        for values in (agents.tolist(), starts, ends.tolist())
+    ]
+    sources = ids.take(flat)
+    m, n = views
+    if n:
+        sources = np.where(sources >= m, m + (sources - m) % n, sources)
+    return (*listed, corners, normals, rhs, sources)
+
+
+def _sorted_frames(kind, sensing, seed, n=12, m=8, k=8, duplicate=False):
+    """The angle-sorted frames of a random scene as ``geometry._certified_cells`` builds them."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(0.5, 5.5, (n, 2))
+    p[1] = [0.1 + 0.1 * (kind == "voronoi"), 3.0]  # near (or on) the shrunk arena side
+    p[2], p[3] = [3.0, 1.0], [3.0, 2.0]  # axis-aligned bisectors, parallel to arena sides
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.3, m)])
+    if duplicate:  # two identical sites: identical (parallel, equal) rows
+        obstacles[1] = obstacles[0]
+    p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, sensing)
+    world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.1)
+    agents = np.arange(n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table = g._candidate_table(world, agents)
+        k = min(k, table.h.shape[1])
+        frames, offsets, ids, _ = g._select_sorted(world, agents, p, table, k)
+    return p, frames, offsets, ids
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "voronoi_obstacles", "oavc", "bvc"])
+@pytest.mark.parametrize("sensing", [None, 1.5])
+@pytest.mark.parametrize("duplicate", [False, True])
+def test_intersection_kernel_matches_the_numpy_intersection(kind, sensing, duplicate):
+    """Active rows, edge starts and rho bit for bit (the pair products are formed as numpy's
+    matmul forms them), with parallel and identical rows and unusable (zero) rows."""
+    from oavc.geometry import _intersect_halfplanes
+
+    for seed in range(6):
+        _, frames, offsets, _ = _sorted_frames(kind, sensing, seed, duplicate=duplicate)
+        for tolerance in (6e-9, 1e-3):
+            compiled = _intersect_halfplanes(frames, offsets, tolerance)
+            reference = _intersect_halfplanes_numpy(frames, offsets, tolerance)
+            for x, y in zip(compiled, reference, strict=True):
+                assert x.dtype == y.dtype and np.array_equal(x, y)
+                assert np.array_equal(np.signbit(x), np.signbit(y))  # zeros' signs too
+
+
+def test_intersection_kernel_keeps_nan_as_numpy_does():
+    """A NaN pair product makes the bounds NaN (the row inactive), as numpy's max/min."""
+    from oavc.geometry import _intersect_halfplanes
+
+    _, frames, offsets, _ = _sorted_frames("oavc", None, 1)
+    frames = frames.copy()
+    frames[2, 5, 2] = np.nan
+    compiled = _intersect_halfplanes(frames, frames[..., 2], 6e-9)
+    reference = _intersect_halfplanes_numpy(frames, frames[..., 2], 6e-9)
+    for x, y in zip(compiled, reference, strict=True):
+        assert np.array_equal(x, y, equal_nan=True)
+    assert not compiled[0][2].any()
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "oavc"])
+def test_emit_kernel_matches_the_numpy_rows(kind):
+    """Vertices, normals, right-hand sides, sources (views' sources mapped to their agents) and
+    row ranges of the certified agents."""
+    from oavc.geometry import _emit, _intersect_halfplanes
+
+    rng = np.random.default_rng(5)
+    for seed in range(4):
+        p, frames, offsets, ids = _sorted_frames(kind, 1.5, seed)
+        active, lower, _ = _intersect_halfplanes(frames, offsets, 6e-9)
+        agents = np.arange(len(p))
+        masks = (np.ones(len(p), dtype=bool), rng.random(len(p)) < 0.5)
+        for certified, views in itertools.product(masks, [(0, 0), (8, 5)]):
+            args = (p, frames, offsets, ids, active, lower, certified, views)
+            compiled = _emit(agents, *args)
+            reference = _emit_numpy(agents, *args[:2], *args[3:])
+            assert list(compiled[:3]) == list(reference[:3])
+            for x, y in zip(compiled[3:], reference[3:], strict=True):
+                assert x.dtype == y.dtype and np.array_equal(x, y)
+
+
+def _select_sorted_numpy(world, agents, p, table, k):
+    """The numpy formulation of ``geometry._select_sorted`` (the frame kernel's reference)."""
+    from oavc import geometry as g
+
+    b, width = table.h.shape
+    if k >= width:
+        h, dist, ids, bound = table.h, table.dist, table.ids, np.full(b, np.inf)
+        if ids is None:
+            ids = np.broadcast_to(np.arange(width), (b, width))
+    else:
+        part = np.argpartition(table.h, k, axis=1)
+        chosen = part[:, : k + 1] + g._row_starts(b, width)
+        h = table.h.take(chosen)
+        h, bound, chosen = h[:, :k], h[:, k], chosen[:, :k]
+        dist = table.dist.take(chosen)
+        ids = part[:, :k] if table.ids is None else table.ids.take(chosen)
+    c = 4 + h.shape[1]
+    normals = (world.sites.take(ids, axis=0) - p[:, None, :]) / dist[..., None]
+    frames = np.empty((b, c, 5))
+    frames[:, :4] = g._ARENA_FRAMES
+    np.matmul(normals, g._NORMAL_AND_DIRECTION, out=frames[:, 4:])
+    offsets = frames[..., 2]
+    offsets[:, :4] = world.arena_h if b == len(world.p) else world.arena_h[agents]
+    offsets[:, 4:] = np.where(h < np.inf, h, 1.0)
+    sources = np.empty((b, c), dtype=np.intp)
+    sources[:, :4] = -1
+    sources[:, 4:] = ids
+    order = np.argsort(np.arctan2(frames[..., 1], frames[..., 0]), axis=1)
+    order += g._row_starts(b, c)
+    frames = frames.reshape(-1, 5).take(order, axis=0)
+    return frames, frames[..., 2], sources.take(order), bound
+
+
+@pytest.mark.parametrize("kind", ["voronoi", "voronoi_obstacles", "oavc"])
+@pytest.mark.parametrize("sensing", [None, 1.5])
+@pytest.mark.parametrize("view", [False, True])
+def test_frame_kernel_matches_the_numpy_selection(kind, sensing, view):
+    """Selected, angle-sorted frames, offsets, sources and bounds bit for bit (zero normals of
+    unusable rows keep their signs), from every site and from per-agent site rows."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(7)
+    n, m = 12, 8
+    for _ in range(4):
+        p = rng.uniform(0.3, 5.7, (n, 2))
+        obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.3, m)])
+        p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, sensing)
+        world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.1)
+        agents = np.arange(n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if view:
+                site_ids = rng.integers(0, m + n, (n, 14))
+                site_ids[:, 0] = m + agents
+                table = g._candidate_table(world, agents, site_ids)
+            else:
+                table = g._candidate_table(world, agents)
+            for k in (1, 5, 16, table.h.shape[1]):
+                compiled = g._select_sorted(world, agents, p, table, k)
+                reference = _select_sorted_numpy(world, agents, p, table, k)
+                for x, y in zip(compiled, reference, strict=True):
+                    assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
+                    assert np.array_equal(np.signbit(x), np.signbit(y))
+
+
+def _edge_table_numpy(padded, means, chol):
+    """The numpy formulation of ``density._Edges._table`` and its clockwise test (the edge
+    table kernel's reference)."""
+    from oavc import density as d
+
+    l00, l10, l11 = (c[:, None] if isinstance(c, np.ndarray) else c for c in chol)
+    wx = (padded[:, :, 0] - means[:, :1]) / l00
+    wy = (padded[:, :, 1] - means[:, 1:] - l10 * wx) / l11
+    table = np.empty((8,) + (wx.shape[0], wx.shape[1] - 1))
+    ax, ay = wx[:, :-1], wy[:, :-1]
+    table[d._AX], table[d._AY] = ax, ay
+    ex, ey = wx[:, 1:] - ax, wy[:, 1:] - ay
+    length = np.hypot(ex, ey, out=table[d._LENGTH])
+    safe = length + (length == 0.0)
+    ux = np.divide(ex, safe, out=table[d._UX])
+    uy = np.divide(ey, safe, out=table[d._UY])
+    t_a = np.add(ax * ux, ay * uy, out=table[d._T_A])
+    np.add(t_a, length, out=table[d._T_B])
+    np.subtract(ax * uy, ay * ux, out=table[d._H])
+    return table, (table[d._LENGTH] * table[d._H]).sum(axis=1) < 0.0
+
+
+def _near_moments_numpy(table, winding, second):
+    """The numpy formulation of ``density._near_moments`` (the near-moment kernel's reference)."""
+    from oavc import density as d
+
+    h = table[d._H]
+    mass_terms, tails, sigma = d._near_edge_terms(table[:2], np.where(h == 0.0, np.inf, h))
+    mass = winding + mass_terms.sum(axis=1)
+    g = np.exp(-0.5 * h * h) * (0.5 * d._INV_SQRT_2PI / d._SQRT_HALF) * sigma * tails
+    first = (table[d._UY : d._UX + 1] * g).sum(axis=2).T * np.array([-1.0, 1.0])
+    if not second:
+        return mass, first, None
+    ax, ay = table[d._AX], table[d._AY]
+    phi_a = np.exp(-0.5 * (ax * ax + ay * ay)) / d._TWO_PI
+    dphi = phi_a - np.roll(phi_a, -1, axis=1)
+    return mass, first, d._second_from_edges(table, mass, g, dphi)
+
+
+def _first_cell(cells):
+    """The first non-empty cell."""
+    return next(cell for cell in cells if len(cell))
+
+
+def _random_cells(rng, n=9, m=6):
+    """OAVC cells of a random scene, with an empty one, and the padded vertices."""
+    from oavc import density as d
+    from oavc.geometry import compute_cells
+
+    p = rng.uniform(0.3, 5.7, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.4, m)])
+    cells = compute_cells(p, obstacles, (0, 0, 6, 6), "oavc", 0.1).vertices
+    cells = [
+        *cells,
+        np.zeros((0, 2)),
+        _first_cell(cells)[::-1].copy(),
+    ]  # an empty and a clockwise cell
+    padded, counts = d._padded_vertices(cells)
+    return cells, padded, counts
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_edge_table_kernel_matches_the_numpy_table(shared):
+    """The whitened edge table and the clockwise flags, bit for bit, shared or per-cell
+    densities, with an empty (all one vertex) and a clockwise cell."""
+    from oavc import density as d
+
+    rng = np.random.default_rng(21)
+    for _ in range(5):
+        cells, padded, counts = _random_cells(rng)
+        n = len(cells)
+        if shared:
+            means = rng.uniform(0, 6, (1, 2))
+            chol = d._as_cholesky(np.array([[0.6, 0.2], [0.2, 0.4]]) * rng.uniform(0.01, 3), n)
+        else:
+            means = rng.uniform(0, 6, (n, 2))
+            a = rng.uniform(0.01, 2.0, (n, 1, 1))
+            chol = d._as_cholesky(np.array([[0.5, -0.1], [-0.1, 0.3]]) * a, n)
+        table, clockwise = d._edge_table(padded, means, chol)
+        expected, expected_clockwise = _edge_table_numpy(padded, means, chol)
+        assert np.array_equal(table, expected) and np.array_equal(clockwise, expected_clockwise)
+        assert clockwise[-1] and not clockwise[:-1].any()
+
+
+@pytest.mark.parametrize("second", [True, False])
+def test_near_moment_kernel_matches_the_numpy_moments(second):
+    """Masses, first and second moments of the closed-form path bit for bit (scipy's own Owen's
+    T and erfc, numpy's pairwise row sums), with padded edges, a boundary winding and an edge
+    line through the origin."""
+    from oavc import density as d
+
+    rng = np.random.default_rng(22)
+    for trial in range(6):
+        cells, _, _ = _random_cells(rng)
+        cells = cells[:-2]
+        mean = _first_cell(cells)[0].copy() if trial == 0 else rng.uniform(1, 5, 2)  # on a vertex
+        cov = np.array([[0.9, 0.3], [0.3, 0.7]]) * rng.uniform(0.05, 4.0)
+        n = len(cells)
+        edges = d._Edges(cells, d._as_means(mean, n), d._as_cholesky(cov, n))
+        winding = edges.inside.astype(float)
+        winding[1] = 0.25 if trial == 0 else winding[1]
+        table = edges.table
+        if trial == 1:  # an edge line through the origin on the outside of a cell
+            table = table.copy()
+            table[d._H, 2, 0] = 0.0
+        mass, first, moments = d._near_moments(table, winding, second)
+        expected = _near_moments_numpy(table, winding, second)
+        assert np.array_equal(mass, expected[0]) and np.array_equal(first, expected[1])
+        assert (moments is None) == (not second)
+        if second:
+            assert np.array_equal(moments, expected[2])
