@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import daqp
 import numpy as np
+from numba import njit
 
 from oavc.controllers.mpc_model import (
     MPCConfig,
@@ -100,8 +101,8 @@ class LeastDistanceQP:
         # (2, N 2N): column block k maps a cell normal to the row of p_k (times L'^-1)
         basis = (pred.position_gain @ lower_inv.T).reshape(n_steps, 2, n_inputs)
         self._cell_basis = np.ascontiguousarray(basis.transpose(1, 0, 2).reshape(2, -1))
-        self._times = pred.step_times[None, None, :]
-        self._recovery = recovery_profile(config)[None, None, :]
+        self._step_times = pred.step_times
+        self._recovery = recovery_profile(config)
         normals_v, self._bound_v = octagon_rows(config.max_speed)
         self._normals_v = np.ascontiguousarray(normals_v[:4].T)  # (2, 4): two-sided rows
         normals_a, bound_a = octagon_rows(config.max_accel)
@@ -126,9 +127,7 @@ class LeastDistanceQP:
         self.upper = np.full((n_agents, n_full), _NO_BOUND)
         self.lower = np.full((n_agents, n_full), -_NO_BOUND)
         self.upper[:, :n_accel], self.lower[:, :n_accel] = bound_a, -bound_a
-        self._speed_upper = _view(self.upper, self._speed, (n_agents, n_speed, 4))
-        self._speed_lower = _view(self.lower, self._speed, (n_agents, n_speed, 4))
-        self._speed_recovery = recovery_profile(config, speed=True)[None, :n_speed, None]
+        self._speed_recovery = recovery_profile(config, speed=True)[:n_speed]
         self._identity = np.eye(n_inputs)
         # one daqp workspace per row count, shared by the agents of that count: the warm start is
         # each agent's own (its active set, passed in as constraint senses)
@@ -147,31 +146,29 @@ class LeastDistanceQP:
         n_used : int
             Rows written: the constant rows, then N per cell row up to the most any agent uses.
         """
-        n_agents, n_steps = self.n_agents, self.config.horizon
+        n_steps = self.config.horizon
         p0, v0 = state[:, :2], state[:, 2:]
         self.used = unit_a.any(axis=2).sum(axis=1)  # cell rows of each agent (used rows first)
         used_rows = max(int(self.used.max(initial=0)), 1)
         cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
         cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
-        a_p0 = (cell_a @ p0[:, :, None])[:, :, None, 0]  # (n, K, 1)
-        a_v0 = (cell_a @ v0[:, :, None])[:, :, None, 0]
-        # A p_k <= b + r_k e, e = max(A p_0 - b, 0): A G_p,k U <= b - A p_0 - k dt A v_0 + r_k e
-        offset = cell_b[:, :, None] - a_p0
-        cell_upper = _view(self.upper, cells, (n_agents, used_rows, n_steps))
-        np.multiply(a_v0, -self._times, out=cell_upper)
-        cell_upper += offset
-        if self.config.recovery_steps:
-            cell_upper += self._recovery * np.maximum(-offset, 0.0)
-        # speed rows: -bound - r_k e_lo <= n.v_k <= bound + r_k e_hi (e: excess over the octagon)
-        speed_now = (v0 @ self._normals_v)[:, None, :]  # (n, 1, 4)
-        excess_hi = np.maximum(speed_now - self._bound_v, 0.0)
-        excess_lo = np.maximum(-speed_now - self._bound_v, 0.0)
-        np.multiply(self._speed_recovery, excess_hi, out=self._speed_upper)
-        self._speed_upper += self._bound_v - speed_now
-        np.multiply(self._speed_recovery, -excess_lo, out=self._speed_lower)
-        self._speed_lower -= self._bound_v + speed_now
-        self.upper[:, self._rest] = -v0
-        self.lower[:, self._rest] = -v0
+        a_p0 = (cell_a @ p0[:, :, None])[:, :, 0]  # (n, K)
+        a_v0 = (cell_a @ v0[:, :, None])[:, :, 0]
+        speed_now = v0 @ self._normals_v  # (n, 4)
+        _fill_bounds(
+            np.ascontiguousarray(cell_b),
+            a_p0,
+            a_v0,
+            self._step_times,
+            self._recovery if self.config.recovery_steps else self._recovery[:0],
+            speed_now,
+            self._bound_v,
+            self._speed_recovery,
+            v0,
+            (self._cell_start, self._speed.start, self._rest.start),
+            self.upper,
+            self.lower,
+        )
         linear = np.hstack([p0 - goal, v0, a_prev]) @ self._gradient_w
         return linear, cells.stop
 
@@ -224,12 +221,60 @@ class LeastDistanceQP:
         return w, info["lam"]
 
 
-def _view(array: np.ndarray, columns: slice, shape: tuple) -> np.ndarray:
-    """``array[:, columns]`` reshaped to ``shape``, guaranteed a view (writes reach ``array``)."""
-    view = array[:, columns].reshape(shape)
-    if view.size and not np.shares_memory(view, array):
-        raise AssertionError("reshape copied")  # pragma: no cover - numpy layout guarantee
-    return view
+@njit(cache=True)
+def _fill_bounds(
+    cell_b,
+    a_p0,
+    a_v0,
+    step_times,
+    recovery,
+    speed_now,
+    bound_v,
+    speed_recovery,
+    v0,
+    starts,
+    upper,
+    lower,
+):  # pragma: no cover - compiled; tested against the numpy formulation (tests/test_mpc_kernels.py)
+    """The bounds of every agent's speed, rest and cell rows (the first ``a_p0.shape[1]`` cell
+    rows, N steps each) into ``upper`` and ``lower``, element by element with the operations of
+    the numpy formulation in its order (so the same values bit for bit):
+
+    - cell row j, step k: ``A p_k <= b + r_k e`` with ``e = max(A p_0 - b, 0)`` gives
+      ``A G_p,k U <= -t_k A v_0 + (b - A p_0) + r_k max(-(b - A p_0), 0)`` (``recovery`` empty:
+      R = 0, no allowance term);
+    - speed row (step k, normal j): ``-bound - r_k e_lo <= n.v_k <= bound + r_k e_hi``, the
+      excesses ``e`` of the current speed over the octagon;
+    - rest: ``v_N = 0``, i.e. ``G_v,N U = -v_0``.
+    """
+    cell_start, speed_start, rest_start = starts
+    n_steps, n_speed = step_times.shape[0], speed_recovery.shape[0]
+    for i in range(a_p0.shape[0]):
+        for j in range(a_p0.shape[1]):
+            offset = cell_b[i, j] - a_p0[i, j]
+            column = cell_start + j * n_steps
+            for k in range(n_steps):
+                bound = a_v0[i, j] * -step_times[k] + offset
+                if recovery.shape[0]:
+                    bound = bound + recovery[k] * _maximum_zero(-offset)
+                upper[i, column + k] = bound
+        for j in range(4):
+            speed = speed_now[i, j]
+            excess_hi = _maximum_zero(speed - bound_v)
+            excess_lo = _maximum_zero(-speed - bound_v)
+            for k in range(n_speed):
+                column = speed_start + 4 * k + j
+                upper[i, column] = speed_recovery[k] * excess_hi + (bound_v - speed)
+                lower[i, column] = speed_recovery[k] * -excess_lo - (bound_v + speed)
+        for c in range(2):
+            upper[i, rest_start + c] = -v0[i, c]
+            lower[i, rest_start + c] = -v0[i, c]
+
+
+@njit(cache=True)
+def _maximum_zero(x):  # pragma: no cover - compiled
+    """``np.maximum(x, 0.0)`` (NaN stays NaN)."""
+    return x if (x > 0.0 or x != x) else 0.0
 
 
 def solve_cold(config: MPCConfig, state, cell_a, cell_b, goal, a_prev) -> np.ndarray:

@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 SOLVERS = ("daqp", "casadi-daqp", "qpoases", "osqp", "ipopt")
 SPEED_RECOVERY_STEPS = 3  # steps over which a speed above the limit must be brought back
@@ -234,6 +235,10 @@ def rollout(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Integrate the double integrator exactly under piecewise-constant inputs.
 
+    ``v_k = v_0 + dt (a_0 + ... + a_{k-1})``, ``p_k = p_0 + sum_{j<k} (dt v_j + dt^2/2 a_j)``,
+    the sums running in step order (one compiled pass; its numpy formulation, cumulative sums
+    along the horizon, is kept in tests/test_mpc_kernels.py and agrees bit for bit).
+
     Parameters
     ----------
     position, velocity : np.ndarray
@@ -248,14 +253,40 @@ def rollout(
     positions, velocities : np.ndarray
         States at the grid times, shape (n, N+1, 2) each.
     """
-    velocities = velocity[:, None, :] + dt * np.concatenate(
-        [np.zeros_like(accel[:, :1]), np.cumsum(accel, axis=1)], axis=1
-    )
-    steps = dt * velocities[:, :-1] + 0.5 * dt**2 * accel
-    positions = position[:, None, :] + np.concatenate(
-        [np.zeros_like(accel[:, :1]), np.cumsum(steps, axis=1)], axis=1
-    )
+    accel = np.ascontiguousarray(accel, dtype=np.float64)
+    n_agents, n_steps = accel.shape[:2]
+    start = np.empty((2, n_agents, 2))
+    start[0], start[1] = position, velocity  # (broadcasts and checks the shapes)
+    positions = np.empty((n_agents, n_steps + 1, 2))
+    velocities = np.empty((n_agents, n_steps + 1, 2))
+    _rollout(start, accel, float(dt), 0.5 * dt**2, positions, velocities)
     return positions, velocities
+
+
+@njit(cache=True)
+def _rollout(
+    start, accel, dt, half_dt2, positions, velocities
+):  # pragma: no cover - compiled; tested against the numpy formulation (tests/test_mpc_kernels.py)
+    """`rollout` into ``positions`` and ``velocities``; ``start`` = (p_0, v_0), each (n, 2).
+
+    The same operations in the same order as the cumulative sums: the first partial sum is the
+    first term itself, the state at k = 0 is ``x_0 + 0.0`` (as ``x_0 + dt * 0``)."""
+    n_agents, n_steps = accel.shape[0], accel.shape[1]
+    for i in range(n_agents):
+        for c in range(2):
+            p0, v0 = start[0, i, c], start[1, i, c]
+            velocities[i, 0, c] = v0 + dt * 0.0
+            positions[i, 0, c] = p0 + 0.0
+            accel_sum = 0.0
+            step_sum = 0.0
+            for k in range(n_steps):
+                step = dt * velocities[i, k, c] + half_dt2 * accel[i, k, c]
+                if k == 0:
+                    accel_sum, step_sum = accel[i, k, c], step
+                else:
+                    accel_sum, step_sum = accel_sum + accel[i, k, c], step_sum + step
+                velocities[i, k + 1, c] = v0 + dt * accel_sum
+                positions[i, k + 1, c] = p0 + step_sum
 
 
 def cost_matrices(config: MPCConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

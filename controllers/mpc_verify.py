@@ -15,6 +15,7 @@ import functools
 import math
 
 import numpy as np
+from numba import njit
 
 from oavc.controllers.base import Plan
 from oavc.controllers.mpc_model import MPCConfig, octagon_rows, recovery_profile, rollout
@@ -52,26 +53,45 @@ def normalize_cells(
             f"A must be (n, K', 2) and b (n, K'), got {cell_a.shape} and {cell_b.shape}"
         )
     n_agents, n_given = cell_b.shape
-    finite = np.isfinite(cell_a).all(axis=(1, 2)) & np.isfinite(cell_b).all(axis=1)
-    if finite.all():  # the usual case: nothing to clean
-        a_clean, b_clean = cell_a, cell_b
-    else:
-        a_clean = np.where(np.isfinite(cell_a), cell_a, 0.0)
-        b_clean = np.where(np.isfinite(cell_b), cell_b, 1.0)
-    norms = np.sqrt(np.einsum("nkd,nkd->nk", a_clean, a_clean))
-    zero_row = norms <= 1e-12
-    valid = finite & ~(zero_row & (b_clean < 0)).any(axis=1)
-    scale = np.where(zero_row, 1.0, norms)
-    unit_rows = np.where(zero_row[..., None], 0.0, a_clean / scale[..., None])
-    unit_offsets = np.where(zero_row, 1.0, b_clean / scale)
-    if (zero_row[:, :-1] > zero_row[:, 1:]).any():  # used rows first, then padding
-        order = np.argsort(zero_row, axis=1, kind="stable")
-        rows = np.arange(n_agents)[:, None]
-        unit_rows, unit_offsets = unit_rows[rows, order], unit_offsets[rows, order]
-    unit_a, unit_b, too_many = pad_halfplanes(unit_rows, unit_offsets, n_rows)
-    if too_many.any():
+    unit_a, unit_b = np.zeros((n_agents, n_rows, 2)), np.ones((n_agents, n_rows))
+    valid = np.empty(n_agents, dtype=np.bool_)
+    if n_given > n_rows:  # as `pad_halfplanes` reports it
         raise ValueError(f"{n_given} cell half-planes given, the MPC was built for {n_rows}")
+    _normalize_cells(
+        np.ascontiguousarray(cell_a), np.ascontiguousarray(cell_b), unit_a, unit_b, valid
+    )
     return unit_a, unit_b, valid
+
+
+@njit(cache=True)
+def _normalize_cells(
+    cell_a, cell_b, unit_a, unit_b, valid
+):  # pragma: no cover - compiled; tested against the numpy formulation (tests/test_mpc_kernels.py)
+    """`normalize_cells` into ``unit_a`` (zeros) and ``unit_b`` (ones), agent by agent: a
+    non-finite entry counts as 0 (normal) or 1 (offset) and makes the agent invalid; rows of norm
+    <= 1e-12 are dropped (invalid if b < 0); the others, scaled to unit normals, keep their order."""
+    for i in range(cell_b.shape[0]):
+        finite = True
+        for k in range(cell_b.shape[1]):
+            for d in range(2):
+                finite &= np.isfinite(cell_a[i, k, d])
+            finite &= np.isfinite(cell_b[i, k])
+        ok, row = finite, 0
+        for k in range(cell_b.shape[1]):
+            a0, a1, offset = cell_a[i, k, 0], cell_a[i, k, 1], cell_b[i, k]
+            if not finite:
+                a0 = a0 if np.isfinite(a0) else 0.0
+                a1 = a1 if np.isfinite(a1) else 0.0
+                offset = offset if np.isfinite(offset) else 1.0
+            norm = np.sqrt(a0 * a0 + a1 * a1)
+            if norm <= 1e-12:
+                if offset < 0:
+                    ok = False
+                continue
+            unit_a[i, row, 0], unit_a[i, row, 1] = a0 / norm, a1 / norm
+            unit_b[i, row] = offset / norm
+            row += 1
+        valid[i] = ok
 
 
 def halfplanes_from_vertices(cells: list[np.ndarray], n_rows: int) -> tuple[np.ndarray, np.ndarray]:
@@ -145,18 +165,73 @@ def verify_plans(
         every a_k.
     """
     normals_v, bound_v, normals_a, bound_a, recovery, speed_recovery = _limits(config)
-    rows_t = unit_a.transpose(0, 2, 1)  # (n, 2, K)
-    excursion = np.maximum((positions[:, :1] @ rows_t)[:, 0] - unit_b, 0.0)
-    allowed = recovery[None, :, None] * excursion[:, None, :]
-    slack = positions[:, 1:] @ rows_t - unit_b[:, None, :]
-    inside = (slack <= allowed + tol).all(axis=(1, 2))
-    speed_excess = np.maximum(velocities[:, 0] @ normals_v.T - bound_v, 0.0)  # (n, 8)
-    speed_allowed = speed_recovery[None, :, None] * speed_excess[:, None, :]
-    speed_ok = (velocities[:, 1:-1] @ normals_v.T <= bound_v + speed_allowed + tol).all(axis=(1, 2))
-    accel_ok = (accel @ normals_a.T <= bound_a + tol).all(axis=(1, 2))
-    rest = np.linalg.norm(velocities[:, -1], axis=1) <= tol
-    finite = np.isfinite(accel).all(axis=(1, 2)) & np.isfinite(positions).all(axis=(1, 2))
-    return inside & speed_ok & accel_ok & rest & finite
+    arrays = [np.ascontiguousarray(x, dtype=np.float64) for x in (unit_a, unit_b, positions)]
+    velocities = np.ascontiguousarray(velocities, dtype=np.float64)
+    accel = np.ascontiguousarray(accel, dtype=np.float64)
+    n_agents, n_steps = accel.shape[:2]
+    if positions.shape != (n_agents, n_steps + 1, 2) or velocities.shape != positions.shape:
+        raise ValueError(f"plans of {n_steps} steps need states (n, {n_steps + 1}, 2)")
+    if unit_a.shape[0] != n_agents or unit_b.shape != unit_a.shape[:2]:
+        raise ValueError(f"cell rows must cover the {n_agents} plans")
+    ok = np.empty(n_agents, dtype=np.bool_)
+    limits = (normals_v, bound_v, normals_a, bound_a, recovery, speed_recovery)
+    _verify_plans(*arrays, velocities, accel, *limits, float(tol), ok)
+    return ok
+
+
+@njit(cache=True)
+def _verify_plans(
+    unit_a,
+    unit_b,
+    positions,
+    velocities,
+    accel,
+    normals_v,
+    bound_v,
+    normals_a,
+    bound_a,
+    recovery,
+    speed_recovery,
+    tol,
+    ok,
+):  # pragma: no cover - compiled; tested against the numpy formulation (tests/test_mpc_kernels.py)
+    """`verify_plans` into ``ok``: the same checks with the same tolerance, agent by agent (the
+    products are summed in their own order: values may differ from numpy's in the last bit)."""
+    n_steps, n_rows = accel.shape[1], unit_b.shape[1]
+    for i in range(accel.shape[0]):
+        good = True
+        for k in range(n_steps + 1):  # finite plan
+            for c in range(2):
+                good &= np.isfinite(positions[i, k, c])
+                if k < n_steps:
+                    good &= np.isfinite(accel[i, k, c])
+        vx, vy = velocities[i, n_steps, 0], velocities[i, n_steps, 1]
+        good &= np.sqrt(vx * vx + vy * vy) <= tol  # rest at N
+        for j in range(n_rows):  # cell, with the decaying allowance where p_0 is outside
+            a0, a1, offset = unit_a[i, j, 0], unit_a[i, j, 1], unit_b[i, j]
+            excursion = positions[i, 0, 0] * a0 + positions[i, 0, 1] * a1 - offset
+            excursion = _maximum_zero(excursion)
+            for k in range(1, n_steps + 1):
+                slack = positions[i, k, 0] * a0 + positions[i, k, 1] * a1 - offset
+                good &= slack <= recovery[k - 1] * excursion + tol
+        for j in range(normals_v.shape[0]):  # speed octagon at 1..N-1, accel octagon at 0..N-1
+            n0, n1 = normals_v[j, 0], normals_v[j, 1]
+            excess = velocities[i, 0, 0] * n0 + velocities[i, 0, 1] * n1 - bound_v
+            excess = _maximum_zero(excess)
+            for k in range(1, n_steps):
+                speed = velocities[i, k, 0] * n0 + velocities[i, k, 1] * n1
+                good &= speed <= bound_v + speed_recovery[k - 1] * excess + tol
+        for j in range(normals_a.shape[0]):
+            n0, n1 = normals_a[j, 0], normals_a[j, 1]
+            for k in range(n_steps):
+                good &= accel[i, k, 0] * n0 + accel[i, k, 1] * n1 <= bound_a + tol
+        ok[i] = good
+
+
+@njit(cache=True)
+def _maximum_zero(x):  # pragma: no cover - compiled
+    """``np.maximum(x, 0.0)`` (NaN stays NaN)."""
+    return x if (x > 0.0 or x != x) else 0.0
 
 
 @functools.lru_cache(maxsize=16)
