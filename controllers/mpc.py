@@ -275,7 +275,9 @@ class CellMPC:
         if self._plan is not None and t < self._plan.t0 - 1e-9:
             raise ValueError(f"time went backwards: {t} < {self._plan.t0}")
         to_solve = active & valid
-        unit_a[~to_solve], unit_b[~to_solve] = 0.0, 1.0  # trivially feasible dummy problems
+        everyone = bool(to_solve.all())
+        if not everyone:
+            unit_a[~to_solve], unit_b[~to_solve] = 0.0, 1.0  # trivially feasible dummy problems
         guess, applied = self._warm_start_and_previous_input(t)
         state = np.hstack([position, velocity])
         if self._direct:
@@ -293,20 +295,25 @@ class CellMPC:
         emergency[list(rescued)] = True
         ok |= emergency
         plan = Plan(t, accel, positions, velocities, self.config.dt)
-        if not ok.all():
+        all_ok = bool(ok.all())
+        if not all_ok:
             plan = merge_plans(ok, plan, self._fallback_plan(t, position, velocity))
-        status = np.full(self.n_agents, SolveStatus.FAILED, dtype=object)
-        status[ok] = SolveStatus.OK
-        status[emergency] = SolveStatus.EMERGENCY
-        status[active & ~valid] = SolveStatus.INVALID_CELL
-        status[~active] = SolveStatus.INACTIVE
+        if everyone and all_ok and not rescued:  # the usual tick: every agent solved and verified
+            status = [SolveStatus.OK] * self.n_agents
+        else:
+            status = np.full(self.n_agents, SolveStatus.FAILED, dtype=object)
+            status[ok] = SolveStatus.OK
+            status[emergency] = SolveStatus.EMERGENCY
+            status[active & ~valid] = SolveStatus.INVALID_CELL
+            status[~active] = SolveStatus.INACTIVE
+            status = list(status)
         fallbacks = int((active & ~ok).sum())
         self.total_solves += int(active.sum())
         self.total_fallbacks += fallbacks
         self.total_emergency += len(rescued)
         self._plan = plan
         elapsed = time.perf_counter() - start
-        return ControlStep(plan, ok, fallbacks, elapsed, list(status), len(rescued))
+        return ControlStep(plan, ok, fallbacks, elapsed, status, len(rescued))
 
     def _solve_emergency(self, agents, state, unit_a, unit_b, goal, applied) -> dict:
         """Re-solve the given agents with the full acceleration limit; verified inputs by agent."""

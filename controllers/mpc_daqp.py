@@ -148,7 +148,7 @@ class LeastDistanceQP:
         """
         n_steps = self.config.horizon
         p0, v0 = state[:, :2], state[:, 2:]
-        self.used = unit_a.any(axis=2).sum(axis=1)  # cell rows of each agent (used rows first)
+        self.used = _count_rows(unit_a)  # cell rows of each agent (used rows first)
         used_rows = max(int(self.used.max(initial=0)), 1)
         cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
         cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
@@ -179,18 +179,15 @@ class LeastDistanceQP:
         """
         linear, n_used = self.data(state, unit_a, unit_b, goal, a_prev)
         # agent i's rows: the constant ones and N per used cell row (its used rows come first)
+        agents = np.asarray(agents, dtype=np.intp)
         sizes = self._cell_start + self.config.horizon * self.used[agents]
         solutions = np.empty((len(agents), 2 * self.config.horizon))
         multipliers = np.zeros((len(agents), n_used))
-        for j, i in enumerate(agents):
-            size = int(sizes[j])
-            solutions[j], multipliers[j, :size] = self._solve_one(
-                int(i), unit_a[i], linear[i], size
-            )
+        for j, (i, size) in enumerate(zip(agents.tolist(), sizes.tolist(), strict=True)):
+            solutions[j], multipliers[j, :size] = self._solve_one(i, unit_a[i], linear[i], size)
         self.rows_used += sizes.sum()
         if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
-            flags = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
-            self._warm[agents, :n_used] = flags
+            _active_set(multipliers, agents, self._warm)
         return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)
 
     def _solve_one(self, i: int, cell_a, linear, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -269,6 +266,29 @@ def _fill_bounds(
         for c in range(2):
             upper[i, rest_start + c] = -v0[i, c]
             lower[i, rest_start + c] = -v0[i, c]
+
+
+@njit(cache=True)
+def _active_set(
+    multipliers, agents, warm
+):  # pragma: no cover - compiled; tested in test_mpc_kernels
+    """daqp's constraint senses of each solved agent's active set into its row of ``warm``:
+    ``(lam != 0) ACTIVE + (lam < 0) LOWER`` for its first ``multipliers.shape[1]`` rows."""
+    for j in range(agents.shape[0]):
+        for k in range(multipliers.shape[1]):
+            lam = multipliers[j, k]
+            warm[agents[j], k] = (_ACTIVE if lam != 0.0 else 0) + (_LOWER if lam < 0.0 else 0)
+
+
+@njit(cache=True)
+def _count_rows(unit_a):  # pragma: no cover - compiled; tested in tests/test_mpc_kernels.py
+    """``unit_a.any(axis=2).sum(axis=1)``: rows with a nonzero (or NaN) entry, per agent."""
+    counts = np.zeros(unit_a.shape[0], dtype=np.int64)
+    for i in range(unit_a.shape[0]):
+        for k in range(unit_a.shape[1]):
+            if unit_a[i, k, 0] != 0.0 or unit_a[i, k, 1] != 0.0:
+                counts[i] += 1
+    return counts
 
 
 @njit(cache=True)

@@ -260,3 +260,22 @@ def test_bounds_match_numpy_bit_for_bit(recovery_steps):
         qp.data(state, unit_a, unit_b, goal, a_prev)
         assert qp.upper.tobytes() == upper.tobytes()
         assert qp.lower.tobytes() == lower.tobytes()
+
+
+def test_row_count_and_active_set_match_numpy():
+    from oavc.controllers.mpc_daqp import _ACTIVE, _LOWER, _active_set, _count_rows  # noqa: PLC0415
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        unit_a = rng.normal(size=(7, 16, 2)) * (rng.random((7, 16, 1)) < 0.6)
+        unit_a[0, 3] = [-0.0, 0.0]
+        unit_a[1, 2] = [np.nan, 0.0]
+        np.testing.assert_array_equal(_count_rows(unit_a), unit_a.any(axis=2).sum(axis=1))
+        multipliers = rng.normal(size=(4, 50)) * (rng.random((4, 50)) < 0.2)
+        multipliers[0, :2] = [-0.0, np.nan]
+        agents = rng.choice(7, 4, replace=False).astype(np.intp)
+        warm = rng.integers(0, 4, (7, 60)).astype(np.intc)
+        expected = warm.copy()
+        expected[agents, :50] = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
+        _active_set(multipliers, agents, warm)
+        np.testing.assert_array_equal(warm, expected)
