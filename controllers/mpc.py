@@ -25,10 +25,10 @@ the CasADi path with the same answers to 1e-9 (benchmarks/mpc.py). ``solver = "c
 the former path (one CasADi Function, mapped over agents, with CasADi's daqp plugin); qpoases, osqp
 and ipopt go through CasADi too.
 Plans are made with a reserve (``nominal_accel_fraction`` of a_max); an agent whose nominal QP fails
-is re-solved with the full a_max (status ``emergency``). Every answer is VERIFIED in numpy
-(`oavc.controllers.mpc_verify`); an unverified answer is a fallback: the agent follows its previous
-plan (inside its previous cell, ending at rest), or, without one, brakes to rest as hard as the
-limits allow.
+is re-solved with the full a_max (status ``emergency``). Every answer is VERIFIED independently of
+the solver (`oavc.controllers.mpc_verify`); an unverified answer is a fallback: the agent follows
+its previous plan (inside its previous cell, ending at rest), or, without one, brakes to rest as
+hard as the limits allow.
 
 Warm start: the direct daqp path starts from each agent's previous active set. On the CasADi paths
 the previous inputs shifted by one step are passed as the initial guess ``x0``; the CasADi 3.8.2

@@ -37,6 +37,23 @@ than daqp saved (0.124 against 0.091 ms per agent-solve, CPU, same run), so it w
 A solver exit flag below 1 gives NaN inputs, so the plan fails verification
 (`oavc.controllers.mpc_verify.verify_plans`, unchanged); the CasADi path left that to verification
 alone.
+
+Compiled passes (numba, ``cache=True``; issue 12): the bounds of every agent's speed, rest and cell
+rows (`_fill_bounds`), the row count and the warm-start senses are one compiled pass each, with
+the numpy formulation's operations in its order (the same bounds bit for bit:
+tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
+speed normals, the gradient, the cell rows, ``w -> U``) stay numpy calls: a kernel would sum them
+in its own order (and BLAS may fuse multiply-adds), and daqp would see other last bits.
+
+Where the time of a solve goes (paper_moving_target's 4,016 calls, CPU, measured on the loaded
+machine): daqp's own ``update`` about 30 us (it copies and normalizes every one of the ~229 rows,
+40 columns, each call; the warm working set has only ~4 rows, 2 iterations warm against 6 from
+scratch) and its ``solve`` about 10 us, the cell-row product about 5 us; daqp's Python glue is
+small: driving its C functions directly through ctypes (the workspace functions the wheel
+exports, ``daqp_update_ldp`` and ``daqp_solve`` on the same arrays, the same answers bit for
+bit) measured no faster than ``daqp.Model`` in an A/B on the same calls (1.12 against 1.10 ms
+per tick), so it was dropped. What is left per agent is daqp itself; a further cut needs fewer
+rows or another solver.
 """
 
 from __future__ import annotations

@@ -14,8 +14,9 @@ The norm limits are replaced by the regular octagon inscribed in the disc (verti
 facets at distance ``limit cos(pi/8)``, `octagon_rows`): an INNER approximation, so every feasible
 plan respects the true disc limit, at the price of 7.6% of the limit in the facet directions.
 
-Pure numpy: the QP built from these pieces is in `oavc.controllers.mpc_qp`, the checks of its
-answers in `oavc.controllers.mpc_verify`.
+Numpy, and one compiled pass (`rollout`, numba, its numpy formulation kept in
+tests/test_mpc_kernels.py): the QP built from these pieces is in `oavc.controllers.mpc_qp`, the
+checks of its answers in `oavc.controllers.mpc_verify`.
 """
 
 from __future__ import annotations

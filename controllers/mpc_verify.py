@@ -1,12 +1,13 @@
 """Checks and fallbacks of the MPC: cell rows in, plans verified, braking and carried-over plans.
 
-Every answer of the QP is VERIFIED here in numpy, independently of the solver (cell, terminal rest,
-limits: `verify_plans`); an unverified answer is a fallback: the agent follows its previous plan
-continued on its own grid (`continue_plan`: inside its previous cell, ending at rest), or, without
-one, brakes to rest as hard as the limits allow (`brake_inputs`). `merge_plans` puts fresh and
-fallback plans together agent by agent. Cell rows come in through `normalize_cells` (unit rows,
-padded with :func:`oavc.validation.pad_halfplanes`); `halfplanes_from_vertices` builds them from
-polygons.
+Every answer of the QP is VERIFIED here, independently of the solver (cell, terminal rest, limits:
+`verify_plans`, one compiled pass over all agents whose numpy formulation is kept in
+tests/test_mpc_kernels.py and gives the same verdicts); an unverified answer is a fallback: the
+agent follows its previous plan continued on its own grid (`continue_plan`: inside its previous
+cell, ending at rest), or, without one, brakes to rest as hard as the limits allow (`brake_inputs`).
+`merge_plans` puts fresh and fallback plans together agent by agent. Cell rows come in through
+`normalize_cells` (unit rows, padded with :func:`oavc.validation.pad_halfplanes`);
+`halfplanes_from_vertices` builds them from polygons.
 """
 
 from __future__ import annotations
