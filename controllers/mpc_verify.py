@@ -210,6 +210,8 @@ def _verify_plans(
         good &= np.sqrt(vx * vx + vy * vy) <= tol  # rest at N
         for j in range(n_rows):  # cell, with the decaying allowance where p_0 is outside
             a0, a1, offset = unit_a[i, j, 0], unit_a[i, j, 1], unit_b[i, j]
+            if a0 == 0.0 and a1 == 0.0 and offset >= 0.0:
+                continue  # padding: slack -b <= 0 <= tol at every finite position (else not good)
             excursion = positions[i, 0, 0] * a0 + positions[i, 0, 1] * a1 - offset
             excursion = _maximum_zero(excursion)
             for k in range(1, n_steps + 1):

@@ -210,12 +210,14 @@ def test_verify_plans_gives_the_numpy_verdicts(recovery_steps):
         positions, velocities = rollout(start, velocity, accel, config.dt)
         accel[0, 3, 0] = np.nan
         positions[1, 5, 1] = np.inf
+        unit_a, unit_b = unit_a.copy(), unit_b.copy()  # zero rows with b < 0 (within tol or not)
+        unit_b[2, 6], unit_b[3, 7], unit_b[4, 15] = -0.5 * VERIFY_TOL, -2 * VERIFY_TOL, -1.0
         got = verify_plans(config, unit_a, unit_b, positions, velocities, accel)
         expected = verify_plans_numpy(config, unit_a, unit_b, positions, velocities, accel)
         np.testing.assert_array_equal(got, expected)
         verdicts.append(got)
     verdicts = np.concatenate(verdicts)
-    assert 0.2 < verdicts.mean() < 0.9  # both verdicts are exercised
+    assert 0.1 < verdicts.mean() < 0.9  # both verdicts are exercised
 
 
 def test_verify_plans_at_the_tolerance():
