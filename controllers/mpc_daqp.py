@@ -65,6 +65,7 @@ from numba import njit
 from oavc.controllers.mpc_model import (
     MPCConfig,
     cost_matrices,
+    maximum_zero,
     octagon_rows,
     prediction_matrices,
     recovery_profile,
@@ -270,12 +271,12 @@ def _fill_bounds(
             for k in range(n_steps):
                 bound = a_v0[i, j] * -step_times[k] + offset
                 if recovery.shape[0]:
-                    bound = bound + recovery[k] * _maximum_zero(-offset)
+                    bound = bound + recovery[k] * maximum_zero(-offset)
                 upper[i, column + k] = bound
         for j in range(4):
             speed = speed_now[i, j]
-            excess_hi = _maximum_zero(speed - bound_v)
-            excess_lo = _maximum_zero(-speed - bound_v)
+            excess_hi = maximum_zero(speed - bound_v)
+            excess_lo = maximum_zero(-speed - bound_v)
             for k in range(n_speed):
                 column = speed_start + 4 * k + j
                 upper[i, column] = speed_recovery[k] * excess_hi + (bound_v - speed)
@@ -306,12 +307,6 @@ def _count_rows(unit_a):  # pragma: no cover - compiled; tested in tests/test_mp
             if unit_a[i, k, 0] != 0.0 or unit_a[i, k, 1] != 0.0:
                 counts[i] += 1
     return counts
-
-
-@njit(cache=True)
-def _maximum_zero(x):  # pragma: no cover - compiled
-    """``np.maximum(x, 0.0)`` (NaN stays NaN)."""
-    return x if (x > 0.0 or x != x) else 0.0
 
 
 def solve_cold(config: MPCConfig, state, cell_a, cell_b, goal, a_prev) -> np.ndarray:

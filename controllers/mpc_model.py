@@ -290,6 +290,12 @@ def _rollout(
                 positions[i, k + 1, c] = p0 + step_sum
 
 
+@njit(cache=True)
+def maximum_zero(x):  # pragma: no cover - compiled
+    """``np.maximum(x, 0.0)`` in compiled code (NaN stays NaN)."""
+    return x if (x > 0.0 or x != x) else 0.0
+
+
 def cost_matrices(config: MPCConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Constant parts of the condensed cost ``1/2 U' H U + f' U``.
 

@@ -19,7 +19,13 @@ import numpy as np
 from numba import njit
 
 from oavc.controllers.base import Plan
-from oavc.controllers.mpc_model import MPCConfig, octagon_rows, recovery_profile, rollout
+from oavc.controllers.mpc_model import (
+    MPCConfig,
+    maximum_zero,
+    octagon_rows,
+    recovery_profile,
+    rollout,
+)
 from oavc.validation import pad_halfplanes
 
 VERIFY_TOL = 1e-6  # m, m/s, m/s^2: slack allowed on every checked constraint
@@ -213,14 +219,14 @@ def _verify_plans(
             if a0 == 0.0 and a1 == 0.0 and offset >= 0.0:
                 continue  # padding: slack -b <= 0 <= tol at every finite position (else not good)
             excursion = positions[i, 0, 0] * a0 + positions[i, 0, 1] * a1 - offset
-            excursion = _maximum_zero(excursion)
+            excursion = maximum_zero(excursion)
             for k in range(1, n_steps + 1):
                 slack = positions[i, k, 0] * a0 + positions[i, k, 1] * a1 - offset
                 good &= slack <= recovery[k - 1] * excursion + tol
         for j in range(normals_v.shape[0]):  # speed octagon at 1..N-1, accel octagon at 0..N-1
             n0, n1 = normals_v[j, 0], normals_v[j, 1]
             excess = velocities[i, 0, 0] * n0 + velocities[i, 0, 1] * n1 - bound_v
-            excess = _maximum_zero(excess)
+            excess = maximum_zero(excess)
             for k in range(1, n_steps):
                 speed = velocities[i, k, 0] * n0 + velocities[i, k, 1] * n1
                 good &= speed <= bound_v + speed_recovery[k - 1] * excess + tol
@@ -229,12 +235,6 @@ def _verify_plans(
             for k in range(n_steps):
                 good &= accel[i, k, 0] * n0 + accel[i, k, 1] * n1 <= bound_a + tol
         ok[i] = good
-
-
-@njit(cache=True)
-def _maximum_zero(x):  # pragma: no cover - compiled
-    """``np.maximum(x, 0.0)`` (NaN stays NaN)."""
-    return x if (x > 0.0 or x != x) else 0.0
 
 
 @functools.lru_cache(maxsize=16)
