@@ -257,7 +257,11 @@ def rollout(
     accel = np.ascontiguousarray(accel, dtype=np.float64)
     n_agents, n_steps = accel.shape[:2]
     start = np.empty((2, n_agents, 2))
-    start[0], start[1] = position, velocity  # (broadcasts and checks the shapes)
+    for k, (name, value) in enumerate((("position", position), ("velocity", velocity))):
+        value = np.asarray(value, dtype=np.float64)
+        if value.shape != (n_agents, 2):
+            raise ValueError(f"{name} must have shape ({n_agents}, 2), got {value.shape}")
+        start[k] = value
     positions = np.empty((n_agents, n_steps + 1, 2))
     velocities = np.empty((n_agents, n_steps + 1, 2))
     _rollout(start, accel, float(dt), 0.5 * dt**2, positions, velocities)

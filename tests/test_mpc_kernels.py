@@ -157,6 +157,8 @@ def test_rollout_takes_views():
     got = rollout(state[:, :2], state[:, 2:], accel, 0.1)
     expected = rollout_numpy(state[:, :2], state[:, 2:], accel, 0.1)
     assert all(np.array_equal(g, e) for g, e in zip(got, expected, strict=True))
+    with pytest.raises(ValueError, match="velocity must have shape"):
+        rollout(state[:, :2], state[0, 2:], accel, 0.1)
 
 
 @pytest.mark.parametrize(("n_given", "non_finite"), [(1, 0.0), (6, 0.0), (16, 0.0), (9, 0.05)])
