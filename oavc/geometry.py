@@ -372,6 +372,7 @@ def compute_view_cells(
     agents=None,
     yield_to_neighbours: bool = False,
     view_shift=None,
+    workspace: Workspace | None = None,
 ) -> CellSet:
     """Each agent's cell from its own view, all in one batched pass.
 
@@ -395,6 +396,10 @@ def compute_view_cells(
         the buffered kinds only; the diagonal is ignored). The loop grows it with the age of
         ``i``'s information on ``k`` (README "Safety argument under imperfect knowledge").
         None: no extra shift.
+    workspace : Workspace or None
+        Arrays kept across calls (a planner keeps one): the large per-call tables (``n (m + n)``
+        and ``n^2`` entries) are refilled in place instead of allocated afresh. None: fresh
+        arrays. The result is the same either way.
 
     The other arguments are those of :func:`compute_cells` (``yield_to_neighbours`` applies to
     every listed agent).
@@ -427,26 +432,25 @@ def compute_view_cells(
     if n == 0 or selected.size == 0:
         return CellSet([], [], [], np.zeros(0, dtype=bool))
     m = len(obstacle_set)
+    workspace = Workspace() if workspace is None else workspace
     world = _make_world(p, obstacle_set, box, kind, r_s, s, r_n, shifts)
     alpha, beta, gamma = obstacle_set._cached_site_constants(kind, r_s, n * n, r_n)
-    if shifts is not None and kind in _BUFFERED:  # view i's agent k: site m + i n + k
-        beta = beta.copy()
-        beta[m:] = np.tile(shifts[1], n)
+    extra = None
     if view_shift is not None and kind in _BUFFERED:
         extra = np.asarray(view_shift, dtype=float)
         if extra.shape != (n, n) or not np.isfinite(extra).all() or np.any(extra < 0.0):
             raise ValueError(f"view_shift must be finite, >= 0 and of shape ({n}, {n})")
-        beta = np.concatenate([beta[:m], beta[m:] + extra.reshape(-1)])  # a copy: beta is cached
-    sites = np.concatenate([obstacle_set.centres, stacked.reshape(-1, 2)])
+    if kind in _BUFFERED and (shifts is not None or extra is not None):
+        beta = _view_beta(beta, m, n, None if shifts is None else shifts[1], extra, workspace)
+    sites = workspace.array("sites", (m + n * n, 2))  # obstacle centres, then the views
+    sites[:m] = obstacle_set.centres
+    sites[m:] = stacked.reshape(-1, 2)
     world = world._replace(sites=sites, alpha=alpha, beta=beta, gamma=gamma)
-    # row of agent i: the obstacles, then view i's agents; its own entry points at site m + i,
-    # which _candidate_table marks as itself (no other row holds that site)
-    site_ids = np.empty((selected.size, m + n), dtype=np.intp)
-    site_ids[:, :m] = np.arange(m)
-    site_ids[:, m:] = m + selected[:, None] * n + np.arange(n)
-    site_ids[np.arange(selected.size), m + selected] = m + selected
+    site_ids = _view_site_ids(m, n, selected, workspace)
     with np.errstate(divide="ignore", invalid="ignore"):
-        table = _candidate_table(world, selected, site_ids, _infinities(selected.size))
+        table = _candidate_table(
+            world, selected, site_ids, _infinities(selected.size), workspace=workspace
+        )
         agent_dist = table.dist[:, m:]
         if agent_dist.size and agent_dist.min() <= COINCIDENCE_TOLERANCE:
             row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
@@ -463,6 +467,61 @@ def compute_view_cells(
     empty = np.zeros(n, dtype=bool)
     empty[selected[blocked]] = True
     return _listed(_assemble(n, passes, empty), selected)
+
+
+class Workspace:
+    """Arrays kept across calls of :func:`compute_view_cells`, refilled in place (internal).
+
+    At a few hundred agents the candidate tables are megabytes; allocated afresh at every tick
+    they come as new pages from the system each time (glibc maps blocks above its mmap
+    threshold directly). Nothing returned aliases these arrays. One per caller, not shared
+    between threads.
+    """
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, np.ndarray] = {}
+        self._site_ids: tuple | None = None
+
+    def array(self, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
+        """The kept array ``name`` of this shape and dtype (new if there is none), any values."""
+        kept = self._arrays.get(name)
+        if kept is None or kept.shape != shape or kept.dtype != dtype:
+            kept = self._arrays[name] = np.empty(shape, dtype=dtype)
+        return kept
+
+
+def _view_beta(beta, m, n, own_a, extra, workspace):
+    """The views' site shifts ``beta`` (m + n^2,): view i's agent k (site m + i n + k) at
+    ``own_a[k]`` when given (per-agent shifts), plus ``extra[i, k]`` (old information) when
+    given; in a workspace array (``beta`` is cached, read-only)."""
+    out = workspace.array("beta", beta.shape)
+    out[:m] = beta[:m]
+    agents = out[m:]
+    if own_a is None:
+        agents[:] = beta[m:]
+    else:
+        agents.reshape(n, n)[:] = own_a
+    if extra is not None:
+        np.add(agents, extra.reshape(-1), out=agents)
+    return out
+
+
+def _view_site_ids(m, n, selected, workspace):
+    """Site ids (b, m + n) of the views' candidate table, kept while m, n and the agents repeat.
+
+    Row of agent i: the obstacles, then view i's agents; its own entry points at site m + i,
+    which :func:`_candidate_table` marks as itself (no other row holds that site).
+    """
+    key = (m, n, selected.tobytes())
+    if workspace._site_ids is not None and workspace._site_ids[0] == key:
+        return workspace._site_ids[1]
+    site_ids = np.empty((selected.size, m + n), dtype=np.intp)
+    site_ids[:, :m] = np.arange(m)
+    site_ids[:, m:] = m + selected[:, None] * n + np.arange(n)
+    site_ids[np.arange(selected.size), m + selected] = m + selected
+    site_ids.flags.writeable = False
+    workspace._site_ids = (key, site_ids)
+    return site_ids
 
 
 def into_free_space(points, obstacles, bounds, inset: float, around_obstacles: bool = True):
@@ -755,7 +814,9 @@ class _Table(NamedTuple):
         return _Table(self.h[index], self.dist[index], ids, self.outside[index])
 
 
-def _candidate_table(world, agents, site_ids=None, outside=None, compiled: bool = True):
+def _candidate_table(
+    world, agents, site_ids=None, outside=None, compiled: bool = True, workspace=None
+):
     """Candidate half-planes of ``agents``: every site, or ``site_ids (b, M)`` per agent.
 
     With ``site_ids`` (the per-agent views and the k-d tree rows) the table is one compiled
@@ -768,11 +829,15 @@ def _candidate_table(world, agents, site_ids=None, outside=None, compiled: bool 
     if outside is None:
         outside = _infinities(len(agents))
     if site_ids is not None and compiled:
-        h, dist = _site_table(
-            world.sites, world.alpha, world.beta, world.gamma,
-            np.ascontiguousarray(site_ids, dtype=np.intp), np.ascontiguousarray(p, dtype=float),
-            m + np.asarray(agents, dtype=np.intp), -1.0 if world.s is None else float(world.s),
-            world.kind == "voronoi",
+        site_ids = np.ascontiguousarray(site_ids, dtype=np.intp)
+        if workspace is None:
+            h, dist = np.empty(site_ids.shape), np.empty(site_ids.shape)
+        else:
+            h, dist = workspace.array("h", site_ids.shape), workspace.array("dist", site_ids.shape)
+        _site_table(
+            world.sites, world.alpha, world.beta, world.gamma, site_ids,
+            np.ascontiguousarray(p, dtype=float), m + np.asarray(agents, dtype=np.intp),
+            -1.0 if world.s is None else float(world.s), world.kind == "voronoi", h, dist,
         )  # fmt: skip
         _own_shifts(world, agents, h, site_ids)
         return _Table(h, dist, site_ids, outside)
@@ -797,13 +862,12 @@ def _candidate_table(world, agents, site_ids=None, outside=None, compiled: bool 
 
 @njit(cache=True)
 def _site_table(
-    sites, alpha, beta, gamma, site_ids, p, own, s, voronoi
+    sites, alpha, beta, gamma, site_ids, p, own, s, voronoi, h, dist
 ):  # pragma: no cover - compiled; tested against _candidate_table(compiled=False)
-    """``h`` and ``dist`` (b, M) of :func:`_candidate_table` with ``site_ids``: entry (i, c) is
-    site ``j = site_ids[i, c]`` seen from ``p[i]``; ``own[i]`` is agent i's own site (marked
-    unusable); ``s < 0`` for no sensing range."""
+    """Fill ``h`` and ``dist`` (b, M) of :func:`_candidate_table` with ``site_ids``: entry
+    (i, c) is site ``j = site_ids[i, c]`` seen from ``p[i]``; ``own[i]`` is agent i's own site
+    (marked unusable); ``s < 0`` for no sensing range."""
     rows, width = site_ids.shape
-    h, dist = np.empty((rows, width)), np.empty((rows, width))
     for i in range(rows):
         px, py = p[i, 0], p[i, 1]
         for c in range(width):
@@ -819,7 +883,6 @@ def _site_table(
             if (s >= 0.0 or voronoi) and value == np.inf:
                 d = np.inf
             h[i, c], dist[i, c] = value, d
-    return h, dist
 
 
 def _own_shifts(world, agents, h, site_ids):

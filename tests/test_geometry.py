@@ -564,6 +564,40 @@ def test_view_cells_in_one_pass_equal_one_call_per_agent(seed):
     assert not got.empty.all()
 
 
+def test_view_cells_with_a_kept_workspace_equal_fresh_arrays():
+    """A Workspace reused across calls (other worlds, shapes, agents, per-agent radii, extra
+    shifts, sensing) gives exactly the cells of fresh arrays, and nothing returned aliases it."""
+    from oavc.geometry import Workspace, compute_view_cells
+
+    rng = np.random.default_rng(7)
+    workspace = Workspace()
+    for n, m, sensing, agents, radii, extra in (
+        (9, 25, None, None, 0.15, False),
+        (9, 25, 3.0, np.array([0, 3, 5, 8]), 0.15, True),
+        (9, 25, None, None, np.linspace(0.1, 0.2, 9), True),
+        (6, 12, 3.0, None, 0.1, False),
+        (9, 25, None, None, 0.15, True),
+    ):
+        obstacles = np.column_stack([rng.uniform(0, 10, (m, 2)), rng.uniform(0.2, 0.6, m)])
+        views = rng.uniform(0, 10, (n, 2))[None] + rng.normal(size=(n, n, 2)) * 0.05
+        shift = rng.uniform(0.0, 0.1, (n, n)) if extra else None
+        options = dict(
+            kind="oavc", agent_radius=radii, sensing_radius=sensing, agents=agents,
+            yield_to_neighbours=True, view_shift=shift,
+        )  # fmt: skip
+        fresh = compute_view_cells(views, obstacles, (0, 0, 10, 10), **options)
+        kept = compute_view_cells(views, obstacles, (0, 0, 10, 10), workspace=workspace, **options)
+        compute_view_cells(views + 0.01, obstacles, (0, 0, 10, 10), workspace=workspace, **options)
+        np.testing.assert_array_equal(kept.empty, fresh.empty)
+        for a, b in zip(kept.vertices, fresh.vertices, strict=True):
+            np.testing.assert_array_equal(a, b)
+        for (a, c), (b, d) in zip(kept.halfplanes, fresh.halfplanes, strict=True):
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(c, d)
+        for a, b in zip(kept.sources, fresh.sources, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_view_cells_reject_coincident_agents_in_a_view():
     from oavc.geometry import compute_view_cells
 

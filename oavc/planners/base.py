@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from oavc.density import flat_mass_centroids, gaussian_mass_centroids
-from oavc.geometry import CellSet, ObstacleSet, compute_cells, compute_view_cells
+from oavc.geometry import CellSet, ObstacleSet, Workspace, compute_cells, compute_view_cells
 
 
 def merge_outputs(previous: PlannerOutput, agents, update: PlannerOutput) -> PlannerOutput:
@@ -161,6 +161,8 @@ class CentroidPlanner:
     kind: str
     obstacle_safe: bool
     _obstacle_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    # the view cells' large tables, kept across ticks (compute_view_cells)
+    _workspace: Workspace = field(default_factory=Workspace, init=False, repr=False, compare=False)
 
     def plan(self, snapshot: PlannerInput) -> PlannerOutput:
         obstacles = self._obstacle_set(snapshot.obstacles)
@@ -189,6 +191,7 @@ class CentroidPlanner:
                 agents=agents,
                 yield_to_neighbours=True,
                 view_shift=snapshot.view_shift,
+                workspace=self._workspace,
                 **arguments,
             )
         if cells.flat is not None:  # the same cells, already stacked
