@@ -424,9 +424,12 @@ def compute_view_cells(
     if not np.isfinite(stacked).all():
         raise ValueError("views must be finite")
     r_s, r_n, shifts = _shifts(agent_radius, neighbour_radius, n)
-    selected = _index_range(n) if agents is None else np.asarray(agents, dtype=np.intp).reshape(-1)
-    if selected.size and (
-        selected.min() < 0 or selected.max() >= n or np.any(np.diff(selected) <= 0)
+    everyone = agents is None
+    selected = _index_range(n) if everyone else np.asarray(agents, dtype=np.intp).reshape(-1)
+    if (
+        not everyone
+        and selected.size
+        and (selected.min() < 0 or selected.max() >= n or np.any(np.diff(selected) <= 0))
     ):
         raise ValueError(f"agents must be strictly increasing indices in 0..{n - 1}")
     if n == 0 or selected.size == 0:
@@ -459,14 +462,16 @@ def compute_view_cells(
         if yield_to_neighbours:  # a too-near neighbour's row through (just beyond) the agent
             agent_rows = table.h[:, m:]
             np.maximum(agent_rows, YIELD_OFFSET, out=agent_rows)
-        blocked = (world.arena_h[selected].min(axis=1) < 0.0) | _blocked(table)
+        arena_h = world.arena_h if everyone else world.arena_h[selected]
+        blocked = (arena_h.min(axis=1) < 0.0) | _blocked(table)
         free_rows = np.flatnonzero(~blocked)
         scale = max(box[2] - box[0], box[3] - box[1])
         # view sites m + i n + k name agent k: their sources become m + k
         passes = _certified_cells(world, *_free_rows(table, selected, free_rows), scale, (m, n))
     empty = np.zeros(n, dtype=bool)
     empty[selected[blocked]] = True
-    return _listed(_assemble(n, passes, empty), selected)
+    full = _assemble(n, passes, empty)
+    return full if everyone else _listed(full, selected)
 
 
 class Workspace:
