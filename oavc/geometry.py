@@ -488,11 +488,13 @@ class Workspace:
         self._site_ids: tuple | None = None
 
     def array(self, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
-        """The kept array ``name`` of this shape and dtype (new if there is none), any values."""
+        """A C-contiguous array of this shape and dtype, any values: a view of the kept buffer
+        ``name``, grown when too small (the planned agents, and so the rows, vary by tick)."""
+        size = math.prod(shape)
         kept = self._arrays.get(name)
-        if kept is None or kept.shape != shape or kept.dtype != dtype:
-            kept = self._arrays[name] = np.empty(shape, dtype=dtype)
-        return kept
+        if kept is None or kept.size < size or kept.dtype != dtype:
+            kept = self._arrays[name] = np.empty(max(size, 1), dtype=dtype)
+        return kept[:size].reshape(shape)
 
 
 def _view_beta(beta, m, n, own_a, extra, workspace):
@@ -520,7 +522,7 @@ def _view_site_ids(m, n, selected, workspace):
     key = (m, n, selected.tobytes())
     if workspace._site_ids is not None and workspace._site_ids[0] == key:
         return workspace._site_ids[1]
-    site_ids = np.empty((selected.size, m + n), dtype=np.intp)
+    site_ids = workspace.array("site_ids", (selected.size, m + n), np.intp)
     site_ids[:, :m] = np.arange(m)
     site_ids[:, m:] = m + selected[:, None] * n + np.arange(n)
     site_ids[np.arange(selected.size), m + selected] = m + selected
