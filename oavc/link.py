@@ -114,6 +114,17 @@ class Messages:
         return len(self.sent)
 
 
+@dataclass
+class _Chunk:
+    """The copies of one broadcast still in flight (:class:`Link`)."""
+
+    t: float  # send stamp, s
+    positions: np.ndarray  # the senders' position estimates, m, (n, 2)
+    velocities: np.ndarray  # the senders' velocity estimates, m/s, (n, 2)
+    pairs: np.ndarray  # each copy's sender-receiver pair (index into the pair tables), (k,)
+    arrival: np.ndarray  # each copy's arrival time, s, (k,)
+
+
 class Link:
     """The copies in flight and every agent's view of its neighbours.
 
@@ -149,10 +160,12 @@ class Link:
         self.stamps = np.zeros((n, n))  # send time of views[i, j], s
         others = ~np.eye(n, dtype=bool)
         self._receiver, self._sender = np.nonzero(others)
-        # the copies in flight, one (Messages, arrival times) chunk per broadcast, oldest first:
-        # a broadcast appends its chunk instead of re-concatenating everything pending, and the
-        # due copies are taken in the same order as from one concatenated queue
-        self._chunks: list[tuple[Messages, np.ndarray]] = []
+        # the copies in flight, one chunk per broadcast, oldest first: a broadcast appends its
+        # chunk instead of re-concatenating everything pending, and the due copies are taken in
+        # the same order as from one concatenated queue. A chunk keeps the broadcast's stamp and
+        # estimates and, per kept copy, its pair (index into _sender/_receiver) and arrival time:
+        # the copies' Messages are made only for the fault stage
+        self._chunks: list[_Chunk] = []
         self.sent = 0
         self.lost = 0
         self.delivered = 0
@@ -166,18 +179,17 @@ class Link:
         k = len(self._sender)
         velocities = np.zeros((self.n, 2)) if velocities is None else np.asarray(velocities, float)
         lottery, spread = self.rng.random(k), self.rng.random(k)  # loss, then delay draws
-        positions = np.ascontiguousarray(positions, dtype=float)
-        velocities = np.ascontiguousarray(velocities, dtype=float)
+        positions = np.array(positions, dtype=float)  # a copy: the chunk keeps it
+        velocities = np.array(velocities, dtype=float)
         if positions.shape != (self.n, 2) or velocities.shape != (self.n, 2):
             raise ValueError(f"positions and velocities must have shape ({self.n}, 2)")
-        chunk = _kept_copies(
-            self._sender, self._receiver, positions, velocities, lottery, spread,
-            float(m.loss), float(m.latency), float(m.jitter), float(t),
-        )  # fmt: skip
+        pairs, arrival = _kept_pairs(
+            lottery, spread, float(m.loss), float(m.latency), float(m.jitter), float(t)
+        )
         self.sent += k
-        self.lost += k - len(chunk[0])
-        if len(chunk[0]):
-            self._chunks.append((Messages(*chunk[:5]), chunk[5]))
+        self.lost += k - len(pairs)
+        if len(pairs):
+            self._chunks.append(_Chunk(float(t), positions, velocities, pairs, arrival))
 
     def broadcast_numpy(
         self, t: float, positions: np.ndarray, velocities: np.ndarray | None = None
@@ -190,44 +202,67 @@ class Link:
         delay = m.latency + m.jitter * self.rng.random(k)
         self.sent += k
         self.lost += int(k - kept.sum())
-        sender, receiver = self._sender[kept], self._receiver[kept]
-        if sender.size:
-            copies = Messages(
-                sender,
-                receiver,
-                np.asarray(positions, float)[sender],
-                velocities[sender],
-                np.full(len(sender), float(t)),
-            )
-            self._chunks.append((copies, t + delay[kept]))
+        pairs = np.flatnonzero(kept)
+        if pairs.size:
+            chunk = _Chunk(
+                float(t), np.array(positions, float), np.array(velocities, float), pairs,
+                t + delay[kept],
+            )  # fmt: skip
+            self._chunks.append(chunk)
+
+    def pending(self) -> list[tuple[Messages, np.ndarray]]:
+        """The copies in flight, one (Messages, arrival times in s) pair per broadcast, in queue
+        order."""
+        return [(self._messages(c, c.pairs), c.arrival) for c in self._chunks]
 
     @property
     def _arrival(self) -> np.ndarray:
         """Arrival times of the copies in flight, s, in queue order, shape (k,)."""
         if not self._chunks:
             return np.zeros(0)
-        return np.concatenate([arrival for _, arrival in self._chunks])
+        return np.concatenate([c.arrival for c in self._chunks])
+
+    def _messages(self, chunk: _Chunk, pairs: np.ndarray) -> Messages:
+        """The copies ``pairs`` (indices into the pair tables) of ``chunk``'s broadcast."""
+        sender = self._sender[pairs]
+        return Messages(
+            sender,
+            self._receiver[pairs],
+            chunk.positions[sender],
+            chunk.velocities[sender],
+            np.full(len(pairs), chunk.t),
+        )
 
     def deliver(self, t: float) -> None:
         """Hand over every copy due by time t (after the fault stage); newest stamp wins."""
         limit = t + 1e-9
+        if self.on_delivery is None:  # chunk after chunk in queue order: as one batch
+            rest = []
+            for c in self._chunks:
+                left, taken = _deliver_due(
+                    c.pairs, c.arrival, limit, self._sender, self._receiver, c.positions,
+                    c.velocities, c.t, self.views, self.velocities, self.stamps,
+                )  # fmt: skip
+                self.delivered += taken
+                if left:
+                    c.pairs, c.arrival = c.pairs[:left], c.arrival[:left]
+                    rest.append(c)
+            self._chunks = rest
+            return
         parts, rest = [], []
-        for copies, arrival in self._chunks:
-            due = arrival <= limit
+        for c in self._chunks:
+            due = c.arrival <= limit
             if due.all():
-                parts.append(copies)
+                parts.append(self._messages(c, c.pairs))
             elif due.any():
-                parts.append(copies.select(due))
-                rest.append((copies.select(~due), arrival[~due]))
+                parts.append(self._messages(c, c.pairs[due]))
+                c.pairs, c.arrival = c.pairs[~due], c.arrival[~due]
+                rest.append(c)
             else:
-                rest.append((copies, arrival))
+                rest.append(c)
         if not parts:
             return
         self._chunks = rest
-        if self.on_delivery is None:  # part after part in queue order: as one batch
-            for batch in parts:
-                self._take(batch)
-            return
         batch = parts[0] if len(parts) == 1 else _concatenated(parts)
         self._take(self.on_delivery(t, batch))
 
@@ -346,30 +381,46 @@ def _apply_newest(
 
 
 @njit(cache=True)
-def _kept_copies(
-    sender, receiver, positions, velocities, lottery, spread, loss, latency, jitter, t
+def _kept_pairs(
+    lottery, spread, loss, latency, jitter, t
 ):  # pragma: no cover - compiled; tested against Link.broadcast_numpy
-    """The copies of one broadcast that are not lost (``lottery >= loss``), in pair order:
-    sender, receiver, position, velocity, send stamp and arrival ``t + latency + jitter *
-    spread`` of each (:meth:`Link.broadcast`)."""
+    """The copies of one broadcast that are not lost (``lottery >= loss``), in pair order: the
+    pair index and arrival ``t + latency + jitter * spread`` of each (:meth:`Link.broadcast`)."""
     count = 0
     for k in range(lottery.size):
         if lottery[k] >= loss:
             count += 1
-    senders, receivers = np.empty(count, np.int64), np.empty(count, np.int64)
-    position, velocity = np.empty((count, 2)), np.empty((count, 2))
-    sent, arrival = np.full(count, t), np.empty(count)
+    pairs, arrival = np.empty(count, np.int64), np.empty(count)
     c = 0
     for k in range(lottery.size):
         if lottery[k] >= loss:
-            j = sender[k]
-            senders[c], receivers[c] = j, receiver[k]
-            position[c, 0], position[c, 1] = positions[j, 0], positions[j, 1]
-            velocity[c, 0], velocity[c, 1] = velocities[j, 0], velocities[j, 1]
+            pairs[c] = k
             delay = latency + jitter * spread[k]
             arrival[c] = t + delay
             c += 1
-    return senders, receivers, position, velocity, sent, arrival
+    return pairs, arrival
+
+
+@njit(cache=True)
+def _deliver_due(
+    pairs, arrival, limit, sender, receiver, positions, velocities, t, views, vel, stamps
+):  # pragma: no cover - compiled; tested against the fault-stage path of Link.deliver
+    """Apply the copies of one chunk due by ``limit`` in order (a copy replaces the view when
+    its stamp ``t`` is at least the view's, as :func:`_apply_newest`) and move the others, in
+    order, to the front of ``pairs`` and ``arrival``: (how many are left, how many taken)."""
+    left = 0
+    for k in range(pairs.size):
+        p = pairs[k]
+        if arrival[k] <= limit:
+            i, j = receiver[p], sender[p]
+            if t >= stamps[i, j]:
+                views[i, j, 0], views[i, j, 1] = positions[j, 0], positions[j, 1]
+                vel[i, j, 0], vel[i, j, 1] = velocities[j, 0], velocities[j, 1]
+                stamps[i, j] = t
+        else:
+            pairs[left], arrival[left] = p, arrival[k]
+            left += 1
+    return left, pairs.size - left
 
 
 def view_conflicts(views: np.ndarray, agents: np.ndarray, limit: float) -> int:

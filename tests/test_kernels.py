@@ -287,13 +287,48 @@ def test_link_broadcast_kernel_matches_the_numpy_broadcast(loss):
             reference.deliver(t)
     assert (compiled.sent, compiled.lost) == (reference.sent, reference.lost)
     assert np.array_equal(compiled._arrival, reference._arrival)
-    for (a, arrival_a), (b, arrival_b) in zip(compiled._chunks, reference._chunks, strict=True):
+    pending = zip(compiled.pending(), reference.pending(), strict=True)
+    for (a, arrival_a), (b, arrival_b) in pending:
         assert np.array_equal(arrival_a, arrival_b)
         for name in ("sender", "receiver", "position", "velocity", "sent"):
             x, y = getattr(a, name), getattr(b, name)
             assert x.dtype == y.dtype and np.array_equal(x, y), name
     for name in ("views", "velocities", "stamps"):
         assert np.array_equal(getattr(compiled, name), getattr(reference, name)), name
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_link_delivery_kernel_matches_the_batched_delivery(loss):
+    """Delivery in one compiled pass per broadcast (no fault stage) against the Messages
+    batches of the fault-stage path (an identity stage, :meth:`Link._apply`): same views,
+    velocities, stamps and counts after every tick, same copies left in flight."""
+    from oavc.link import Link, LinkModel
+
+    n = 9
+    model = LinkModel(model="custom", latency=0.01, jitter=0.013, loss=loss, rate=50.0)
+    rng = np.random.default_rng(3)
+    start = rng.normal(size=(n, 2))
+
+    def batched(t, messages):  # the fault stage seeing everything, changing nothing
+        return messages
+
+    compiled = Link(model, start, np.random.default_rng(4))
+    reference = Link(model, start, np.random.default_rng(4), on_delivery=batched)
+    reference._apply_compiled = lambda batch: False  # the numpy formulation applies it
+    for k in range(40):
+        t = k * 0.002
+        if k % 10 == 0:
+            positions, velocities = rng.normal(size=(n, 2)), rng.normal(size=(n, 2))
+            for link in (compiled, reference):
+                link.broadcast(t, positions, velocities)
+        if k % 7 == 3:  # ticks that catch broadcasts part-way through their arrivals
+            compiled.deliver(t)
+            reference.deliver(t)
+            for name in ("views", "velocities", "stamps", "delivered"):
+                a, b = getattr(compiled, name), getattr(reference, name)
+                assert np.array_equal(a, b), name
+            assert np.array_equal(compiled._arrival, reference._arrival)
+    assert compiled.delivered > 0 and len(compiled._arrival) > 0
 
 
 @pytest.mark.parametrize("kind", ["voronoi", "oavc", "bvc"])
