@@ -731,19 +731,19 @@ def vehicle_params(world: World, drone: int = 0) -> VehicleParams:
     ValueError
         If the robot is not a four-rotor site-actuated model of the expected form.
     """
-    model = world.model
+    model = world.model_xfrc  # bodies, sites and geoms as in world.model
     body = int(world.drone_body_ids[drone])
-    actuators = world.actuator_ids[drone]
-    gear = model.actuator_gear[actuators]
+    motors, actuators = world.rotor_actuators(drone)
+    gear = motors.actuator_gear[actuators]
     if not np.allclose(gear[:, :5], [0, 0, 1, 0, 0]):
         raise ValueError(f"rotor gears must be [0 0 1 0 0 +-k], got {gear.tolist()}")
     yaw = gear[:, 5]
     if not np.allclose(np.abs(yaw), abs(yaw[0])) or np.any(yaw == 0):
         raise ValueError(f"all rotors need the same non-zero yaw coefficient, got {yaw}")
-    ctrlrange = model.actuator_ctrlrange[actuators]
+    ctrlrange = motors.actuator_ctrlrange[actuators]
     if not (np.allclose(ctrlrange[:, 0], 0) and np.allclose(ctrlrange[:, 1], ctrlrange[0, 1])):
         raise ValueError(f"rotor ctrlrange must be [0, f_max] for all rotors, got {ctrlrange}")
-    if np.any(model.actuator_dyntype[actuators] != mujoco.mjtDyn.mjDYN_FILTEREXACT):
+    if np.any(motors.actuator_dyntype[actuators] != mujoco.mjtDyn.mjDYN_FILTEREXACT):
         raise ValueError("rotor actuators must use dyntype filterexact")
     sites = world.rotor_site_ids[drone]
     if not np.allclose(model.site_quat[sites], [1, 0, 0, 0]):
@@ -756,7 +756,7 @@ def vehicle_params(world: World, drone: int = 0) -> VehicleParams:
         spin_directions=-np.sign(yaw),
         thrust_max=float(ctrlrange[0, 1]),
         yaw_torque_coeff=float(abs(yaw[0])),
-        motor_time_constant=float(model.actuator_dynprm[actuators[0], 0]),
+        motor_time_constant=float(motors.actuator_dynprm[actuators[0], 0]),
         collision_radius=collision_radius(model, world.drone_geom_ids[drone], centre),
         gravity=float(-model.opt.gravity[2]),
     )

@@ -19,7 +19,8 @@ visual geoms  0        0            nothing
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import mujoco
@@ -43,7 +44,8 @@ class World:
     Attributes
     ----------
     model : mujoco.MjModel
-        The scene with the robot's four site actuators per drone (``actuation="actuators"``).
+        The scene with the robot's four site actuators per drone (``actuation="actuators"``),
+        compiled when first asked for (a property: the loop's ``"xfrc"`` plant never needs it).
     model_xfrc : mujoco.MjModel
         The same scene without actuators (``actuation="xfrc"``: rotor forces are written to
         ``xfrc_applied``). Body, geom, joint and site ids are identical to ``model``'s.
@@ -70,7 +72,8 @@ class World:
     rotor_site_ids : np.ndarray
         Site ids of ``thrust1..4`` of each drone, shape (n, 4).
     actuator_ids : np.ndarray
-        Actuator ids of ``motor1..4`` of each drone in ``model``, shape (n, 4).
+        Actuator ids of ``motor1..4`` of each drone in ``model``, shape (n, 4) (a property, as
+        ``model``).
     obstacle_geom_ids : np.ndarray
         Geom id of each obstacle, shape (m,).
     floor_geom_id : int
@@ -88,7 +91,6 @@ class World:
         robot file's.
     """
 
-    model: mujoco.MjModel
     model_xfrc: mujoco.MjModel
     bounds: tuple[float, float, float, float]
     altitude: float
@@ -102,7 +104,6 @@ class World:
     drone_qpos_adr: np.ndarray
     drone_qvel_adr: np.ndarray
     rotor_site_ids: np.ndarray
-    actuator_ids: np.ndarray
     obstacle_geom_ids: np.ndarray
     floor_geom_id: int
     target_body_id: int
@@ -111,6 +112,27 @@ class World:
     geom_obstacle: np.ndarray
     geom_names: tuple[str, ...]
     drone_scales: np.ndarray | None = None
+    actuated: _Actuated | None = field(default=None, repr=False)  # model, actuator_ids
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The scene with actuators, compiled on first use (the same model every time)."""
+        return self.actuated.model()
+
+    @property
+    def actuator_ids(self) -> np.ndarray:
+        """Actuator ids of ``motor1..4`` of each drone in :attr:`model`, shape (n, 4)."""
+        return self.actuated.actuator_ids(self.drone_names)
+
+    def rotor_actuators(self, drone: int) -> mujoco.MjModel | tuple[mujoco.MjModel, np.ndarray]:
+        """A compiled model holding drone ``drone``'s four rotor actuators and their ids in it:
+        :attr:`model` if it is compiled already, else the robot alone at that drone's scale
+        (its actuators' gear, ctrlrange, dyntype and dynprm are the scene's, copied from the
+        same robot spec), compiled once per scale."""
+        if self.actuated.compiled:
+            return self.model, self.actuator_ids[drone]
+        scale = 1.0 if self.drone_scales is None else float(self.drone_scales[drone])
+        return self.actuated.robot_alone(scale)
 
     @property
     def n_drones(self) -> int:
@@ -186,10 +208,10 @@ def build_world(
         radii = _check_radii(drone_radii, len(starts))
         scales = _check_scales(radii / robot_collision_radius(robot), len(starts))
     args = (robot, bounds_arr, altitude, obstacles_arr, starts, target, height)
-    model = _compile_scene(*args, with_actuators=True, scales=scales)
     model_xfrc = _compile_scene(*args, with_actuators=False, scales=scales)
+    actuated = _Actuated(lambda: _compile_scene(*args, with_actuators=True, scales=scales), robot)
     world = _index_world(
-        model, model_xfrc, bounds_arr, altitude, obstacles_arr, height, starts, target
+        model_xfrc, actuated, bounds_arr, altitude, obstacles_arr, height, starts, target
     )
     return world if scales is None else replace(world, drone_scales=scales)
 
@@ -426,9 +448,46 @@ def _add_target(spec: mujoco.MjSpec, target: np.ndarray, altitude: float) -> Non
     )
 
 
+class _Actuated:
+    """The scene with actuators (:attr:`World.model`), compiled on first use, and its ids."""
+
+    def __init__(self, compile_scene: Callable[[], mujoco.MjModel], robot: mujoco.MjSpec):
+        self._compile = compile_scene
+        self._robot = robot
+        self._model: mujoco.MjModel | None = None
+        self._ids: np.ndarray | None = None
+        self._alone: dict[float, tuple[mujoco.MjModel, np.ndarray]] = {}
+
+    @property
+    def compiled(self) -> bool:
+        return self._model is not None
+
+    def model(self) -> mujoco.MjModel:
+        if self._model is None:
+            self._model = self._compile()
+        return self._model
+
+    def actuator_ids(self, names: tuple[str, ...]) -> np.ndarray:
+        if self._ids is None:
+            model = self.model()
+            motor = [[f"{name}/motor{k + 1}" for k in range(ROTOR_COUNT)] for name in names]
+            self._ids = np.array([[model.actuator(a).id for a in row] for row in motor], int)
+        return self._ids
+
+    def robot_alone(self, scale: float) -> tuple[mujoco.MjModel, np.ndarray]:
+        if scale not in self._alone:
+            robot = _drone_spec(self._robot, with_actuators=True)
+            if scale != 1.0:
+                scale_robot(robot, scale)
+            model = robot.compile()
+            ids = np.array([model.actuator(f"motor{k + 1}").id for k in range(ROTOR_COUNT)])
+            self._alone[scale] = (model, ids)
+        return self._alone[scale]
+
+
 def _index_world(
     model: mujoco.MjModel,
-    model_xfrc: mujoco.MjModel,
+    actuated: _Actuated,
     bounds: np.ndarray,
     altitude: float,
     obstacles: np.ndarray,
@@ -453,11 +512,9 @@ def _index_world(
     geom_obstacle[obstacle_ids] = np.arange(len(obstacles))
     joint_ids = model.body_jntadr[body_ids]
     rotor = [[f"{name}/thrust{k + 1}" for k in range(ROTOR_COUNT)] for name in names]
-    motor = [[f"{name}/motor{k + 1}" for k in range(ROTOR_COUNT)] for name in names]
     target_body = model.body("target").id
     return World(
-        model=model,
-        model_xfrc=model_xfrc,
+        model_xfrc=model,
         bounds=tuple(float(v) for v in bounds),
         altitude=altitude,
         obstacles=obstacles,
@@ -470,7 +527,6 @@ def _index_world(
         drone_qpos_adr=model.jnt_qposadr[joint_ids].astype(int),
         drone_qvel_adr=model.jnt_dofadr[joint_ids].astype(int),
         rotor_site_ids=np.array([[model.site(s).id for s in row] for row in rotor], dtype=int),
-        actuator_ids=np.array([[model.actuator(a).id for a in row] for row in motor], dtype=int),
         obstacle_geom_ids=obstacle_ids,
         floor_geom_id=int(model.geom("floor").id),
         target_body_id=int(target_body),
@@ -478,6 +534,7 @@ def _index_world(
         geom_drone=geom_drone,
         geom_obstacle=geom_obstacle,
         geom_names=tuple(model.geom(g).name for g in range(model.ngeom)),
+        actuated=actuated,
     )
 
 

@@ -66,6 +66,30 @@ def test_ids_agree_between_the_actuated_and_the_xfrc_models(world):
     assert a.opt.timestep == b.opt.timestep == 0.002
 
 
+@pytest.mark.parametrize("radii", [None, np.linspace(0.06, 0.2, len(STARTS))])
+def test_the_actuated_model_is_compiled_on_first_use_with_the_rotor_actuators_read_before(radii):
+    """Before ``world.model`` is compiled, a drone's rotor actuators are read from the robot
+    alone at its scale: the same gear, ctrlrange, dyntype and dynprm as in the scene; then the
+    scene is compiled once and its ids are the ones named ``uav{i}/motor{k}``."""
+    from oavc.plant import vehicle_params
+
+    world = build_world(BOUNDS, ALTITUDE, OVERLAPPING, STARTS, (4.0, 4.0), drone_radii=radii)
+    assert not world.actuated.compiled
+    before = [vehicle_params(world, i) for i in range(world.n_drones)]
+    alone = [world.rotor_actuators(i) for i in range(world.n_drones)]
+    assert not world.actuated.compiled
+    model = world.model
+    assert world.actuated.compiled and world.model is model
+    for i, (motors, ids) in enumerate(alone):
+        scene = world.actuator_ids[i]
+        assert [model.actuator(a).name for a in scene] == [f"uav{i}/motor{k}" for k in (1, 2, 3, 4)]
+        for name in ("actuator_gear", "actuator_ctrlrange", "actuator_dyntype", "actuator_dynprm"):
+            assert np.array_equal(getattr(motors, name)[ids], getattr(model, name)[scene]), name
+        after = vehicle_params(world, i)  # now read from the scene itself
+        for name in before[i].__dataclass_fields__:
+            assert np.array_equal(getattr(before[i], name), getattr(after, name)), name
+
+
 def test_obstacles_are_tall_cylinders_indexed_in_order(world):
     model = world.model
     for j, (x, y, radius) in enumerate(OVERLAPPING):
