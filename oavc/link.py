@@ -160,6 +160,9 @@ class Link:
         self.stamps = np.zeros((n, n))  # send time of views[i, j], s
         others = ~np.eye(n, dtype=bool)
         self._receiver, self._sender = np.nonzero(others)
+        # the loss and delay draws of one broadcast, filled in place (``Generator.random(out=)``
+        # gives the values of ``random(k)``): no fresh arrays of n (n - 1) draws per broadcast
+        self._lottery, self._spread = np.empty(len(self._sender)), np.empty(len(self._sender))
         # the copies in flight, one chunk per broadcast, oldest first: a broadcast appends its
         # chunk instead of re-concatenating everything pending, and the due copies are taken in
         # the same order as from one concatenated queue. A chunk keeps the broadcast's stamp and
@@ -178,7 +181,9 @@ class Link:
         m = self.model
         k = len(self._sender)
         velocities = np.zeros((self.n, 2)) if velocities is None else np.asarray(velocities, float)
-        lottery, spread = self.rng.random(k), self.rng.random(k)  # loss, then delay draws
+        lottery, spread = self._lottery, self._spread
+        self.rng.random(out=lottery)  # the loss draws, then the delay draws
+        self.rng.random(out=spread)
         positions = np.array(positions, dtype=float)  # a copy: the chunk keeps it
         velocities = np.array(velocities, dtype=float)
         if positions.shape != (self.n, 2) or velocities.shape != (self.n, 2):
@@ -240,8 +245,8 @@ class Link:
             rest = []
             for c in self._chunks:
                 left, taken = _deliver_due(
-                    c.pairs, c.arrival, limit, self._sender, self._receiver, c.positions,
-                    c.velocities, c.t, self.views, self.velocities, self.stamps,
+                    c.pairs, c.arrival, limit, c.positions, c.velocities, c.t, self.views,
+                    self.velocities, self.stamps,
                 )  # fmt: skip
                 self.delivered += taken
                 if left:
@@ -403,16 +408,26 @@ def _kept_pairs(
 
 @njit(cache=True)
 def _deliver_due(
-    pairs, arrival, limit, sender, receiver, positions, velocities, t, views, vel, stamps
+    pairs, arrival, limit, positions, velocities, t, views, vel, stamps
 ):  # pragma: no cover - compiled; tested against the fault-stage path of Link.deliver
     """Apply the copies of one chunk due by ``limit`` in order (a copy replaces the view when
     its stamp ``t`` is at least the view's, as :func:`_apply_newest`) and move the others, in
-    order, to the front of ``pairs`` and ``arrival``: (how many are left, how many taken)."""
-    left = 0
+    order, to the front of ``pairs`` and ``arrival``: (how many are left, how many taken).
+
+    ``pairs`` ascending, indices into the pair tables of :class:`Link` (``np.nonzero`` of the
+    off-diagonal: pair ``p = i (n - 1) + r`` is receiver i, sender ``r + (r >= i)``); the
+    receiver is followed along the ascending pairs instead of read from a table."""
+    n = stamps.shape[0]
+    i, base, left = 0, 0, 0
     for k in range(pairs.size):
         p = pairs[k]
         if arrival[k] <= limit:
-            i, j = receiver[p], sender[p]
+            while p >= base + n - 1:
+                i += 1
+                base += n - 1
+            j = p - base
+            if j >= i:
+                j += 1
             if t >= stamps[i, j]:
                 views[i, j, 0], views[i, j, 1] = positions[j, 0], positions[j, 1]
                 vel[i, j, 0], vel[i, j, 1] = velocities[j, 0], velocities[j, 1]
