@@ -50,6 +50,7 @@ from numba import njit
 GRAVITY = 9.81  # m/s^2
 BOUND_SIGMAS = 3.72  # horizontal error > k sigma with probability exp(-k^2/2) = 1e-3
 BOUND_EXCEEDANCE = 1e-3  # the stated fraction of steps above position_bound
+_STEADY_STD: dict[tuple, float] = {}  # PositionFilter.steady_position_std by filter
 
 
 @dataclass(frozen=True)
@@ -216,7 +217,18 @@ class PositionFilter:
         self.P = 0.5 * (self.P + self.P.T)
 
     def steady_position_std(self, periods: int = 3000) -> float:
-        """Largest position std of the periodic steady state (just before a fix), m."""
+        """Largest position std of the periodic steady state (just before a fix), m.
+
+        A function of the filter's matrices only: computed once per distinct filter in a
+        process (a run's set-up asks for it; a campaign builds the same filter per seed)."""
+        key = (periods, self.every, float(self.R)) + tuple(
+            a.tobytes() for a in (self.P0, self.F, self.Q, self.H)
+        )
+        if key not in _STEADY_STD:
+            _STEADY_STD[key] = self._steady_position_std(periods)
+        return _STEADY_STD[key]
+
+    def _steady_position_std(self, periods: int) -> float:
         P, worst = self.P0.copy(), 0.0
         F, Q, H = self.F, self.Q, self.H
         Fk, Qk = np.eye(4), np.zeros((4, 4))

@@ -498,15 +498,13 @@ def _index_world(
     n = len(starts)
     names = tuple(f"uav{i}" for i in range(n))
     body_ids = np.array([model.body(f"{name}/{DRONE_BODY}").id for name in names], dtype=int)
-    geom_drone = np.full(model.ngeom, -1, dtype=int)
-    drone_geoms = []
-    for i, body_id in enumerate(body_ids):
-        colliding = (model.geom_bodyid == body_id) & (
-            (model.geom_contype != 0) | (model.geom_conaffinity != 0)
-        )
-        ids = np.flatnonzero(colliding)
-        geom_drone[ids] = i
-        drone_geoms.append(ids)
+    body_drone = np.full(model.nbody, -1, dtype=int)  # the drone whose free body it is
+    body_drone[body_ids] = np.arange(n)
+    colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    geom_drone = np.where(colliding, body_drone[model.geom_bodyid], -1)
+    ids = np.flatnonzero(geom_drone >= 0)  # ascending, so each drone's own ascending
+    order = np.argsort(geom_drone[ids], kind="stable")
+    drone_geoms = np.split(ids[order], np.cumsum(np.bincount(geom_drone[ids], minlength=n))[:-1])
     obstacle_ids = np.array([model.geom(f"obstacle{j}").id for j in range(len(obstacles))], int)
     geom_obstacle = np.full(model.ngeom, -1, dtype=int)
     geom_obstacle[obstacle_ids] = np.arange(len(obstacles))
@@ -533,9 +531,16 @@ def _index_world(
         target_mocap_id=int(model.body_mocapid[target_body]),
         geom_drone=geom_drone,
         geom_obstacle=geom_obstacle,
-        geom_names=tuple(model.geom(g).name for g in range(model.ngeom)),
+        geom_names=_names(model, model.name_geomadr),
         actuated=actuated,
     )
+
+
+def _names(model: mujoco.MjModel, addresses: np.ndarray) -> tuple[str, ...]:
+    """The names starting at ``addresses`` in the model's NUL-separated name buffer (as
+    ``model.geom(g).name`` and the like)."""
+    buffer = bytes(model.names)
+    return tuple(buffer[a : buffer.index(b"\0", a)].decode() for a in addresses.tolist())
 
 
 def _finite_array(name: str, value, shape_tail: tuple[int, ...]) -> np.ndarray:

@@ -201,3 +201,21 @@ def test_many_drones_keep_their_names_order_and_starts():
         assert (
             model.sensor(f"uav{i}/accelerometer").objid == imu and model.site_bodyid[imu] == ids[i]
         )
+
+
+def test_the_geom_tables_match_a_geom_by_geom_reading(world):
+    """``geom_names``, ``geom_drone`` and ``drone_geom_ids`` (built from whole-model arrays)
+    against MuJoCo's named access and a drone-by-drone scan of the colliding geoms."""
+    model = world.model_xfrc
+    assert world.geom_names == tuple(model.geom(g).name for g in range(model.ngeom))
+    expected = np.full(model.ngeom, -1)
+    for i, body in enumerate(world.drone_body_ids):
+        ids = np.flatnonzero(
+            (model.geom_bodyid == body)
+            & ((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+        )
+        assert world.drone_geom_ids[i].dtype == ids.dtype and np.array_equal(
+            world.drone_geom_ids[i], ids
+        )
+        expected[ids] = i
+    assert np.array_equal(world.geom_drone, expected)
