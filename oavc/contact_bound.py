@@ -77,7 +77,6 @@ class ContactGate:
         self._opt = model.opt
         tables = bound_tables(model, np.asarray(drone_bodies, dtype=int))
         self.active = tables is not None
-        self._tables = tables
         if tables is not None:  # the kernel's arguments (each one costs its call ~0.1 us)
             self._args = (data.qpos, data.qvel, *tables.packed())
         self._user = self._current = 0
@@ -98,9 +97,9 @@ class ContactGate:
             self._opt.disableflags = self._current = flags
 
     def close(self) -> None:
-        """End a step call: the user's flags again."""
-        if self._current != self._user:
-            self._opt.disableflags = self._current = self._user
+        """End a step call: the user's flags again (always written: an interrupt between
+        :meth:`before_step`'s write and its bookkeeping cannot leave detection off)."""
+        self._opt.disableflags = self._current = self._user
 
 
 class BoundTables:
@@ -163,6 +162,8 @@ def bound_tables(
         model.nflex
         or model.npair
         or model.opt.enableflags & int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)
+        # RK4 detects contacts again at its intermediate states, which the bound never sees
+        or model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
         or len(drone_bodies) == 0
     ):
         return None

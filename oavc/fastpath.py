@@ -24,9 +24,9 @@ step reads and writes lives in one float64 workspace (the stages' arrays copied 
 fast steps begins, :meth:`FastPath.load`, and back when Python objects must see them,
 :meth:`FastPath.store`), its layout and the kernels' integers in one int64 array; beside them
 the live ``MjData`` views, the plan, the cells and the metrics' candidate pairs, each packed into
-one array when it changes (controller tick, planner tick, renewal). Nothing is allocated per
-step. The truth
-and the estimate of the last step live in this object's buffers: :meth:`truth` and :meth:`state`
+one array when it changes (controller tick, planner tick, renewal); per step only the kernels'
+own small temporaries are allocated (the IMU step's, and the noise draws once per fix period). The
+truth and the estimate of the last step live in this object's buffers: :meth:`truth` and :meth:`state`
 copy them into fresh :class:`~oavc.plant.DroneState` / :class:`~oavc.onboard.OwnState` objects
 (the loop does so when a Python stage reads them), so an object handed out is never changed
 afterwards, as on the general path.
@@ -174,7 +174,15 @@ class FastPath:
             and (sim.onboard.perfect or plant._gyro_idx is not None)
         ):
             return None
-        return cls(sim)
+        fast = cls(sim)
+        fast._hooks = (plant._thrust_hook, plant._force_hook)
+        return fast
+
+    def current(self) -> bool:
+        """Whether the plant's perturbations are still those the fast path was built for (a hook
+        attached with ``Plant.perturb`` after the start takes the general path from then on)."""
+        plant = self.plant
+        return plant._thrust_hook is self._hooks[0] and plant._force_hook is self._hooks[1]
 
     # ------------------------------------------------------------------ runs of fast steps
     def _pairs(self) -> list[tuple[np.ndarray, object]]:

@@ -590,7 +590,7 @@ class Simulation:
         step = first
         try:
             while step < stop:
-                if quiet is not None and quiet[step] > step and self._fast.plan_pack is not None:
+                if quiet is not None and quiet[step] > step and self._fast_usable():
                     end = min(stop, int(quiet[step]))
                     self._fast_steps(step, end)
                     step = end
@@ -669,7 +669,7 @@ class Simulation:
         t = step * self.dt
         if step % self.every_mpc == 0:
             self._solve_mpc(t)
-        if self._fast is not None and self._fast.plan_pack is not None:
+        if self._fast_usable():
             self._fast_step(step, t)
             return
         self._sync()
@@ -938,18 +938,34 @@ class Simulation:
     def state(self, value) -> None:
         self._state = value
 
+    def _fast_usable(self) -> bool:
+        """Whether the next step can take the fast path: built, given a plan, and its plant
+        perturbations unchanged (else, from then on, the general path, after a sync)."""
+        fast = self._fast
+        if fast is None or fast.plan_pack is None:
+            return False
+        if fast.current():
+            return True
+        self._sync()
+        self._fast = None
+        self._fast_loaded = False
+        return False
+
     def _sync(self) -> None:
         """After fast steps: the truth and the estimate as fresh objects, the estimator's and the
         log's figures back in their Python objects (what the general path keeps there)."""
         if not self._fast_dirty:
             return
-        self._fast_dirty = False
         fast = self._fast
-        self._truth = fast.truth()
-        self._state = fast.state(self._truth)
+        truth = fast.truth()
+        state = fast.state(truth)
+        self._truth, self._state = truth, state
         if fast.realistic:
-            self.onboard.state = self._state
+            self.onboard.state = state
         fast.store()
+        # cleared last: an interrupt inside leaves it set, and the next read syncs again (every
+        # part of a sync can be repeated)
+        self._fast_dirty = False
 
     def _fast_step(self, step: int, t: float) -> None:
         """:meth:`_fly_step` and :meth:`_observe` of a tick's step on the fast path

@@ -320,4 +320,7 @@ def test_models_the_bound_does_not_cover_never_skip(world):
     model = copy.copy(world.model_xfrc)
     model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_OVERRIDE)  # margins overridden
     assert bound_tables(model, world.drone_body_ids) is None
+    model = copy.copy(world.model_xfrc)
+    model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4  # detection at intermediate states
+    assert bound_tables(model, world.drone_body_ids) is None
     assert bound_tables(world.model_xfrc, world.drone_body_ids) is not None

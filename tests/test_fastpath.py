@@ -131,3 +131,19 @@ def test_step_by_step_and_a_switch_to_the_general_path_change_nothing(monkeypatc
     assert len(ticks) > 4
     assert trajectory_digest(result.trajectory) == trajectory_digest(reference.trajectory)
     assert figures(result) == figures(reference)
+
+
+def test_a_perturbation_attached_after_the_start_acts_from_then_on():
+    """A force hook attached with ``Plant.perturb`` mid-run (the stepping API) is not skipped by
+    the fast path: the run goes on on the general path with it, and the drones feel it."""
+    scenario = load_scenario(scenarios_dir() / "paper_moving_target.toml", duration=1.0)
+    sim = loop.prepare(scenario)
+    sim.start(NullRecorder())
+    sim.step_ticks(50)
+    assert sim._fast is not None
+    z0 = sim.truth.position[:, 2].copy()
+    push = np.array([0.0, 0.0, -3.0])  # N down, about ten times the drones' weight
+    sim.plant.perturb(force=lambda t, position, velocity: np.tile(push, (len(position), 1)))
+    sim.step_ticks(100)
+    assert sim._fast is None
+    assert np.all(sim.truth.position[:, 2] < z0 - 0.3)
