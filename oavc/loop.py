@@ -972,16 +972,20 @@ class Simulation:
         (:meth:`_fast_steps`), with the cell overlaps and the recording frame when due."""
         self._fast_steps(step, step + 1)
         c0 = time.perf_counter()
-        log = self.log
+        self._overlaps_and_frame(step, t)
+        self.timers["metrics"] += time.perf_counter() - c0
+
+    def _overlaps_and_frame(self, step: int, t: float) -> None:
+        """The end of a step on either path: the cell overlaps at a planner tick, the recording
+        frame when due."""
         if step % self.every_plan == 0:  # the cells handed out at this planner tick
             pairs = overlapping_pairs(self.plan_out.cells.vertices)
-            log.cell_overlaps += len(pairs)
-            log.last_cell_overlaps = len(pairs)
+            self.log.cell_overlaps += len(pairs)
+            self.log.last_cell_overlaps = len(pairs)
             self.fresh["overlaps"] = pairs
         if step % self.every_record == 0:
             self._record(t + self.dt)
             self.fresh = {}
-        self.timers["metrics"] += time.perf_counter() - c0
 
     def _fast_steps(self, first: int, stop: int) -> None:
         """Physics steps ``first`` to ``stop`` (excluded) on the fast path, with no stage but
@@ -1084,17 +1088,10 @@ class Simulation:
         )
         log.cell_exits += figures.exit_onsets
         log.step(step, figures)
-        if step % self.every_plan == 0:  # the cells handed out at this planner tick
-            pairs = overlapping_pairs(self.plan_out.cells.vertices)
-            log.cell_overlaps += len(pairs)
-            log.last_cell_overlaps = len(pairs)
-            self.fresh["overlaps"] = pairs
         if self.plant.in_contact():
             for event in log.contacts(self.plant.new_contacts()):
                 self.recorder.contact(event.to_json())
-        if step % self.every_record == 0:
-            self._record(t + self.dt)
-            self.fresh = {}
+        self._overlaps_and_frame(step, t)
         self.timers["metrics"] += time.perf_counter() - c0
 
     def _record(self, t: float) -> None:
