@@ -44,6 +44,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+from numba import njit
 
 if TYPE_CHECKING:
     from oavc.scenario import Scenario
@@ -224,6 +225,10 @@ class TargetEstimator:
         self._R = self.noise_std**2 * np.eye(2)  # R = sigma^2 I
         x0 = np.array([centre[0], centre[1], 0.0, 0.0])  # x_0 = [centre, 0, 0]
         P0 = np.diag([self.initial_std**2] * 2 + [INITIAL_VELOCITY_STD**2] * 2)
+        self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # (F, Q) by dt
+        # the densities of the current states, made on the first call after a change (the loop
+        # asks for them several times per sensing tick: planner, H, metrics, recording)
+        self._densities: tuple[np.ndarray, np.ndarray] | None = None
         if mode == "shared":
             self._filter = KalmanFilter(dim_x=4, dim_z=2)
             self._filter.x, self._filter.P = x0.copy(), P0.copy()
@@ -246,9 +251,16 @@ class TargetEstimator:
         )
 
     def predict(self, dt: float) -> None:
-        """Propagate by ``dt`` seconds (>= 0): x = F x, P = F P F' + Q."""
-        F = ncv_transition(dt)
-        Q = ncv_process_noise(dt, self.process_noise)
+        """Propagate by ``dt`` seconds (>= 0): x = F x, P = F P F' + Q (F and Q made once per
+        ``dt``: the loop predicts by the same sensing period every tick)."""
+        models = self._models.get(dt)
+        if models is None:
+            models = self._models[dt] = (
+                ncv_transition(dt),
+                ncv_process_noise(dt, self.process_noise),
+            )
+        F, Q = models
+        self._densities = None
         if self.mode == "shared":
             self._filter.predict(F=F, Q=Q)
         else:
@@ -299,6 +311,7 @@ class TargetEstimator:
         count = int(mask.sum())
         if count == 0:
             return
+        self._densities = None
         if self.mode == "shared":
             if variance is None:
                 self._filter.update(z[mask].mean(axis=0), R=self._R / count)  # z_bar, R / k
@@ -340,10 +353,13 @@ class TargetEstimator:
             ``d_i^2 = y_i' S_i^-1 y_i`` with ``y_i = z_i - H x_i``, ``S_i = H P_i H' + R`` (the
             shared filter's x and P for every agent in shared mode), shape (n,).
         """
-        x, P = self._states()
+        if self.mode == "shared":  # one x and P for every agent (their rows broadcast)
+            x, P = self._filter.x.reshape(1, 4), self._filter.P.reshape(1, 4, 4)
+        else:
+            x, P = self._x, self._P
         y = np.asarray(measurements, dtype=float) - x[:, :2]
         R = self._R if variances is None else variances[:, None, None] * np.eye(2)
-        S = P[:, :2, :2] + R
+        S = np.broadcast_to(P[:, :2, :2] + R, (len(y), 2, 2))
         return np.einsum("ki,ki->k", y, np.linalg.solve(S, y[..., None])[..., 0])
 
     def _gated(
@@ -352,21 +368,10 @@ class TargetEstimator:
         """``mask`` without the measurements outside the gate (counted in ``rejected``)."""
         if not np.isfinite(self.gate_threshold) or not mask.any():
             return mask
-        d2 = np.full(self.n_agents, 0.0)
-        d2[mask] = self.mahalanobis2(np.where(mask[:, None], z, 0.0), variances)[mask]
-        outside = mask & (d2 > self.gate_threshold)
-        if self.mode == "shared":  # one filter: it missed if it keeps none of this tick's
-            missed = np.full(self.n_agents, not (mask & ~outside).any())
-        else:
-            missed = outside
-        patient = missed & (self._misses >= GATE_PATIENCE)  # locked out: take them ungated
-        if patient.any():
-            outside = outside & ~patient if self.mode != "shared" else np.zeros_like(outside)
-            missed = missed & ~patient
-        had = mask.any() if self.mode == "shared" else mask
-        self._misses = np.where(missed, self._misses + 1, np.where(had, 0, self._misses))
-        self.rejected += int(outside.sum())
-        return mask & ~outside
+        d2 = self.mahalanobis2(np.where(mask[:, None], z, 0.0), variances)
+        kept, rejected = _gate(d2, mask, self._misses, self.gate_threshold, self.mode == "shared")
+        self.rejected += rejected
+        return kept
 
     def _states(self) -> tuple[np.ndarray, np.ndarray]:
         if self.mode == "shared":
@@ -399,6 +404,7 @@ class TargetEstimator:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
             raise ValueError("states must be finite")
         self._x, self._P = x.copy(), P.copy()
+        self._densities = None
 
     def densities(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-agent Gaussian target densities phi_T.
@@ -410,9 +416,19 @@ class TargetEstimator:
         covs : numpy.ndarray
             Position covariances, m^2, shape (n, 2, 2) (symmetrized).
         """
-        x, P = self._states()
-        covs = P[:, :2, :2]
-        return x[:, :2].copy(), 0.5 * (covs + covs.transpose(0, 2, 1))
+        if self._densities is None:
+            if self.mode == "shared":  # the one filter's, a row per agent
+                x, P = self._filter.x.reshape(1, 4), self._filter.P.reshape(1, 4, 4)
+            else:
+                x, P = self._x, self._P
+            covs = P[:, :2, :2]
+            shape = (self.n_agents, 2)
+            self._densities = (
+                np.broadcast_to(x[:, :2], shape).copy(),
+                np.broadcast_to(0.5 * (covs + covs.transpose(0, 2, 1)), (*shape, 2)).copy(),
+            )
+        means, covs = self._densities
+        return means.copy(), covs.copy()
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """One estimate for metrics: the shared filter's, or agent 0's in per-agent and fused modes.
@@ -424,5 +440,53 @@ class TargetEstimator:
         cov : numpy.ndarray
             Position covariance, m^2, shape (2, 2).
         """
-        means, covs = self.densities()
-        return means[0], covs[0]
+        if self._densities is None:
+            self.densities()
+        means, covs = self._densities
+        return means[0].copy(), covs[0].copy()
+
+
+@njit(cache=True)
+def _gate(d2, mask, misses, threshold, shared):  # pragma: no cover - compiled; tested vs numpy
+    """The outlier gate's bookkeeping (:meth:`TargetEstimator._gated`) from the squared
+    Mahalanobis distances ``d2`` (n,) of this tick's measurements ``mask`` (n,): the measurements
+    kept and how many were rejected; ``misses`` (each filter's ticks in a row with all its
+    measurements rejected) updated in place. A measurement is outside when ``d2 > threshold``;
+    a filter missed when it keeps none of its measurements (shared: of all of them); a filter
+    that missed after ``GATE_PATIENCE`` misses takes its measurements ungated (shared: all)."""
+    n = mask.size
+    outside = np.zeros(n, np.bool_)
+    any_mask, any_kept = False, False
+    for i in range(n):
+        if mask[i]:
+            any_mask = True
+            outside[i] = d2[i] > threshold
+            any_kept = any_kept or not outside[i]
+    rejected = 0
+    kept = np.zeros(n, np.bool_)
+    if shared:
+        missed = any_mask and not any_kept  # (a tick with no measurement is no miss)
+        patient = np.zeros(n, np.bool_)
+        for i in range(n):
+            patient[i] = missed and misses[i] >= GATE_PATIENCE  # locked out: all taken
+        any_patient = patient.any()
+        for i in range(n):
+            if any_patient:
+                outside[i] = False
+            if missed and not patient[i]:
+                misses[i] += 1
+            elif any_mask:
+                misses[i] = 0
+    else:
+        for i in range(n):
+            missed = outside[i]
+            if missed and misses[i] >= GATE_PATIENCE:  # locked out: taken ungated
+                outside[i], missed = False, False
+            if missed:
+                misses[i] += 1
+            elif mask[i]:
+                misses[i] = 0
+    for i in range(n):
+        kept[i] = mask[i] and not outside[i]
+        rejected += outside[i]
+    return kept, rejected

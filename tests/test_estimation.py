@@ -223,3 +223,79 @@ def test_bad_calls_rejected():
         estimator.update(np.zeros((2, 2)), np.array([1, 0]))
     with pytest.raises(ValueError):
         measure(np.array([0.0, 0.0]), 2, -0.1, np.random.default_rng(0))
+
+
+def _gate_numpy(d2, mask, misses, threshold, shared):
+    """The outlier gate's bookkeeping in numpy (the reference of ``estimation._gate``): the
+    kept measurements, the rejected count and the new ``misses``."""
+    from oavc.estimation import GATE_PATIENCE
+
+    n = mask.size
+    d2 = np.where(mask, d2, 0.0)
+    outside = mask & (d2 > threshold)
+    if shared:
+        missed = np.full(n, not (mask & ~outside).any())
+    else:
+        missed = outside
+    patient = missed & (misses >= GATE_PATIENCE)
+    if patient.any():
+        outside = outside & ~patient if not shared else np.zeros_like(outside)
+        missed = missed & ~patient
+    had = mask.any() if shared else mask
+    misses = np.where(missed, misses + 1, np.where(had, 0, misses))
+    return mask & ~outside, int(outside.sum()), misses
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_gate_kernel_matches_the_numpy_bookkeeping(shared):
+    from oavc.estimation import _gate
+
+    rng = np.random.default_rng(7)
+    for _ in range(3000):
+        n = int(rng.integers(1, 8))
+        mask = rng.random(n) < 0.7
+        if not mask.any():
+            mask[0] = True  # _gated returns before the gate without a measurement
+        d2 = rng.exponential(20.0, n)
+        d2[rng.random(n) < 0.05] = np.nan
+        misses = rng.integers(0, 8, n) if not shared else np.full(n, rng.integers(0, 8))
+        want_kept, want_rejected, want_misses = _gate_numpy(d2, mask, misses, 27.6, shared)
+        got_misses = misses.copy()
+        kept, rejected = _gate(d2, mask, got_misses, 27.6, shared)
+        np.testing.assert_array_equal(kept, want_kept)
+        assert rejected == want_rejected
+        np.testing.assert_array_equal(got_misses, want_misses)
+
+
+@pytest.mark.parametrize("mode", ["shared", "per-agent"])
+def test_densities_follow_every_change_and_are_the_callers_own(mode):
+    """The densities are kept between changes: each predict, update and set_states gives new
+    ones, equal to those made from the states; mutating a returned array changes nothing."""
+    rng = np.random.default_rng(3)
+    estimator = make(mode)
+
+    def from_states():
+        x, P = estimator.states()
+        covs = P[:, :2, :2]
+        return x[:, :2], 0.5 * (covs + covs.transpose(0, 2, 1))
+
+    for k in range(12):
+        if k % 3 == 0:
+            estimator.predict(0.1)
+        elif k % 3 == 1:
+            estimator.update(CENTRE + 0.1 * rng.standard_normal((5, 2)))
+        elif mode != "shared":
+            x, P = estimator.states()
+            estimator.set_states(x + 0.01, P)
+        means, covs = estimator.densities()
+        want_means, want_covs = from_states()
+        np.testing.assert_array_equal(means, want_means)
+        np.testing.assert_array_equal(covs, want_covs)
+        mean, cov = estimator.estimate()
+        np.testing.assert_array_equal(mean, want_means[0])
+        np.testing.assert_array_equal(cov, want_covs[0])
+        means[:] = np.nan
+        covs[:] = np.nan
+        mean[:] = np.nan
+        assert np.isfinite(estimator.densities()[0]).all()
+        assert np.isfinite(estimator.estimate()[0]).all()
