@@ -12,6 +12,7 @@ import math
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+from numba import njit
 
 from oavc.validation import check_bounds
 
@@ -175,47 +176,85 @@ class EvadeTarget:
         self.low, self.high = _check_bounds(bounds)
         self.wander_fraction, self.turn_std = float(wander_fraction), float(turn_std)
         self.heading: float | None = None  # wander heading, rad
+        self._inverse_range2 = self.repulsion_range**-2  # 1/r^2 (as a Python float power)
+        self._box = (*self.low.tolist(), *self.high.tolist())  # the bounds as floats
 
-    def _strength(self, distance: np.ndarray) -> np.ndarray:
-        """1/d^2 - 1/r^2 inside the range, 0 outside (distances floored at 1 mm)."""
-        d = np.maximum(distance, 1e-3)
-        return np.where(distance < self.repulsion_range, 1.0 / d**2 - self.repulsion_range**-2, 0.0)
+    def _strength(self, distance: float) -> float:
+        """1/d^2 - 1/r^2 inside the range, 0 outside (the distance floored at 1 mm)."""
+        if not distance < self.repulsion_range:
+            return 0.0
+        d = max(distance, 1e-3)
+        return 1.0 / (d * d) - self._inverse_range2
 
     def pursuer_field(self, position: np.ndarray, pursuers: np.ndarray) -> np.ndarray:
-        """Repulsion from the pursuers at ``position`` (2,), shape (2,); coincident ones skipped."""
-        offsets = position - pursuers
-        distance = np.hypot(offsets[:, 0], offsets[:, 1])
-        if len(offsets) == 0:
+        """Repulsion from the pursuers at ``position`` (2,), shape (2,); coincident ones skipped.
+
+        The sum over the pursuers is numpy's product (OpenBLAS ``gemv``, its summation order);
+        the terms come from one compiled pass."""
+        if len(pursuers) == 0:
             return np.zeros(2)
-        units = offsets / np.where(distance > 0.0, distance, 1.0)[:, None]  # 0 if coincident
-        return self._strength(distance) @ units
+        strength, units = _pursuer_terms(
+            position, np.ascontiguousarray(pursuers), self.repulsion_range, self._inverse_range2
+        )
+        return strength @ units
+
+    def _walls(self, x: float, y: float) -> tuple[float, float]:
+        """:meth:`wall_field` at (x, y) in Python floats."""
+        x0, y0, x1, y1 = self._box
+        strength = self._strength
+        return strength(x - x0) - strength(x1 - x), strength(y - y0) - strength(y1 - y)
 
     def wall_field(self, position: np.ndarray) -> np.ndarray:
         """Repulsion from the four arena walls at ``position`` (2,), shape (2,)."""
-        return self._strength(position - self.low) - self._strength(self.high - position)
+        return np.array(self._walls(float(position[0]), float(position[1])))
 
     def step(
         self, target_pos: np.ndarray, pursuers: np.ndarray, dt: float, rng: np.random.Generator
     ) -> np.ndarray:
         """Flee along the field at ``speed`` (or wander), clipped to the arena."""
         position, pursuers, dt = _check_step(target_pos, pursuers, dt)
-        chased = self.pursuer_field(position, pursuers)
-        walls = self.wall_field(position)
-        if np.any(chased):
-            direction, speed = chased + walls, self.speed
+        cx, cy = self.pursuer_field(position, pursuers).tolist()
+        x, y = position.tolist()
+        wx, wy = self._walls(x, y)
+        chased = cx != 0.0 or cy != 0.0  # (a NaN is a push, as for np.any)
+        if chased:
+            dx, dy, speed = cx + wx, cy + wy, self.speed
         else:
             if self.heading is None:
                 self.heading = float(rng.uniform(-math.pi, math.pi))
             self.heading += float(rng.normal(0.0, self.turn_std * math.sqrt(dt)))
-            direction = np.array([math.cos(self.heading), math.sin(self.heading)]) + walls
+            dx, dy = math.cos(self.heading) + wx, math.sin(self.heading) + wy
             speed = self.wander_fraction * self.speed
-        norm = float(np.hypot(*direction))
+        norm = float(np.hypot(dx, dy))  # (numpy's hypot, libm's: math.hypot may round apart)
         if norm == 0.0 or speed == 0.0 or dt == 0.0:
             return position.copy()
-        direction = direction / norm
-        if not np.any(chased):
-            self.heading = math.atan2(direction[1], direction[0])
-        return np.clip(position + speed * dt * direction, self.low, self.high)
+        dx, dy = dx / norm, dy / norm
+        if not chased:
+            self.heading = math.atan2(dy, dx)
+        x0, y0, x1, y1 = self._box
+        step = speed * dt
+        return np.array([min(max(x + step * dx, x0), x1), min(max(y + step * dy, y0), y1)])
+
+
+@njit(cache=True)
+def _pursuer_terms(
+    position, pursuers, repulsion_range, inverse_range2
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """Each pursuer's repulsion strength (1/d^2 - 1/r^2 within the range r, distance floored at
+    1 mm) and unit vector from it to ``position`` (zero if they coincide), shapes (n,), (n, 2)."""
+    n = pursuers.shape[0]
+    strength, units = np.empty(n), np.empty((n, 2))
+    for i in range(n):
+        ox, oy = position[0] - pursuers[i, 0], position[1] - pursuers[i, 1]
+        distance = math.hypot(ox, oy)
+        scale = distance if distance > 0.0 else 1.0
+        units[i, 0], units[i, 1] = ox / scale, oy / scale
+        if distance < repulsion_range:
+            d = max(distance, 1e-3)
+            strength[i] = 1.0 / (d * d) - inverse_range2
+        else:
+            strength[i] = 0.0
+    return strength, units
 
 
 def make_target(config: TargetConfig, bounds) -> Target:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -192,3 +194,70 @@ def test_make_target_from_config_and_scenario():
 def test_bad_input_rejected(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+class _NumpyEvade:
+    """:meth:`EvadeTarget.step` in numpy (the reference of its scalar and compiled form)."""
+
+    def __init__(self, target: EvadeTarget):
+        self.t, self.heading = target, None
+
+    def strength(self, distance):
+        r = self.t.repulsion_range
+        d = np.maximum(distance, 1e-3)
+        return np.where(distance < r, 1.0 / d**2 - r**-2, 0.0)
+
+    def step(self, position, pursuers, dt, rng):
+        t = self.t
+        offsets = position - pursuers
+        distance = np.hypot(offsets[:, 0], offsets[:, 1])
+        if len(offsets):
+            units = offsets / np.where(distance > 0.0, distance, 1.0)[:, None]
+            chased = self.strength(distance) @ units
+        else:
+            chased = np.zeros(2)
+        walls = self.strength(position - t.low) - self.strength(t.high - position)
+        if np.any(chased):
+            direction, speed = chased + walls, t.speed
+        else:
+            if self.heading is None:
+                self.heading = float(rng.uniform(-math.pi, math.pi))
+            self.heading += float(rng.normal(0.0, t.turn_std * math.sqrt(dt)))
+            direction = np.array([math.cos(self.heading), math.sin(self.heading)]) + walls
+            speed = t.wander_fraction * t.speed
+        norm = float(np.hypot(*direction))
+        if norm == 0.0 or speed == 0.0 or dt == 0.0:
+            return position.copy()
+        direction = direction / norm
+        if not np.any(chased):
+            self.heading = math.atan2(direction[1], direction[0])
+        return np.clip(position + speed * dt * direction, t.low, t.high)
+
+
+@pytest.mark.parametrize("n", [0, 1, 3, 10, 40])
+def test_evade_step_is_bit_identical_to_its_numpy_formulation(n):
+    """Chased, wandering, at the walls, on a pursuer, beyond the arena: the same bits, the same
+    draws."""
+    rng = np.random.default_rng(n)
+    for _ in range(300):
+        target = EvadeTarget(
+            speed=float(rng.uniform(0.1, 2.0)),
+            repulsion_range=float(rng.uniform(0.5, 6.0)),
+            bounds=BOUNDS,
+        )
+        reference = _NumpyEvade(target)
+        seed = int(rng.integers(1 << 30))
+        mine, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
+        position = rng.uniform(-0.5, 10.5, 2)
+        for _ in range(20):
+            pursuers = rng.uniform(-1.0, 11.0, (n, 2))
+            if n and rng.random() < 0.2:
+                pursuers[0] = position  # coincident: skipped
+            if n and rng.random() < 0.2:
+                pursuers += 30.0  # all out of range: wander
+            dt = float(rng.choice([0.0, 0.05, 0.1]))
+            got = target.step(position, pursuers, dt, mine)
+            want = reference.step(position, pursuers, dt, theirs)
+            np.testing.assert_array_equal(got, want)
+            assert target.heading == reference.heading
+            position = got
