@@ -325,10 +325,10 @@ class Link:
         error at A plus j's own travel since, ``<= v_max tau`` again (an unbounded extrapolation
         of an old velocity could be off by ``2 v_max tau``).
         """
-        ages = t - self.stamps
-        if horizon is not None:
-            ages = np.minimum(ages, horizon)
-        return self.views + self.velocities * ages[..., None]
+        return _dead_reckoned(
+            self.views, self.velocities, self.stamps, float(t),
+            math.inf if horizon is None else float(horizon),
+        )  # fmt: skip
 
     def extra_shift(self, t: float, max_speed: float) -> np.ndarray:
         """The bisector shift that information older than the age bound A needs, m, (n, n).
@@ -350,9 +350,49 @@ class Link:
         """Per agent of ``agents`` (indices, shape (k,)): is some neighbour's information older
         than the margin's age bound? Shape (k,), bool."""
         agents = np.atleast_1d(np.asarray(agents, dtype=np.intp))
-        ages = t - self.stamps[agents]
-        ages[np.arange(agents.size), agents] = 0.0  # an agent's own entry is not information
-        return ages.max(axis=1, initial=0.0) > self.model.age_bound + 1e-9
+        if agents.size and not (agents.min() >= -self.n and agents.max() < self.n):
+            raise IndexError(f"agents must be indices of the {self.n} agents")
+        return _stale_rows(self.stamps, agents % self.n, float(t), self.model.age_bound + 1e-9)
+
+
+@njit(cache=True)
+def _dead_reckoned(
+    views, velocities, stamps, t, horizon
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """:meth:`Link.predicted`: ``views + velocities * min(t - stamps, horizon)`` in one pass
+    (a NaN age stays NaN, as with ``np.minimum``)."""
+    n, m = stamps.shape
+    out = np.empty((n, m, 2))
+    for i in range(n):
+        for j in range(m):
+            age = t - stamps[i, j]
+            if age > horizon or horizon != horizon:
+                age = horizon
+            out[i, j, 0] = views[i, j, 0] + velocities[i, j, 0] * age
+            out[i, j, 1] = views[i, j, 1] + velocities[i, j, 1] * age
+    return out
+
+
+@njit(cache=True)
+def _stale_rows(
+    stamps, agents, t, bound
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """:meth:`Link.stale`: per agent of ``agents`` (indices in 0..n-1), is the largest age
+    ``t - stamps[i, k]`` over its neighbours k (its own entry 0, at least 0) above ``bound``;
+    False where an age is NaN (``np.max`` propagates it and NaN > bound is False)."""
+    out = np.zeros(agents.size, np.bool_)
+    for r in range(agents.size):
+        i = agents[r]
+        oldest, nan = 0.0, False
+        for k in range(stamps.shape[1]):
+            if k != i:
+                age = t - stamps[i, k]
+                if age != age:
+                    nan = True
+                elif age > oldest:
+                    oldest = age
+        out[r] = oldest > bound and not nan
+    return out
 
 
 def _concatenated(parts: list[Messages]) -> Messages:

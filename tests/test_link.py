@@ -220,3 +220,46 @@ def test_view_conflicts_count_at_the_limit_and_with_non_finite_views(seed):
             a, b, c = rng.integers(n), rng.integers(n), rng.integers(2)
             views[a, b, c] = rng.choice([np.nan, np.inf, -np.inf, 1e200, 1e-200, 0.0])
         assert view_conflicts(views, agents, limit) == conflicts_numpy(views, agents, limit)
+
+
+def _predicted_numpy(link, t, horizon=None):
+    """:meth:`Link.predicted` in numpy (the reference of its compiled pass)."""
+    ages = t - link.stamps
+    if horizon is not None:
+        ages = np.minimum(ages, horizon)
+    return link.views + link.velocities * ages[..., None]
+
+
+def _stale_numpy(link, t, agents):
+    """:meth:`Link.stale` in numpy (the reference of its compiled pass)."""
+    agents = np.atleast_1d(np.asarray(agents, dtype=np.intp))
+    ages = t - link.stamps[agents]
+    ages[np.arange(agents.size), agents] = 0.0
+    return ages.max(axis=1, initial=0.0) > link.model.age_bound + 1e-9
+
+
+@pytest.mark.parametrize("n", [2, 5, 13])
+def test_dead_reckoning_and_staleness_are_bit_identical_to_numpy(n):
+    """Random views, velocities and stamps (some in the future, some NaN, some at the bound):
+    the compiled passes give numpy's bits and flags, for any agents, negative indices too."""
+    rng = np.random.default_rng(n)
+    model = LinkModel(model="radio", latency=0.01, jitter=0.01, loss=0.1, rate=50.0, max_lost=3)
+    link = Link(model, rng.uniform(0.0, 10.0, (n, 2)), np.random.default_rng(0))
+    for _ in range(200):
+        link.views[...] = rng.uniform(-5.0, 15.0, (n, n, 2))
+        link.velocities[...] = rng.normal(0.0, 1.0, (n, n, 2))
+        t = float(rng.uniform(0.0, 2.0))
+        link.stamps[...] = t - rng.choice([0.0, model.age_bound + 1e-9, 0.5], (n, n))
+        link.stamps[...] -= rng.uniform(-0.1, 0.2, (n, n)) * (rng.random((n, n)) < 0.5)
+        if rng.random() < 0.2:
+            link.stamps[rng.integers(n), rng.integers(n)] = np.nan
+        for horizon in (None, model.age_bound, 0.0, np.nan):
+            np.testing.assert_array_equal(
+                link.predicted(t, horizon), _predicted_numpy(link, t, horizon)
+            )
+        agents = rng.integers(-n, n, int(rng.integers(0, 2 * n)))
+        np.testing.assert_array_equal(link.stale(t, agents), _stale_numpy(link, t, agents))
+    with pytest.raises(IndexError):
+        link.stale(0.0, [n])
+    with pytest.raises(IndexError):
+        _stale_numpy(link, 0.0, [n])
