@@ -229,6 +229,7 @@ class Simulation:
         staggered = scenario.planner.phase == "staggered"
         # agent i plans at the steps where (step - offset_i) % every_plan == 0 (and at step 0)
         self.plan_offsets = (np.arange(self.n) * self.every_plan) // self.n * staggered
+        self._staggered = bool(self.plan_offsets.any())  # (asked at every tick)
         self.every_broadcast = None if self.link_model.ideal else _ratio(self.link_model.rate, dt)
         self.every_mpc = _ratio(ctrl.rate, dt)
         self.every_record = _ratio(scenario.physics.record_rate, dt)
@@ -421,7 +422,7 @@ class Simulation:
 
     def _planning(self, step: int) -> np.ndarray | None:
         """The agents whose planner ticks at ``step`` (every agent at step 0), or None."""
-        if not self.plan_offsets.any() or step == 0:
+        if not self._staggered or step == 0:
             return self._everyone if step % self.every_plan == 0 else None
         due = np.flatnonzero((step - self.plan_offsets) % self.every_plan == 0)
         return due if due.size else None
@@ -657,7 +658,7 @@ class Simulation:
             self._sense(step)
         if self.every_broadcast is not None and step % self.every_broadcast == 0:
             # each agent's own estimates, position and velocity
-            self.link.broadcast(t, self.state.position[:, :2], self.state.velocity[:, :2])
+            self.link.broadcast(t, *self._own_xy())
             if self.fused:  # the target estimate rides in the same packet (same loss and delay)
                 self.sent_estimates[t] = (*self.estimator.states(), self.estimate_time)
         planning = self._planning(step)
@@ -676,6 +677,19 @@ class Simulation:
         self._fast_loaded = False
         self._fly_step(t)
         self._observe(step, t)
+
+    def _own_xy(self) -> tuple[np.ndarray, np.ndarray]:
+        """The own-state estimates' horizontal positions and velocities, m and m/s, (n, 2) each
+        (views): after fast steps read from the fast path's workspace, where :meth:`_sync` would
+        copy them from (a broadcast alone, 4 of 6 ticks at the default rates, needs no sync)."""
+        if self._fast_dirty:
+            views = self._fast.views
+            if self._fast.realistic:
+                kinematics = views["kinematics"]  # position, velocity, angular velocity
+                return kinematics[0, :, :2], kinematics[1, :, :2]
+            return views["true_position"][:, :2], views["true_velocity"][:, :2]
+        state = self.state
+        return state.position[:, :2], state.velocity[:, :2]
 
     def _sense(self, step: int) -> None:
         """Noisy target measurements (after the measurement hooks and the line-of-sight and range

@@ -84,3 +84,51 @@ def test_physics_divergence_ends_the_run_as_an_error_not_a_collision(tmp_path, m
     assert abs(s["duration"] - 0.5) < 0.01
     traj = result.trajectory
     assert np.all(np.isfinite(traj["agents"])) and traj["t"][-1] <= 0.5 + 1e-9
+
+
+@pytest.mark.parametrize("localization", ["lighthouse", "perfect"])
+def test_a_broadcast_between_syncs_sends_the_synced_estimates(monkeypatch, localization):
+    """A broadcast after fast steps reads the own estimates from the fast path's workspace
+    without a sync: the same positions and velocities the synced state holds, at every
+    broadcast of a run, and the run ends where the syncing one does."""
+    from oavc.link import Link
+    from oavc.loop import Simulation
+    from oavc.scenario import vary
+
+    scenario = vary(
+        load_scenario(scenario_path("paper_moving_target")),
+        {"duration": 1.0, "localization.model": localization},
+    )
+    sent, unsynced = [], []
+    broadcast, own_xy = Link.broadcast, Simulation._own_xy
+
+    def recording(self, t, positions, velocities=None):
+        sent.append((t, np.array(positions), np.array(velocities)))
+        return broadcast(self, t, positions, velocities)
+
+    def checked(self):
+        dirty = self._fast_dirty
+        got = [np.array(a) for a in own_xy(self)]
+        state = self.state  # syncs
+        want = state.position[:, :2], state.velocity[:, :2]
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        unsynced.append(dirty)
+        return got
+
+    monkeypatch.setattr(Link, "broadcast", recording)
+    monkeypatch.setattr(Simulation, "_own_xy", checked)
+    checked_run = run(scenario)
+    checked_sent = list(sent)
+    assert sum(unsynced) > len(unsynced) // 2  # most broadcasts come between syncs
+    sent.clear()
+    monkeypatch.setattr(Simulation, "_own_xy", own_xy)
+    plain_run = run(scenario)
+    assert len(sent) == len(checked_sent)
+    for (t, p, v), (t2, p2, v2) in zip(sent, checked_sent):
+        assert t == t2
+        np.testing.assert_array_equal(p, p2)
+        np.testing.assert_array_equal(v, v2)
+    np.testing.assert_array_equal(
+        checked_run.trajectory["agents"], plain_run.trajectory["agents"]
+    )
