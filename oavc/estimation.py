@@ -134,7 +134,7 @@ def measure(
         z_i = p_T + v_i, v_i ~ N(0, noise_std^2 I), shape (n, 2), m.
     """
     position = np.asarray(true_position, dtype=float)
-    if position.shape != (2,) or not np.all(np.isfinite(position)):
+    if position.shape != (2,) or not np.isfinite(position).all():
         raise ValueError(f"true_position must be a finite (2,) array, got {position!r}")
     if isinstance(n_agents, bool) or int(n_agents) != n_agents or n_agents < 1:
         raise ValueError(f"n_agents must be an integer >= 1, got {n_agents!r}")
@@ -276,7 +276,7 @@ class TargetEstimator:
             mask = np.asarray(valid)
             if mask.shape != (self.n_agents,) or mask.dtype != bool:
                 raise ValueError(f"valid must be a bool array of shape ({self.n_agents},)")
-        if not np.all(np.isfinite(z[mask])):
+        if not np.isfinite(z[mask]).all():
             raise ValueError("valid measurements must be finite (mark dropouts invalid)")
         return mask
 
@@ -330,7 +330,7 @@ class TargetEstimator:
         if noise_std is None:
             return None
         std = np.asarray(noise_std, dtype=float)
-        if std.shape != (self.n_agents,) or not np.all(np.isfinite(std)) or std.min() <= 0.0:
+        if std.shape != (self.n_agents,) or not np.isfinite(std).all() or std.min() <= 0.0:
             raise ValueError(f"noise_std must be finite and > 0, shape ({self.n_agents},)")
         return std**2
 
@@ -359,7 +359,7 @@ class TargetEstimator:
             x, P = self._x, self._P
         y = np.asarray(measurements, dtype=float) - x[:, :2]
         R = self._R if variances is None else variances[:, None, None] * np.eye(2)
-        S = np.broadcast_to(P[:, :2, :2] + R, (len(y), 2, 2))
+        S = P[:, :2, :2] + R  # (1, 2, 2) in shared mode: the solve broadcasts it over y
         return np.einsum("ki,ki->k", y, np.linalg.solve(S, y[..., None])[..., 0])
 
     def _gated(
@@ -422,11 +422,10 @@ class TargetEstimator:
             else:
                 x, P = self._x, self._P
             covs = P[:, :2, :2]
-            shape = (self.n_agents, 2)
-            self._densities = (
-                np.broadcast_to(x[:, :2], shape).copy(),
-                np.broadcast_to(0.5 * (covs + covs.transpose(0, 2, 1)), (*shape, 2)).copy(),
-            )
+            means, covs = x[:, :2], 0.5 * (covs + covs.transpose(0, 2, 1))
+            if self.mode == "shared":
+                means, covs = np.repeat(means, self.n_agents, 0), np.repeat(covs, self.n_agents, 0)
+            self._densities = (means.copy(), covs)
         means, covs = self._densities
         return means.copy(), covs.copy()
 

@@ -1110,8 +1110,15 @@ class Simulation:
 
     def _record(self, t: float) -> None:
         """Sample the trajectory and hand the recorder a frame."""
-        state, log, fresh = self.truth, self.log, self.fresh
+        log = self.log
         mean, cov = self.estimator.estimate()
+        if type(self.recorder) is NullRecorder:  # no frame: the trajectory's sample alone
+            # (after fast steps the positions from the fast path's workspace, without a sync)
+            dirty = self._fast_dirty
+            position = self._fast.views["true_position"] if dirty else self.truth.position
+            log.sample(t, position, self.target_xy, mean)
+            return
+        state, fresh = self.truth, self.fresh
         log.sample(t, state.position, self.target_xy, mean)
         plan_out = fresh.get("cells")
         self.recorder.frame(

@@ -51,12 +51,12 @@ class Target(Protocol):
 
 def _check_step(target_pos: np.ndarray, pursuers: np.ndarray, dt: float):
     position = np.asarray(target_pos, dtype=float)
-    if position.shape != (2,) or not np.all(np.isfinite(position)):
+    if position.shape != (2,) or not np.isfinite(position).all():
         raise ValueError(f"target_pos must be a finite (2,) array, got {target_pos!r}")
     others = np.asarray(pursuers, dtype=float)
     if others.size == 0:
         others = others.reshape(0, 2)
-    if others.ndim != 2 or others.shape[1] != 2 or not np.all(np.isfinite(others)):
+    if others.ndim != 2 or others.shape[1] != 2 or not np.isfinite(others).all():
         raise ValueError(f"pursuers must be a finite (n, 2) array, got shape {others.shape}")
     if not math.isfinite(dt) or dt < 0.0:
         raise ValueError(f"dt must be finite and >= 0, got {dt}")

@@ -125,10 +125,40 @@ def test_a_broadcast_between_syncs_sends_the_synced_estimates(monkeypatch, local
     monkeypatch.setattr(Simulation, "_own_xy", own_xy)
     plain_run = run(scenario)
     assert len(sent) == len(checked_sent)
-    for (t, p, v), (t2, p2, v2) in zip(sent, checked_sent):
+    for (t, p, v), (t2, p2, v2) in zip(sent, checked_sent, strict=True):
         assert t == t2
         np.testing.assert_array_equal(p, p2)
         np.testing.assert_array_equal(v, v2)
+    np.testing.assert_array_equal(checked_run.trajectory["agents"], plain_run.trajectory["agents"])
+
+
+def test_an_unrecorded_run_samples_what_a_recorded_one_hands_over():
+    """Without a recorder the samples are read without a sync: the same trajectory as a run
+    handing every frame to a recorder, whose frames hold the sampled positions."""
+    from oavc.scenario import vary
+
+    class Frames:  # a recorder of its own (not a NullRecorder)
+        def __init__(self):
+            self.frames = []
+
+        def begin(self, *args):
+            pass
+
+        def frame(self, frame):
+            self.frames.append(frame)
+
+        def contact(self, event):
+            pass
+
+        def end(self, summary):
+            pass
+
+    scenario = vary(load_scenario(scenario_path("paper_moving_target")), {"duration": 1.0})
+    frames = Frames()
+    recorded, plain = run(scenario, recorder=frames), run(scenario)
+    for key in ("t", "agents", "target", "estimate"):
+        np.testing.assert_array_equal(plain.trajectory[key], recorded.trajectory[key])
+    assert len(frames.frames) == len(plain.trajectory["t"]) > 10
     np.testing.assert_array_equal(
-        checked_run.trajectory["agents"], plain_run.trajectory["agents"]
+        np.array([f.positions for f in frames.frames]), plain.trajectory["agents"]
     )
