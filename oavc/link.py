@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["RADIO", "Link", "LinkModel", "Messages", "view_conflicts"]
+__all__ = ["RADIO", "Link", "LinkModel", "Messages", "distinct_columns", "view_conflicts"]
 
 #: The "radio" preset (Crazyflie-class 2.4 GHz P2P broadcast; values and sources:
 #: scenarios/README.md "Communication presets").
@@ -476,6 +476,59 @@ def _deliver_due(
             pairs[left], arrival[left] = p, arrival[k]
             left += 1
     return left, pairs.size - left
+
+
+def distinct_columns(views: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct points of each column of ``views`` (n, m, 2) and where each view is in them.
+
+    Returns ``points`` (u, 2) and ``inverse`` (n, m) with ``views == points[inverse]`` bit for
+    bit: a function of one point applied to ``points`` and gathered by ``inverse`` gives its
+    values on every view, computed once per distinct point. The views of one sender are mostly
+    the same few broadcasts (every receiver got the same copies), so ``u`` is a small multiple
+    of m. Points are compared by their bits (-0.0 and 0.0 apart, equal NaNs together); a column
+    is searched among its first ``DISTINCT_SLOTS`` distinct points only (beyond them a point is
+    kept again, not looked for).
+    """
+    array = np.ascontiguousarray(views, dtype=np.float64)
+    if array.ndim != 3 or array.shape[2] != 2:
+        raise ValueError(f"views must have shape (n, m, 2), got {array.shape}")
+    return _distinct_columns(array, array.view(np.int64), DISTINCT_SLOTS)
+
+
+DISTINCT_SLOTS = 8  # distinct points per column searched by distinct_columns
+
+
+@njit(cache=True)
+def _distinct_columns(
+    views, bits, slots
+):  # pragma: no cover - compiled; tested against the views it reproduces
+    """:func:`distinct_columns` (``bits``: ``views`` as int64)."""
+    n, m = views.shape[0], views.shape[1]
+    points = np.empty((n * m, 2))
+    keys = np.empty((n * m, 2), np.int64)
+    inverse = np.empty((n, m), np.int64)
+    seen = np.empty(slots, np.int64)
+    u = 0
+    for j in range(m):
+        count = 0
+        for i in range(n):
+            bx, by = bits[i, j, 0], bits[i, j, 1]
+            found = -1
+            for s in range(count):
+                q = seen[s]
+                if keys[q, 0] == bx and keys[q, 1] == by:
+                    found = q
+                    break
+            if found < 0:
+                points[u, 0], points[u, 1] = views[i, j, 0], views[i, j, 1]
+                keys[u, 0], keys[u, 1] = bx, by
+                found = u
+                u += 1
+                if count < slots:
+                    seen[count] = found
+                    count += 1
+            inverse[i, j] = found
+    return points[:u].copy(), inverse
 
 
 def view_conflicts(views: np.ndarray, agents: np.ndarray, limit: float) -> int:

@@ -38,7 +38,7 @@ from oavc.faults.wind import DRAG_COEFFICIENTS
 from oavc.fusion import fuse_sources, predict
 from oavc.geometry import compute_cells, into_free_space
 from oavc.layout import START_TOLERANCE, Layout
-from oavc.link import Link, LinkModel, view_conflicts
+from oavc.link import Link, LinkModel, distinct_columns, view_conflicts
 from oavc.margin import derived_terms, wind_term
 from oavc.metrics import StepMetrics, time_to_capture
 from oavc.occlusion import target_visibility
@@ -810,7 +810,7 @@ class Simulation:
                 elif stale.any():
                     self.stale_plans += int(stale.sum())
                     shift = self.link.extra_shift(t, self.scenario.agents.max_speed)
-            views = self._into_arena(self.link.predicted(t, self._horizon))
+            views = self._views_into_arena(self.link.predicted(t, self._horizon))
             views[self._everyone, self._everyone] = xy
             self.view_conflicts += self._conflicts(views, agents, shift)
         self.held[agents] = False
@@ -853,6 +853,16 @@ class Simulation:
                 around_obstacles=self.planner.obstacle_safe,
             )
         return moved
+
+    def _views_into_arena(self, views: np.ndarray) -> np.ndarray:
+        """:meth:`_into_arena` of the (n, n, 2) views (a copy), each distinct point moved once
+        (:func:`oavc.link.distinct_columns`: a receiver's view of a sender is mostly the same
+        broadcast as the other receivers', and the move is a function of the point alone).
+        Drones of different sizes: column k at agent k's margin, as :meth:`_into_arena`."""
+        if self.margins.radii is not None:
+            return self._into_arena(views)
+        points, inverse = distinct_columns(views)
+        return np.take(self._into_arena(points), inverse, axis=0)  # (take: 10x a fancy index)
 
     def _conflicts(
         self, views: np.ndarray, agents: np.ndarray, shift: np.ndarray | None = None

@@ -263,3 +263,34 @@ def test_dead_reckoning_and_staleness_are_bit_identical_to_numpy(n):
         link.stale(0.0, [n])
     with pytest.raises(IndexError):
         _stale_numpy(link, 0.0, [n])
+
+
+def test_distinct_columns_reproduce_the_views_bit_for_bit():
+    """Repeated broadcasts, signed zeros, NaNs, columns with more distinct points than the
+    searched slots: ``points[inverse]`` is ``views`` bit for bit, each column's points listed
+    once each (within the slots), and a point function gathered gives its value on the views."""
+    from oavc.geometry import into_free_space
+    from oavc.link import DISTINCT_SLOTS, distinct_columns
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n, m = int(rng.integers(1, 14)), int(rng.integers(1, 14))
+        sources = rng.uniform(-1.0, 11.0, (int(rng.integers(1, 2 * DISTINCT_SLOTS)), m, 2))
+        views = sources[rng.integers(0, len(sources), (n, 1)), np.arange(m)[None, :]].copy()
+        views[rng.random((n, m)) < 0.05] = 0.0
+        views[rng.random((n, m)) < 0.05] = -0.0
+        views[rng.random((n, m)) < 0.03] = np.nan
+        points, inverse = distinct_columns(views)
+        gathered = points[inverse]
+        np.testing.assert_array_equal(gathered.view(np.int64), views.view(np.int64))
+        assert len(points) <= n * m
+        for j in range(m):  # each distinct point of a column once (within the slots)
+            distinct = len({tuple(p) for p in views[:, j].view(np.int64)})
+            if distinct <= DISTINCT_SLOTS:
+                assert np.unique(inverse[:, j]).size == distinct
+        obstacles = np.array([[5.0, 5.0, 1.0], [2.0, 7.0, 0.5]])
+        moved = into_free_space(points, obstacles, (0.0, 0.0, 10.0, 10.0), 0.3)[inverse]
+        want = into_free_space(views, obstacles, (0.0, 0.0, 10.0, 10.0), 0.3)
+        np.testing.assert_array_equal(moved.view(np.int64), want.view(np.int64))
+    with pytest.raises(ValueError, match="shape"):
+        distinct_columns(np.zeros((3, 2)))
