@@ -68,6 +68,7 @@ N_SNAPSHOTS = 4  # cells kept for Fig. 3
 # "fused": broadcast estimates kept at most this long (s): a view older than it carries none, so
 # a neighbour never heard again (a dead radio) does not make the store grow for the whole run
 FUSION_HORIZON = 60.0
+DISTINCT_VIEWS_FROM = 20  # agents from which the views are moved per distinct point
 
 
 @dataclass
@@ -858,8 +859,10 @@ class Simulation:
         """:meth:`_into_arena` of the (n, n, 2) views (a copy), each distinct point moved once
         (:func:`oavc.link.distinct_columns`: a receiver's view of a sender is mostly the same
         broadcast as the other receivers', and the move is a function of the point alone).
-        Drones of different sizes: column k at agent k's margin, as :meth:`_into_arena`."""
-        if self.margins.radii is not None:
+        Drones of different sizes: column k at agent k's margin, as :meth:`_into_arena`; fewer
+        than ``DISTINCT_VIEWS_FROM`` agents: all views at once (the search would cost more than
+        the moves it saves)."""
+        if self.margins.radii is not None or self.n < DISTINCT_VIEWS_FROM:
             return self._into_arena(views)
         points, inverse = distinct_columns(views)
         return np.take(self._into_arena(points), inverse, axis=0)  # (take: 10x a fancy index)
