@@ -41,6 +41,7 @@ import numpy as np
 from scipy.special import erfc, owens_t
 
 from oavc import density_kernels
+from oavc.validation import check_bounds
 
 __all__ = [
     "COV_REGULARIZATION",
@@ -962,9 +963,12 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
     -------
     float
         H >= 0.
-    """
-    from oavc import geometry
 
+    The loop calls this every planner tick with a shared mean and covariance: that case is
+    computed in three compiled passes (:func:`_compiled_configuration_cost`) giving the same
+    number to the last bit; anything else (per-agent means, bad input, a degenerate cell)
+    takes the general path, :func:`_general_configuration_cost`.
+    """
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
         raise ValueError(f"positions must have shape (n, 2) with n >= 1, got {p.shape}")
@@ -973,8 +977,20 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(spread)[-1]), 0.0) + COV_REGULARIZATION)
         distance = np.hypot(p[:, 0] - centre[0], p[:, 1] - centre[1])
         near = distance <= distance.min() + 2.0 * NEGLIGIBLE_SIGMAS * sigma
+        cost = _compiled_configuration_cost(p, bounds, centre, spread, near)
+        if cost is not None:
+            return cost
     else:  # malformed: cell_costs names the problem
         near = np.ones(len(p), dtype=bool)
+    return _general_configuration_cost(p, bounds, mean, cov, near)
+
+
+def _general_configuration_cost(p: np.ndarray, bounds, mean, cov, near: np.ndarray) -> float:
+    """H from :func:`oavc.geometry.cells` and :func:`cell_costs` (the cells of ``near`` only,
+    when that leaves out most of them; otherwise all in one batched pass, which is then cheaper).
+    """
+    from oavc import geometry
+
     if 2 * np.count_nonzero(near) > len(p):  # most cells needed: one batched pass is cheaper
         cells = geometry.cells(p, _no_obstacles(), bounds, kind="voronoi")
     else:
@@ -984,6 +1000,107 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
         ).vertices
         p = p[agents]
     return float(np.sum(cell_costs(cells, p, mean, cov)))
+
+
+def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
+    """H of :func:`_general_configuration_cost` (shared ``mean`` (2,) and ``cov`` (2, 2), the
+    cells of the same agents) to the last bit, or None where that path must decide.
+
+    The cells are :func:`oavc.geometry.compute_cells`'s first pass for ``kind="voronoi"``
+    (distances :func:`oavc.density_kernels.voronoi_distances`, then geometry's own compiled
+    row selection and half-plane intersection, numpy's argpartition and argsort between them);
+    the moments and the cost are :func:`oavc.density_kernels.cost_moments` and
+    :func:`oavc.density_kernels.cost_total`, around :func:`_piece_integrals` with its numpy
+    products. None for invalid input (the general path raises its message), an agent outside
+    the arena or two within the coincidence tolerance, a cell the first pass does not
+    certify, and the cells :func:`oavc.density_kernels.cost_moments` does not take.
+    """
+    from oavc import geometry
+
+    n = len(p)
+    p = np.ascontiguousarray(p)
+    try:
+        box = check_bounds(bounds)
+        l00, l10, l11 = _as_cholesky(cov, n)
+    except ValueError:
+        return None
+    if not (np.isfinite(p).all() and np.isfinite(mean).all()):
+        return None
+    agents = geometry._index_range(n) if 2 * np.count_nonzero(near) > n else np.flatnonzero(near)
+    sides = np.array([box[2] - 0.0, box[3] - 0.0, -box[0] - 0.0, -box[1] - 0.0])
+    arena_h = (p @ geometry._ARENA_SIGNS + sides)[agents]
+    h, dist, apart = density_kernels.voronoi_distances(
+        p, agents, geometry.COINCIDENCE_TOLERANCE
+    )
+    if not apart or arena_h.min() < 0.0:
+        return None
+    cells = _voronoi_rows(p, agents, h, dist, arena_h, max(box[2] - box[0], box[3] - box[1]))
+    own = p if len(agents) == n else p[agents]
+    means = mean.reshape(1, 2)
+    chol = (np.array([l00]), np.array([l10]), np.array([l11]))
+    density_kernels.special_functions()
+    ok, table, dist2, far_rows, mass, first, second, *pieces = density_kernels.cost_moments(
+        *cells, own, means, *chol,
+        _SQRT_HALF, 0.5 * _INV_SQRT_2PI / _SQRT_HALF, _TWO_PI,
+    )  # fmt: skip
+    if not ok:
+        return None
+    t0, t1, log_pref, h2, edge, mirrored = pieces
+    g, k_int = _piece_integrals(t0, t1, h2, log_pref) if len(t0) else (t0, t0)
+    return float(
+        density_kernels.cost_total(
+            table, far_rows, dist2, mass, first, second, edge, mirrored, t0, t1, log_pref,
+            g, k_int, own, mean, l00, l10, l11, _TWO_PI,
+        )
+    )  # fmt: skip
+
+
+def _voronoi_rows(p, agents, h, dist, arena_h, scale) -> tuple:
+    """Sorted half-plane rows ``frames (b, C, 5)``, their ``lower`` ends and ``active`` flags
+    (b, C) of the plain Voronoi cells of ``agents``: :func:`oavc.geometry._certified_cells`
+    for every site a candidate (its passes, an uncertified cell redone with more candidates;
+    rows of later passes padded with inactive ones), from the distances ``h, dist (b, n)``
+    and the arena offsets ``arena_h (b, 4)`` of those agents."""
+    from oavc import geometry
+
+    n = len(p)
+    rows = np.arange(len(agents))
+    k = min(geometry._INITIAL_CANDIDATES, n)
+    passes = []
+    while rows.size:
+        columns = (
+            geometry._all_columns(rows.size, n)
+            if k >= n
+            else np.argpartition(h, k, axis=1)[:, : k + 1]
+        )
+        own = p if rows.size == n else p[agents[rows]]
+        frames, _, angles, bound = geometry._frame_rows(
+            p, own, h, dist, geometry._NO_IDS, columns, k, arena_h, geometry._ARENA_FRAMES
+        )
+        order = np.argsort(angles, axis=1)
+        order += geometry._row_starts(*frames.shape[:2])
+        frames = frames.reshape(-1, 5).take(order, axis=0)
+        active, lower, rho = geometry._intersect_halfplanes(
+            frames, frames[..., 2], geometry._EDGE_TOLERANCE * scale
+        )
+        certified = rho <= bound
+        if not passes and certified.all():
+            return frames, lower, active
+        passes.append((rows[certified], frames[certified], lower[certified], active[certified]))
+        if certified.all():
+            break
+        redo = ~certified
+        rows, h, dist, arena_h, rho = rows[redo], h[redo], dist[redo], arena_h[redo], rho[redo]
+        needed = int(np.count_nonzero(h < rho[:, None], axis=1).max(initial=0))
+        k = min(max(min(needed, 2 * k), k + 1), n)
+    width = max(frames.shape[1] for _, frames, _, _ in passes)
+    frames = np.zeros((len(agents), width, 5))
+    lower = np.zeros((len(agents), width))
+    active = np.zeros((len(agents), width), dtype=bool)
+    for done, rows_frames, rows_lower, rows_active in passes:
+        c = rows_frames.shape[1]
+        frames[done, :c], lower[done, :c], active[done, :c] = rows_frames, rows_lower, rows_active
+    return frames, lower, active
 
 
 @functools.cache

@@ -224,3 +224,201 @@ def near_moments(table, winding, second, sqrt_half, g_scale, two_pi):  # pragma:
         moments[i, 0, 0], moments[i, 1, 1] = 0.5 * (o00 + o00), 0.5 * (o11 + o11)
         moments[i, 0, 1], moments[i, 1, 0] = 0.5 * (o01 + o10), 0.5 * (o10 + o01)
     return mass, first, moments
+
+
+# ----------------------------------------------------------------------------------------------
+# configuration cost H: the plain Voronoi distances and the per-cell cost, in two passes around
+# the far path's Gauss-Legendre products (left to numpy: OpenBLAS fixes their rounding)
+# ----------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def voronoi_distances(p, agents, tolerance):  # pragma: no cover - compiled
+    """Distances (b, n) from ``p[agents]`` to every agent and the plain Voronoi offsets ``h``.
+
+    The operations of :func:`oavc.geometry._candidate_table` for ``kind="voronoi"`` without
+    obstacles: ``dist = sqrt(dx^2 + dy^2)``, ``h = dist * 0.5 - 0.0``, ``inf`` for the agent
+    itself. Also returns False when two agents are within ``tolerance`` (the cells then raise).
+    """
+    b, n = agents.shape[0], p.shape[0]
+    h, dist = np.empty((b, n)), np.empty((b, n))
+    apart = True
+    for r in range(b):
+        i = agents[r]
+        px, py = p[i, 0], p[i, 1]
+        for j in range(n):
+            dx, dy = p[j, 0] - px, p[j, 1] - py
+            d = math.sqrt(dx * dx + dy * dy)
+            if j == i:
+                d = np.inf
+            elif d <= tolerance:
+                apart = False
+            value = d * 0.5
+            value -= 0.0
+            h[r, j], dist[r, j] = value, d
+    return h, dist, apart
+
+
+@njit(cache=True)
+def _floor_zero(value):  # pragma: no cover - compiled
+    """``np.maximum(value, 0.0)``: NaN kept, ``-0.0`` becomes ``0.0`` (as numpy gives here)."""
+    return value if value > 0.0 or value != value else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def cost_moments(
+    frames, lower, active, p, means, l00, l10, l11, sqrt_half, g_scale, two_pi
+):  # pragma: no cover - compiled
+    """First pass of H: the cells, their edge table, the closed-form moments and the far pieces.
+
+    ``frames, lower, active`` (b, C) are the sorted rows of the cells' half-planes and their
+    intersection (:func:`oavc.geometry._intersect_halfplanes`), ``p (b, 2)`` the agents. The
+    vertices are ``geometry._emit_kernel``'s, padded as :func:`oavc.density._padded_vertices`
+    pads them; the edge table, the distances and the near/far split are
+    :class:`oavc.density._Edges`'s; near rows get :func:`near_moments`, far rows the pieces of
+    :func:`oavc.density._far_pieces` (side, then row, then edge), whose integrals the caller
+    takes with numpy. ``ok`` is False for what this pass leaves to the general path: a cell of
+    fewer than 3 vertices, a clockwise one, the mean on a cell boundary, an edge-less cell.
+
+    Returns ok, table (8, b, K), dist2 (b,), far row indices (r,), mass (b,), first (b, 2),
+    second (b, 2, 2) (near rows filled), and per piece t0, t1, log_pref, h2, edge (index into
+    the far rows' (r, K) edges), mirrored.
+    """
+    b, c = active.shape
+    counts = np.zeros(b, dtype=np.int64)
+    for i in range(b):
+        for k in range(c):
+            counts[i] += active[i, k]
+    width = counts.max()
+    padded = np.empty((b, width + 1, 2))
+    for i in range(b):
+        row = 0
+        for k in range(c):
+            if active[i, k]:
+                n_x, n_y, offset = frames[i, k, 0], frames[i, k, 1], frames[i, k, 2]
+                padded[i, row, 0] = (n_x * offset + lower[i, k] * frames[i, k, 3]) + p[i, 0]
+                padded[i, row, 1] = (n_y * offset + lower[i, k] * frames[i, k, 4]) + p[i, 1]
+                row += 1
+        for j in range(row, width + 1):
+            padded[i, j, 0], padded[i, j, 1] = padded[i, 0, 0], padded[i, 0, 1]
+    table, clockwise = edge_table(padded, means, l00, l10, l11)
+    dist2, mass = np.zeros(b), np.zeros(b)
+    first, second = np.zeros((b, 2)), np.zeros((b, 2, 2))
+    ok = counts.min() >= 3 and not clockwise.any()
+    inside = np.zeros(b, dtype=np.bool_)
+    far = np.zeros(b, dtype=np.bool_)
+    for i in range(b):
+        h_min, nearest = np.inf, np.inf
+        for j in range(width):
+            if table[_LENGTH, i, j] == 0.0:
+                table[_H, i, j] = np.inf
+            h, t_a, t_b = table[_H, i, j], table[_T_A, i, j], table[_T_B, i, j]
+            t_c = max(t_a, min(t_b, 0.0))
+            h_min = min(h_min, h)
+            nearest = min(nearest, h * h + t_c * t_c)
+        ok = ok and h_min != 0.0 and h_min != np.inf
+        inside[i] = h_min > 0.0
+        dist2[i] = 0.0 if h_min >= 0.0 else nearest
+        far[i] = dist2[i] > 25.0
+    far_rows, near_rows = np.flatnonzero(far), np.flatnonzero(~far)
+    if ok and near_rows.size:
+        near_table = np.empty((8, near_rows.size, width))
+        for r in range(near_rows.size):
+            near_table[:, r, :] = table[:, near_rows[r], :]
+        winding = inside[near_rows].astype(np.float64)
+        m, f, s = near_moments(near_table, winding, True, sqrt_half, g_scale, two_pi)
+        for r in range(near_rows.size):
+            i = near_rows[r]
+            mass[i], first[i], second[i] = m[r], f[r], s[r]
+    t0, t1, log_pref, h2, edge, mirrored = _far_piece_list(table, far_rows, dist2)
+    return ok, table, dist2, far_rows, mass, first, second, t0, t1, log_pref, h2, edge, mirrored
+
+
+@njit(cache=True, error_model="numpy")
+def _far_piece_list(table, far_rows, dist2):  # pragma: no cover - compiled
+    """The pieces of :func:`oavc.density._far_pieces` for the far rows of ``table``, in its order
+    (``t0 = max(+-t, 0)`` ends, ``log_pref = 0.5 (s^2 - h^2 - t0^2)``, kept above -40)."""
+    r, width = far_rows.size, table.shape[2]
+    total = 2 * r * width
+    t0, t1, log_pref = np.empty(total), np.empty(total), np.empty(total)
+    h2, edge = np.empty(total), np.empty(total, dtype=np.int64)
+    mirrored = np.empty(total, dtype=np.bool_)
+    count = 0
+    for side in range(2):
+        for rr in range(r):
+            i = far_rows[rr]
+            for j in range(width):
+                t_a, t_b, h = table[_T_A, i, j], table[_T_B, i, j], table[_H, i, j]
+                if side == 0:
+                    start, end = _floor_zero(t_a * 1.0), _floor_zero(-(t_b * -1.0))
+                else:
+                    start, end = _floor_zero(t_b * -1.0), _floor_zero(-(t_a * 1.0))
+                square = h * h
+                scale = 0.5 * (dist2[i] - square - start * start)
+                if end > start and scale > -40.0:
+                    t0[count], t1[count], log_pref[count] = start, end, scale
+                    h2[count], edge[count], mirrored[count] = square, rr * width + j, side == 1
+                    count += 1
+    return (
+        t0[:count], t1[:count], log_pref[:count], h2[:count], edge[:count], mirrored[:count]
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def cost_total(
+    table, far_rows, dist2, mass, first, second, edge, mirrored, t0, t1, log_pref, g, k,
+    p, means, l00, l10, l11, two_pi,
+):  # pragma: no cover - compiled
+    """Second pass of H: the far rows' moments from the piece integrals ``g, k``
+    (:func:`oavc.density._far_moments`), then :meth:`oavc.density._Moments.cost` per cell and
+    the cells' sum (numpy's pairwise sum, as ``np.sum``)."""
+    b, width = table.shape[1], table.shape[2]
+    r = far_rows.size
+    scale_g = 1.0 / two_pi
+    far_mass, flux_y, flux_x = np.zeros(r), np.zeros(r), np.zeros(r)
+    g_edge, tphi_edge = np.zeros(r * width), np.zeros(r * width)
+    for q in range(edge.size):
+        e = edge[q]
+        row = e // width
+        i = far_rows[row]
+        j = e - row * width
+        g_q = g[q] * scale_g
+        far_mass[row] += -table[_H, i, j] * k[q]
+        flux_y[row] += -table[_UY, i, j] * g_q
+        flux_x[row] += table[_UX, i, j] * g_q
+        tphi = np.exp(log_pref[q]) * -np.expm1(-0.5 * (t1[q] - t0[q]) * (t1[q] + t0[q])) / two_pi
+        g_edge[e] += g_q
+        tphi_edge[e] += -tphi if mirrored[q] else tphi
+    sums = np.empty((4, width))
+    log_scale = np.zeros(b)
+    for row in range(r):
+        i = far_rows[row]
+        m = far_mass[row] / two_pi
+        mass[i], first[i, 0], first[i, 1] = m, flux_y[row], flux_x[row]
+        log_scale[i] = -0.5 * dist2[i]
+        for j in range(width):
+            g_j, tphi = g_edge[row * width + j], tphi_edge[row * width + j]
+            t_a, ux, uy = table[_T_A, i, j], table[_UX, i, j], table[_UY, i, j]
+            line_x = (table[_AX, i, j] - t_a * ux) * g_j + ux * tphi
+            line_y = (table[_AY, i, j] - t_a * uy) * g_j + uy * tphi
+            sums[0, j], sums[1, j] = uy * line_x, uy * line_y
+            sums[2, j], sums[3, j] = -ux * line_x, -ux * line_y
+        o00 = m * 1.0 - _row_sum(sums[0])
+        o01 = m * 0.0 - _row_sum(sums[1])
+        o10 = m * 0.0 - _row_sum(sums[2])
+        o11 = m * 1.0 - _row_sum(sums[3])
+        second[i, 0, 0], second[i, 1, 1] = 0.5 * (o00 + o00), 0.5 * (o11 + o11)
+        second[i, 0, 1], second[i, 1, 0] = 0.5 * (o01 + o10), 0.5 * (o10 + o01)
+    m00, m01, m11 = l00 * l00 + l10 * l10, l10 * l11, l11 * l11
+    costs = np.empty(b)
+    for i in range(b):
+        m = _floor_zero(mass[i])
+        px = (p[i, 0] - means[0]) / l00
+        py = ((p[i, 1] - means[1]) - l10 * px) / l11
+        f0, f1 = first[i, 0], first[i, 1]
+        c00 = (second[i, 0, 0] - px * f0) - px * f0 + px * px * m
+        c01 = (second[i, 0, 1] - px * f1) - py * f0 + px * py * m
+        c11 = (second[i, 1, 1] - py * f1) - py * f1 + py * py * m
+        trace = m00 * c00 + 2.0 * m01 * c01 + m11 * c11
+        costs[i] = _floor_zero(trace * np.exp(log_scale[i]))
+    return _row_sum(costs)
