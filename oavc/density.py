@@ -1029,9 +1029,7 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
     agents = geometry._index_range(n) if 2 * np.count_nonzero(near) > n else np.flatnonzero(near)
     sides = np.array([box[2] - 0.0, box[3] - 0.0, -box[0] - 0.0, -box[1] - 0.0])
     arena_h = (p @ geometry._ARENA_SIGNS + sides)[agents]
-    h, dist, apart = density_kernels.voronoi_distances(
-        p, agents, geometry.COINCIDENCE_TOLERANCE
-    )
+    h, dist, apart = density_kernels.voronoi_distances(p, agents, geometry.COINCIDENCE_TOLERANCE)
     if not apart or arena_h.min() < 0.0:
         return None
     cells = _voronoi_rows(p, agents, h, dist, arena_h, max(box[2] - box[0], box[3] - box[1]))

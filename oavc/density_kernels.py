@@ -359,15 +359,30 @@ def _far_piece_list(table, far_rows, dist2):  # pragma: no cover - compiled
                     t0[count], t1[count], log_pref[count] = start, end, scale
                     h2[count], edge[count], mirrored[count] = square, rr * width + j, side == 1
                     count += 1
-    return (
-        t0[:count], t1[:count], log_pref[:count], h2[:count], edge[:count], mirrored[:count]
-    )
+    return (t0[:count], t1[:count], log_pref[:count], h2[:count], edge[:count], mirrored[:count])
 
 
 @njit(cache=True, error_model="numpy")
 def cost_total(
-    table, far_rows, dist2, mass, first, second, edge, mirrored, t0, t1, log_pref, g, k,
-    p, means, l00, l10, l11, two_pi,
+    table,
+    far_rows,
+    dist2,
+    mass,
+    first,
+    second,
+    edge,
+    mirrored,
+    t0,
+    t1,
+    log_pref,
+    g,
+    k,
+    p,
+    means,
+    l00,
+    l10,
+    l11,
+    two_pi,
 ):  # pragma: no cover - compiled
     """Second pass of H: the far rows' moments from the piece integrals ``g, k``
     (:func:`oavc.density._far_moments`), then :meth:`oavc.density._Moments.cost` per cell and
