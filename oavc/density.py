@@ -1044,13 +1044,22 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
     if not ok:
         return None
     t0, t1, log_pref, h2, edge, mirrored = pieces
-    g, k_int = _piece_integrals(t0, t1, h2, log_pref) if len(t0) else (t0, t0)
+    g, k_int = _compiled_piece_integrals(t0, t1, h2, log_pref) if len(t0) else (t0, t0)
     return float(
         density_kernels.cost_total(
             table, far_rows, dist2, mass, first, second, edge, mirrored, t0, t1, log_pref,
             g, k_int, own, mean, l00, l10, l11, _TWO_PI,
         )
     )  # fmt: skip
+
+
+def _compiled_piece_integrals(t0, t1, h2, log_pref):
+    """:func:`_piece_integrals`'s numbers: its elementwise steps compiled
+    (:func:`oavc.density_kernels.piece_node_terms`, :func:`~oavc.density_kernels.piece_node_values`),
+    its three matrix products left to numpy (OpenBLAS fixes their rounding)."""
+    terms = density_kernels.piece_node_terms(t0, t1, log_pref, _LINEAR_BELOW, _DECAY_CUT)
+    f, f_inverse = density_kernels.piece_node_values(terms @ _NODE_MAP, h2)
+    return f @ _HALF_WEIGHTS, f_inverse @ _HALF_WEIGHTS
 
 
 def _voronoi_rows(p, agents, h, dist, arena_h, scale) -> tuple:

@@ -363,6 +363,41 @@ def _far_piece_list(table, far_rows, dist2):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
+def piece_node_terms(t0, t1, log_pref, linear_below, decay_cut):  # pragma: no cover - compiled
+    """The (P, 4) rows ``t0^2, B, C, log_pref`` of :func:`oavc.density._piece_integrals`, in its
+    operations (``span``, ``length`` and the linear/v choice per piece), for its node product."""
+    rows = np.empty((t0.size, 4))
+    for q in range(t0.size):
+        start = t0[q]
+        t0_sq = start * start
+        span = min((t1[q] - start) * (t1[q] + start), 2.0 * decay_cut)
+        length = span / (math.sqrt(t0_sq + span) + start)
+        linear = start < linear_below
+        rows[q, 0] = t0_sq
+        rows[q, 1] = 2.0 * start * length if linear else 0.0
+        rows[q, 2] = length * length if linear else span
+        rows[q, 3] = log_pref[q]
+    return rows
+
+
+@njit(cache=True, error_model="numpy")
+def piece_node_values(nodes, h2):  # pragma: no cover - compiled
+    """``f = slope / sqrt(t^2) * exp(exponent)`` and ``f / (h2 + t^2)`` at the nodes (each
+    (P, N)) from the node product ``nodes (P, 3 N)`` (:func:`oavc.density._piece_integrals`);
+    the caller sums them with the Gauss-Legendre weights (numpy's product)."""
+    pieces, count = nodes.shape[0], nodes.shape[1] // 3
+    f, f_inverse = np.empty((pieces, count)), np.empty((pieces, count))
+    for q in range(pieces):
+        for j in range(count):
+            t_sq = nodes[q, j]
+            value = nodes[q, count + j] / math.sqrt(t_sq)
+            value *= np.exp(nodes[q, 2 * count + j])
+            f[q, j] = value
+            f_inverse[q, j] = value / (h2[q] + t_sq)
+    return f, f_inverse
+
+
+@njit(cache=True, error_model="numpy")
 def cost_total(
     table,
     far_rows,
