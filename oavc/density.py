@@ -1006,14 +1006,14 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
     """H of :func:`_general_configuration_cost` (shared ``mean`` (2,) and ``cov`` (2, 2), the
     cells of the same agents) to the last bit, or None where that path must decide.
 
-    The cells are :func:`oavc.geometry.compute_cells`'s first pass for ``kind="voronoi"``
-    (distances :func:`oavc.density_kernels.voronoi_distances`, then geometry's own compiled
-    row selection and half-plane intersection, numpy's argpartition and argsort between them);
-    the moments and the cost are :func:`oavc.density_kernels.cost_moments` and
-    :func:`oavc.density_kernels.cost_total`, around :func:`_piece_integrals` with its numpy
-    products. None for invalid input (the general path raises its message), an agent outside
-    the arena or two within the coincidence tolerance, a cell the first pass does not
-    certify, and the cells :func:`oavc.density_kernels.cost_moments` does not take.
+    The cells are :func:`oavc.geometry.compute_cells`'s for ``kind="voronoi"``
+    (:func:`_voronoi_rows`: the rows of every pass in one compiled call, then geometry's own
+    compiled intersection); the moments and the cost are
+    :func:`oavc.density_kernels.cost_moments` and :func:`oavc.density_kernels.cost_total`,
+    around the far path's piece integrals (:func:`_compiled_piece_integrals`, numpy's
+    products). None for invalid input (the general path raises its message), the cases
+    :func:`_voronoi_rows` declines, and the cells :func:`oavc.density_kernels.cost_moments`
+    does not take.
     """
     from oavc import geometry
 
@@ -1027,12 +1027,9 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
     if not (np.isfinite(p).all() and np.isfinite(mean).all()):
         return None
     agents = geometry._index_range(n) if 2 * np.count_nonzero(near) > n else np.flatnonzero(near)
-    sides = np.array([box[2] - 0.0, box[3] - 0.0, -box[0] - 0.0, -box[1] - 0.0])
-    arena_h = (p @ geometry._ARENA_SIGNS + sides)[agents]
-    h, dist, apart = density_kernels.voronoi_distances(p, agents, geometry.COINCIDENCE_TOLERANCE)
-    if not apart or arena_h.min() < 0.0:
+    cells = _voronoi_rows(p, agents, box)
+    if cells is None:
         return None
-    cells = _voronoi_rows(p, agents, h, dist, arena_h, max(box[2] - box[0], box[3] - box[1]))
     own = p if len(agents) == n else p[agents]
     means = mean.reshape(1, 2)
     chol = (np.array([l00]), np.array([l10]), np.array([l11]))
@@ -1062,42 +1059,37 @@ def _compiled_piece_integrals(t0, t1, h2, log_pref):
     return f @ _HALF_WEIGHTS, f_inverse @ _HALF_WEIGHTS
 
 
-def _voronoi_rows(p, agents, h, dist, arena_h, scale) -> tuple:
+def _voronoi_rows(p, agents, box) -> tuple | None:
     """Sorted half-plane rows ``frames (b, C, 5)``, their ``lower`` ends and ``active`` flags
-    (b, C) of the plain Voronoi cells of ``agents``: :func:`oavc.geometry._certified_cells`
-    for every site a candidate (its passes, an uncertified cell redone with more candidates;
-    rows of later passes padded with inactive ones), from the distances ``h, dist (b, n)``
-    and the arena offsets ``arena_h (b, 4)`` of those agents."""
+    (b, C) of the plain Voronoi cells of ``agents``, or None for the general path.
+
+    :func:`oavc.geometry._certified_cells` with every site a candidate: per pass the rows of
+    :func:`oavc.density_kernels.voronoi_frames`, cut by geometry's intersection; a cell not
+    certified is cut again with more candidates (the rows of later passes padded with inactive
+    ones). None where numpy's sort would decide an order (ties) or the cells would raise or be
+    empty (see :func:`~oavc.density_kernels.voronoi_frames`).
+    """
     from oavc import geometry
 
     n = len(p)
+    tolerance = geometry._EDGE_TOLERANCE * max(box[2] - box[0], box[3] - box[1])
     rows = np.arange(len(agents))
     k = min(geometry._INITIAL_CANDIDATES, n)
     passes = []
     while rows.size:
-        columns = (
-            geometry._all_columns(rows.size, n)
-            if k >= n
-            else np.argpartition(h, k, axis=1)[:, : k + 1]
-        )
-        own = p if rows.size == n else p[agents[rows]]
-        frames, _, angles, bound = geometry._frame_rows(
-            p, own, h, dist, geometry._NO_IDS, columns, k, arena_h, geometry._ARENA_FRAMES
-        )
-        order = np.argsort(angles, axis=1)
-        order += geometry._row_starts(*frames.shape[:2])
-        frames = frames.reshape(-1, 5).take(order, axis=0)
-        active, lower, rho = geometry._intersect_halfplanes(
-            frames, frames[..., 2], geometry._EDGE_TOLERANCE * scale
-        )
+        frames, bound, h, status = density_kernels.voronoi_frames(
+            p, agents if rows.size == len(agents) else agents[rows], box,
+            geometry._ARENA_SIGNS, geometry._ARENA_FRAMES, k, geometry.COINCIDENCE_TOLERANCE,
+        )  # fmt: skip
+        if status:
+            return None
+        active, lower, rho = geometry._intersect_halfplanes(frames, frames[..., 2], tolerance)
         certified = rho <= bound
         if not passes and certified.all():
             return frames, lower, active
         passes.append((rows[certified], frames[certified], lower[certified], active[certified]))
-        if certified.all():
-            break
         redo = ~certified
-        rows, h, dist, arena_h, rho = rows[redo], h[redo], dist[redo], arena_h[redo], rho[redo]
+        rows, h, rho = rows[redo], h[redo], rho[redo]
         needed = int(np.count_nonzero(h < rho[:, None], axis=1).max(initial=0))
         k = min(max(min(needed, 2 * k), k + 1), n)
     width = max(frames.shape[1] for _, frames, _, _ in passes)

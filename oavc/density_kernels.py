@@ -232,17 +232,29 @@ def near_moments(table, winding, second, sqrt_half, g_scale, two_pi):  # pragma:
 # ----------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
-def voronoi_distances(p, agents, tolerance):  # pragma: no cover - compiled
-    """Distances (b, n) from ``p[agents]`` to every agent and the plain Voronoi offsets ``h``.
+@njit(cache=True, error_model="numpy")
+def voronoi_frames(p, agents, box, arena_signs, arena_frames, k, tolerance):  # pragma: no cover
+    """One pass of :func:`oavc.geometry._certified_cells` for H's plain Voronoi cells, up to the
+    intersection: the rows of ``agents`` sorted by normal angle.
 
-    The operations of :func:`oavc.geometry._candidate_table` for ``kind="voronoi"`` without
-    obstacles: ``dist = sqrt(dx^2 + dy^2)``, ``h = dist * 0.5 - 0.0``, ``inf`` for the agent
-    itself. Also returns False when two agents are within ``tolerance`` (the cells then raise).
+    The operations of ``geometry._candidate_table`` (every agent a site, ``kind="voronoi"``, no
+    obstacles: ``dist = sqrt(dx^2 + dy^2)``, ``h = dist * 0.5 - 0.0``), of the arena offsets
+    ``p @ arena_signs + sides`` (products by 0 and +-1 are exact, so the sum is BLAS's), of
+    ``geometry._frame_rows`` for the ``k`` candidates of smallest ``h`` (all ``n`` sites when
+    ``k >= n``) and of its angle sort. ``box`` is (xmin, ymin, xmax, ymax).
+
+    Returns frames (b, 4 + k, 5) sorted, bound (b,) (the (k + 1)-th smallest h, inf if none),
+    h (b, n) and a status: 0 done; 1 the order is numpy's to decide (two rows of equal angle,
+    or a tie in h at the k-th candidate); 2 the general path's case (two agents within
+    ``tolerance``, an agent outside or on the arena boundary).
     """
     b, n = agents.shape[0], p.shape[0]
-    h, dist = np.empty((b, n)), np.empty((b, n))
-    apart = True
+    c = 4 + k
+    sides = np.array([box[2] - 0.0, box[3] - 0.0, -box[0] - 0.0, -box[1] - 0.0])
+    frames, h, bound = np.empty((b, c, 5)), np.empty((b, n)), np.full(b, np.inf)
+    unsorted, angles, dist = np.empty((c, 5)), np.empty(c), np.empty(n)
+    columns, order = np.arange(n), np.empty(c, dtype=np.int64)
+    status = 0
     for r in range(b):
         i = agents[r]
         px, py = p[i, 0], p[i, 1]
@@ -252,11 +264,54 @@ def voronoi_distances(p, agents, tolerance):  # pragma: no cover - compiled
             if j == i:
                 d = np.inf
             elif d <= tolerance:
-                apart = False
+                status = 2
             value = d * 0.5
             value -= 0.0
-            h[r, j], dist[r, j] = value, d
-    return h, dist, apart
+            h[r, j], dist[j] = value, d
+        for row in range(4):
+            offset = (py * arena_signs[1, row] + (px * arena_signs[0, row] + 0.0)) + sides[row]
+            if not offset > 0.0:
+                status = 2
+            unsorted[row] = arena_frames[row]
+            unsorted[row, 2] = offset
+        if k < n:
+            columns = np.argsort(h[r])
+            bound[r] = h[r, columns[k]]
+            if h[r, columns[k - 1]] == bound[r]:
+                status = max(status, 1)
+        for q in range(k):
+            j = columns[q]
+            n_x, n_y = (p[j, 0] - px) / dist[j], (p[j, 1] - py) / dist[j]
+            row = 4 + q
+            # geometry's frame from numpy's matmul (fused multiply-adds from +0; the products by
+            # 0 and +-1 are exact, so unfused they round the same)
+            unsorted[row, 0] = n_y * 0.0 + (n_x * 1.0 + 0.0)
+            unsorted[row, 1] = n_y * 1.0 + (n_x * 0.0 + 0.0)
+            unsorted[row, 2] = h[r, j] if h[r, j] < np.inf else 1.0
+            unsorted[row, 3] = n_y * -1.0 + (n_x * 0.0 + 0.0)
+            unsorted[row, 4] = n_y * 0.0 + (n_x * 1.0 + 0.0)
+        for row in range(c):  # insertion sort by angle
+            angles[row] = math.atan2(unsorted[row, 1], unsorted[row, 0])
+            q = row
+            while q > 0 and angles[order[q - 1]] > angles[row]:
+                order[q] = order[q - 1]
+                q -= 1
+            order[q] = row
+            q -= 1
+            while q >= 0 and angles[order[q]] == angles[row]:  # numpy's order of equals is its own
+                if _real_row(unsorted, row) and _real_row(unsorted, order[q]):
+                    status = max(status, 1)
+                q -= 1
+        for q in range(c):
+            frames[r, q] = unsorted[order[q]]
+    return frames, bound, h, status
+
+
+@njit(cache=True)
+def _real_row(frames, row):  # pragma: no cover - compiled
+    """A row with a normal (not the agent's own, which bounds nothing and is never an edge,
+    so its place in the order changes no cell)."""
+    return frames[row, 0] != 0.0 or frames[row, 1] != 0.0
 
 
 @njit(cache=True)

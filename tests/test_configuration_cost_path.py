@@ -105,32 +105,39 @@ def test_cells_the_first_pass_does_not_certify():
 
 
 @pytest.mark.parametrize("spacing", [1.0, 0.8, 0.7])
-def test_grids_and_lines_with_tied_angles_and_cocircular_agents(spacing):
-    """Formations: agents on a grid (four agents on one circle, bisectors parallel to the
-    arena sides, equal offsets) and on one line."""
+def test_formations_with_tied_angles_and_cocircular_agents(spacing):
+    """Agents on a grid or a line share bisector directions with the arena sides (rows of equal
+    angle, whose order numpy's sort decides): the general path's case. Shaken by 1e-9 m the
+    grid keeps four agents on one circle to a few nanometres: compiled, the same bits."""
     bounds = (0.0, 0.0, 8.0, 8.0)
     xs = np.arange(1.0, 7.5, spacing)
     grid = np.stack(np.meshgrid(xs[:4], xs[:3]), axis=-1).reshape(-1, 2)
     line = np.stack([xs, np.full(len(xs), 4.0)], axis=1)
-    compiled_count = 0
-    for positions in (grid, line, grid + 0.5 * spacing):
-        for mean in ((4.0, 4.0), positions[1], (1.0 + 0.5 * spacing, 1.0), (1.1, 1.3)):
+    shaken = grid + np.random.default_rng(1).normal(size=grid.shape) * 1e-9
+    for positions in (grid, line, grid + 0.5 * spacing, shaken):
+        for mean in ((4.0, 4.0), positions[1] + 0.01, (1.0 + 0.5 * spacing, 1.1)):
             for cov in (np.eye(2) * 0.01, np.eye(2) * 4.0, [[1.0, 0.5], [0.5, 0.5]]):
                 compiled, general = both(positions, bounds, mean, cov)
-                if compiled is None:  # the mean on a cell edge: the general path's case
-                    assert configuration_cost(positions, bounds, mean, cov).hex() == general.hex()
-                else:
+                if positions is shaken:
                     assert_same_bits(compiled, general)
-                    compiled_count += 1
-    assert compiled_count >= 18
+                else:
+                    assert compiled is None
+                    assert configuration_cost(positions, bounds, mean, cov).hex() == general.hex()
 
 
-def test_agents_on_the_arena_boundary():
+@pytest.mark.parametrize("inset", [0.0, 1e-12, 1e-6])
+def test_agents_on_or_by_the_arena_boundary(inset):
+    """On the boundary (an arena offset of 0) is the general path's case; just inside, compiled."""
     bounds = (0.0, 0.0, 4.0, 3.0)
     positions = np.array([[0.0, 1.0], [4.0, 3.0], [2.0, 0.0], [1.5, 1.5]])
+    positions = positions + np.array([[1, 0], [-1, -1], [0, 1], [0, 0]]) * inset
     for mean in ((0.3, 1.2), (2.1, 1.4), (9.0, 9.0)):
         for sigma in (0.01, 1.0):
-            assert_same_bits(*both(positions, bounds, mean, np.eye(2) * sigma**2))
+            compiled, general = both(positions, bounds, mean, np.eye(2) * sigma**2)
+            if inset:
+                assert_same_bits(compiled, general)
+            else:
+                assert compiled is None
 
 
 def test_singular_and_far_densities():
@@ -243,3 +250,72 @@ def test_per_agent_rows_take_the_general_path():
     means, covs = np.tile([4.0, 4.0], (6, 1)), np.tile(np.eye(2) * 0.2, (6, 1, 1))
     got = configuration_cost(positions, (0, 0, 8, 8), means, covs)
     assert got.hex() == reference_configuration_cost(positions, (0, 0, 8, 8), means, covs).hex()
+
+
+@pytest.mark.parametrize("n", [3, 10, 16, 17, 60])
+def test_voronoi_frames_are_geometrys_sorted_rows(n):
+    """The kernel's rows, bound and h are geometry's first pass (``_candidate_table`` then
+    ``_select_sorted``), number for number; the agent's own row (no normal) may sit elsewhere
+    among the rows of equal angle, which changes no cell."""
+    from oavc import density_kernels, geometry
+
+    rng = np.random.default_rng(n)
+    box = (0.0, -1.0, 9.0, 7.0)
+    for _ in range(10):
+        p = rng.uniform((0.0, -1.0), (9.0, 7.0), size=(n, 2))
+        agents = np.arange(n) if n < 17 else np.sort(rng.choice(n, 5, replace=False))
+        k = min(geometry._INITIAL_CANDIDATES, n)
+        frames, bound, h, status = density_kernels.voronoi_frames(
+            p, agents, box, geometry._ARENA_SIGNS, geometry._ARENA_FRAMES, k, 1e-12
+        )
+        assert status == 0
+        world = geometry._make_world(p, density._no_obstacles(), box, "voronoi", 0.0, None)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            table = geometry._candidate_table(world, agents)
+            expected, _, _, expected_bound = geometry._select_sorted(
+                world, agents, p[agents], table, k
+            )
+        assert np.array_equal(h, table.h)
+        assert np.array_equal(bound, expected_bound)
+        for mine, theirs in zip(frames, expected, strict=True):
+            real = (mine[:, 0] != 0.0) | (mine[:, 1] != 0.0)
+            kept = (theirs[:, 0] != 0.0) | (theirs[:, 1] != 0.0)
+            assert np.array_equal(mine[real], theirs[kept])
+            assert np.array_equal(np.signbit(mine[real]), np.signbit(theirs[kept]))
+
+
+def test_voronoi_frames_status():
+    """Ties leave the order to numpy (1); coincident agents and agents outside or on the arena
+    boundary go to the general path (2)."""
+    from oavc import density_kernels, geometry
+
+    def status(points, box=(0.0, 0.0, 4.0, 4.0), k=16):
+        p = np.array(points, dtype=float)
+        return density_kernels.voronoi_frames(
+            p, np.arange(len(p)), box, geometry._ARENA_SIGNS, geometry._ARENA_FRAMES,
+            min(k, len(p)), geometry.COINCIDENCE_TOLERANCE,
+        )[3]  # fmt: skip
+
+    assert status([[1.0, 1.3], [2.2, 2.9], [3.1, 0.4]]) == 0
+    assert status([[1.0, 1.3], [2.2, 1.3]]) == 1  # a bisector normal along +x, as the arena's
+    assert status([[0.5, 0.5], [1.5, 2.0], [2.5, 3.5]]) == 1  # collinear: equal directions
+    assert status([[2.0, 2.0], [2.75, 3.0], [1.25, 1.0], [3.5, 0.7]], k=1) == 1  # equal h
+    assert status([[1.0, 1.3], [1.0 + 1e-13, 1.3]]) == 2
+    assert status([[1.0, 1.3], [4.5, 1.2]]) == 2
+    assert status([[0.0, 1.3], [2.2, 2.9]]) == 2
+
+
+def test_compiled_piece_integrals_are_numpys():
+    """The far path's piece integrals with the elementwise steps compiled: the same bits as
+    :func:`oavc.density._piece_integrals`, for every count of pieces (numpy's products change
+    kernels with the shape) and both node variables (t below 3, v beyond)."""
+    rng = np.random.default_rng(6)
+    for count in [1, 2, 3, 4, 5, 7, 8, 9, 16, 33, 100]:
+        t0 = np.abs(rng.normal(size=count)) * rng.choice([0.5, 3.0, 20.0], size=count)
+        t1 = t0 + np.abs(rng.normal(size=count)) * rng.choice([0.01, 1.0, 50.0], size=count)
+        h2 = rng.uniform(25.0, 1e4, size=count)
+        log_pref = -rng.uniform(0.0, 40.0, size=count)
+        expected = density._piece_integrals(t0, t1, h2, log_pref)
+        got = density._compiled_piece_integrals(t0, t1, h2, log_pref)
+        for mine, theirs in zip(got, expected, strict=True):
+            assert mine.tobytes() == theirs.tobytes()
