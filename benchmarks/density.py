@@ -17,13 +17,17 @@ Worlds are random from a seeded Generator at the paper's density (10 agents and 
 * ``per-agent``: one mean and covariance per agent (slightly different each).
 
 The ``far`` column counts the cells beyond ``FAR_DISTANCE``; ``H us`` is ``configuration_cost``
-(which also builds the plain Voronoi cells; the ``(H: cells)`` row times that part alone).
+(which also builds the plain Voronoi cells; with a shared density in compiled passes). The
+``(H: general)`` row times the general path on the same input (``geometry.cells`` then
+``cell_costs``, the formulation H had before and still has for per-agent densities), which gives
+the same number to the last bit.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import statistics
 import time
 from collections.abc import Callable
@@ -65,6 +69,17 @@ def far_count(module: ModuleType, cells, means, covs) -> int:
         dist = 0.0 if inside else np.min(np.hypot(*boundary.T))
         count += dist > module.FAR_DISTANCE
     return count
+
+
+def general_cost(agents, bounds, mean, cov) -> float:
+    """H by the general path of :func:`oavc.density.configuration_cost` (the same cells)."""
+    near = np.ones(len(agents), dtype=bool)
+    if np.shape(cov) == (2, 2):
+        largest = max(float(np.linalg.eigvalsh(cov)[-1]), 0.0)
+        sigma = math.sqrt(largest + oavc.density.COV_REGULARIZATION)
+        distance = np.hypot(*(agents - mean).T)
+        near = distance <= distance.min() + 2.0 * oavc.density.NEGLIGIBLE_SIGMAS * sigma
+    return oavc.density._general_configuration_cost(agents, bounds, mean, cov, near)
 
 
 def cases(rng: np.random.Generator):
@@ -116,10 +131,10 @@ def main() -> None:
                 cost = partial(module.configuration_cost, agents, bounds, means, covs)
                 cost_us = median_us(cost, REPEATS[n])
             print(f"{label:>14} {n:>4} {far:>4} {name:>8} {centroid_us:>13.1f} {cost_us:>9.1f}")
-        if shared and label == "wide":
-            voronoi = partial(compute_cells, agents, np.zeros((0, 3)), bounds, "voronoi")
+        if shared:
+            general = partial(general_cost, agents, bounds, means, covs)
             print(
-                f"{'(H: cells)':>14} {n:>4} {'':>4} {'':>8} {'':>13} {median_us(voronoi, REPEATS[n]):>9.1f}"
+                f"{'(H: general)':>14} {n:>4} {'':>4} {'':>8} {'':>13} {median_us(general, REPEATS[n]):>9.1f}"
             )
 
 

@@ -253,7 +253,7 @@ def voronoi_frames(p, agents, box, arena_signs, arena_frames, k, tolerance):  # 
     sides = np.array([box[2] - 0.0, box[3] - 0.0, -box[0] - 0.0, -box[1] - 0.0])
     frames, h, bound = np.empty((b, c, 5)), np.empty((b, n)), np.full(b, np.inf)
     unsorted, angles, dist = np.empty((c, 5)), np.empty(c), np.empty(n)
-    columns, order = np.arange(n), np.empty(c, dtype=np.int64)
+    columns, order, best = np.arange(n), np.empty(c, dtype=np.int64), np.empty(k + 1)
     status = 0
     for r in range(b):
         i = agents[r]
@@ -275,9 +275,9 @@ def voronoi_frames(p, agents, box, arena_signs, arena_frames, k, tolerance):  # 
             unsorted[row] = arena_frames[row]
             unsorted[row, 2] = offset
         if k < n:
-            columns = np.argsort(h[r])
-            bound[r] = h[r, columns[k]]
-            if h[r, columns[k - 1]] == bound[r]:
+            _smallest(h[r], k + 1, best, columns)
+            bound[r] = best[k]
+            if best[k - 1] == best[k]:
                 status = max(status, 1)
         for q in range(k):
             j = columns[q]
@@ -305,6 +305,26 @@ def voronoi_frames(p, agents, box, arena_signs, arena_frames, k, tolerance):  # 
         for q in range(c):
             frames[r, q] = unsorted[order[q]]
     return frames, bound, h, status
+
+
+@njit(cache=True)
+def _smallest(values, count, best, where):  # pragma: no cover - compiled
+    """The ``count`` smallest of ``values`` in ascending order into ``best[:count]`` and their
+    indices into ``where[:count]`` (one pass, each kept entry found by insertion)."""
+    kept = 0
+    for j in range(values.size):
+        value = values[j]
+        if kept == count:
+            if not value < best[count - 1]:
+                continue
+            q = count - 1
+        else:
+            q = kept
+            kept += 1
+        while q > 0 and best[q - 1] > value:
+            best[q], where[q] = best[q - 1], where[q - 1]
+            q -= 1
+        best[q], where[q] = value, j
 
 
 @njit(cache=True)
