@@ -1085,11 +1085,14 @@ def _voronoi_rows(p, agents, box) -> tuple | None:
             return None
         active, lower, rho = geometry._intersect_halfplanes(frames, frames[..., 2], tolerance)
         certified = rho <= bound
-        if not passes and certified.all():
-            return frames, lower, active
-        passes.append((rows[certified], frames[certified], lower[certified], active[certified]))
-        redo = ~certified
-        rows, h, rho = rows[redo], h[redo], rho[redo]
+        if k >= n and not certified.all():  # rho is NaN: left to the general path
+            return None
+        if certified.any():
+            if not passes and certified.all():
+                return frames, lower, active
+            passes.append((rows[certified], frames[certified], lower[certified], active[certified]))
+            redo = ~certified
+            rows, h, rho = rows[redo], h[redo], rho[redo]
         needed = int(np.count_nonzero(h < rho[:, None], axis=1).max(initial=0))
         k = min(max(min(needed, 2 * k), k + 1), n)
     width = max(frames.shape[1] for _, frames, _, _ in passes)
