@@ -965,9 +965,9 @@ def configuration_cost(positions, bounds, mean, cov) -> float:
         H >= 0.
 
     The loop calls this every planner tick with a shared mean and covariance: that case is
-    computed in three compiled passes (:func:`_compiled_configuration_cost`) giving the same
-    number to the last bit; anything else (per-agent means, bad input, a degenerate cell)
-    takes the general path, :func:`_general_configuration_cost`.
+    computed in compiled kernels (:func:`_compiled_configuration_cost`) giving the same number
+    to the last bit; anything else (per-agent means, bad input, a degenerate cell) takes the
+    general path, :func:`_general_configuration_cost`.
     """
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 2 or len(p) == 0:
@@ -1011,9 +1011,9 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
     compiled intersection); the moments and the cost are
     :func:`oavc.density_kernels.cost_moments` and :func:`oavc.density_kernels.cost_total`,
     around the far path's piece integrals (:func:`_compiled_piece_integrals`, numpy's
-    products). None for invalid input (the general path raises its message), the cases
-    :func:`_voronoi_rows` declines, and the cells :func:`oavc.density_kernels.cost_moments`
-    does not take.
+    products). None for invalid input (the general path raises its message), all cells of more
+    than about 141 agents (geometry's k-d tree candidates), the cases :func:`_voronoi_rows`
+    declines, and the cells :func:`oavc.density_kernels.cost_moments` does not take.
     """
     from oavc import geometry
 
@@ -1026,7 +1026,12 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
         return None
     if not (np.isfinite(p).all() and np.isfinite(mean).all()):
         return None
-    agents = geometry._index_range(n) if 2 * np.count_nonzero(near) > n else np.flatnonzero(near)
+    if 2 * np.count_nonzero(near) <= n:
+        agents = np.flatnonzero(near)  # geometry's listed agents: every site a candidate
+    elif n * n <= geometry._DENSE_LIMIT:
+        agents = geometry._index_range(n)  # all agents, every site a candidate
+    else:
+        return None  # geometry takes its candidates from k-d trees
     cells = _voronoi_rows(p, agents, box)
     if cells is None:
         return None

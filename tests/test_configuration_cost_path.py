@@ -319,3 +319,15 @@ def test_compiled_piece_integrals_are_numpys():
         got = density._compiled_piece_integrals(t0, t1, h2, log_pref)
         for mine, theirs in zip(got, expected, strict=True):
             assert mine.tobytes() == theirs.tobytes()
+
+
+def test_many_agents_all_near_take_the_general_path():
+    """All cells of 150 agents: geometry takes their candidates from k-d trees, so the general
+    path computes H; with a sharp density (a few cells) the compiled path does, the same bits."""
+    rng = np.random.default_rng(12)
+    bounds = (0.0, 0.0, 30.0, 30.0)
+    positions = rng.uniform(0.0, 30.0, size=(150, 2))
+    wide = both(positions, bounds, (15.0, 15.0), np.eye(2) * 100.0)
+    assert wide[0] is None
+    assert configuration_cost(positions, bounds, (15.0, 15.0), np.eye(2) * 100.0) == wide[1]
+    assert_same_bits(*both(positions, bounds, positions[7] + 0.05, np.eye(2) * 0.01))
