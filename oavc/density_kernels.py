@@ -227,8 +227,9 @@ def near_moments(table, winding, second, sqrt_half, g_scale, two_pi):  # pragma:
 
 
 # ----------------------------------------------------------------------------------------------
-# configuration cost H: the plain Voronoi distances and the per-cell cost, in two passes around
-# the far path's Gauss-Legendre products (left to numpy: OpenBLAS fixes their rounding)
+# configuration cost H: the rows of the plain Voronoi cells, then the moments and the per-cell
+# cost in two passes around the far path's Gauss-Legendre products (left to numpy: OpenBLAS
+# fixes their rounding)
 # ----------------------------------------------------------------------------------------------
 
 
