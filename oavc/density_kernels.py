@@ -224,3 +224,327 @@ def near_moments(table, winding, second, sqrt_half, g_scale, two_pi):  # pragma:
         moments[i, 0, 0], moments[i, 1, 1] = 0.5 * (o00 + o00), 0.5 * (o11 + o11)
         moments[i, 0, 1], moments[i, 1, 0] = 0.5 * (o01 + o10), 0.5 * (o10 + o01)
     return mass, first, moments
+
+
+# ----------------------------------------------------------------------------------------------
+# configuration cost H: the rows of the plain Voronoi cells, then the moments and the per-cell
+# cost in two passes around the far path's Gauss-Legendre products (left to numpy: OpenBLAS
+# fixes their rounding)
+# ----------------------------------------------------------------------------------------------
+
+
+@njit(cache=True, error_model="numpy")
+def voronoi_frames(p, agents, box, arena_signs, arena_frames, k, tolerance):  # pragma: no cover
+    """One pass of :func:`oavc.geometry._certified_cells` for H's plain Voronoi cells, up to the
+    intersection: the rows of ``agents`` sorted by normal angle.
+
+    The operations of ``geometry._candidate_table`` (every agent a site, ``kind="voronoi"``, no
+    obstacles: ``dist = sqrt(dx^2 + dy^2)``, ``h = dist * 0.5 - 0.0``), of the arena offsets
+    ``p @ arena_signs + sides`` (products by 0 and +-1 are exact, so the sum is BLAS's), of
+    ``geometry._frame_rows`` for the ``k`` candidates of smallest ``h`` (all ``n`` sites when
+    ``k >= n``) and of its angle sort. ``box`` is (xmin, ymin, xmax, ymax).
+
+    Returns frames (b, 4 + k, 5) sorted, bound (b,) (the (k + 1)-th smallest h, inf if none),
+    h (b, n) and a status: 0 done; 1 the order is numpy's to decide (two rows of equal angle,
+    or a tie in h at the k-th candidate); 2 the general path's case (two agents within
+    ``tolerance``, an agent outside or on the arena boundary).
+    """
+    b, n = agents.shape[0], p.shape[0]
+    c = 4 + k
+    sides = np.array([box[2] - 0.0, box[3] - 0.0, -box[0] - 0.0, -box[1] - 0.0])
+    frames, h, bound = np.empty((b, c, 5)), np.empty((b, n)), np.full(b, np.inf)
+    unsorted, angles, dist = np.empty((c, 5)), np.empty(c), np.empty(n)
+    columns, order, best = np.arange(n), np.empty(c, dtype=np.int64), np.empty(k + 1)
+    status = 0
+    for r in range(b):
+        i = agents[r]
+        px, py = p[i, 0], p[i, 1]
+        for j in range(n):
+            dx, dy = p[j, 0] - px, p[j, 1] - py
+            d = math.sqrt(dx * dx + dy * dy)
+            if j == i:
+                d = np.inf
+            elif d <= tolerance:
+                status = 2
+            value = d * 0.5
+            value -= 0.0
+            h[r, j], dist[j] = value, d
+        for row in range(4):
+            offset = (py * arena_signs[1, row] + (px * arena_signs[0, row] + 0.0)) + sides[row]
+            if not offset > 0.0:
+                status = 2
+            unsorted[row] = arena_frames[row]
+            unsorted[row, 2] = offset
+        if k < n:
+            _smallest(h[r], k + 1, best, columns)
+            bound[r] = best[k]
+            if best[k - 1] == best[k]:
+                status = max(status, 1)
+        for q in range(k):
+            j = columns[q]
+            n_x, n_y = (p[j, 0] - px) / dist[j], (p[j, 1] - py) / dist[j]
+            row = 4 + q
+            # geometry's frame from numpy's matmul (fused multiply-adds from +0; the products by
+            # 0 and +-1 are exact, so unfused they round the same)
+            unsorted[row, 0] = n_y * 0.0 + (n_x * 1.0 + 0.0)
+            unsorted[row, 1] = n_y * 1.0 + (n_x * 0.0 + 0.0)
+            unsorted[row, 2] = h[r, j] if h[r, j] < np.inf else 1.0
+            unsorted[row, 3] = n_y * -1.0 + (n_x * 0.0 + 0.0)
+            unsorted[row, 4] = n_y * 0.0 + (n_x * 1.0 + 0.0)
+        for row in range(c):  # insertion sort by angle
+            angles[row] = math.atan2(unsorted[row, 1], unsorted[row, 0])
+            q = row
+            while q > 0 and angles[order[q - 1]] > angles[row]:
+                order[q] = order[q - 1]
+                q -= 1
+            order[q] = row
+            q -= 1
+            while q >= 0 and angles[order[q]] == angles[row]:  # numpy's order of equals is its own
+                if _real_row(unsorted, row) and _real_row(unsorted, order[q]):
+                    status = max(status, 1)
+                q -= 1
+        for q in range(c):
+            frames[r, q] = unsorted[order[q]]
+    return frames, bound, h, status
+
+
+@njit(cache=True)
+def _smallest(values, count, best, where):  # pragma: no cover - compiled
+    """The ``count`` smallest of ``values`` in ascending order into ``best[:count]`` and their
+    indices into ``where[:count]`` (one pass, each kept entry found by insertion)."""
+    kept = 0
+    for j in range(values.size):
+        value = values[j]
+        if kept == count:
+            if not value < best[count - 1]:
+                continue
+            q = count - 1
+        else:
+            q = kept
+            kept += 1
+        while q > 0 and best[q - 1] > value:
+            best[q], where[q] = best[q - 1], where[q - 1]
+            q -= 1
+        best[q], where[q] = value, j
+
+
+@njit(cache=True)
+def _real_row(frames, row):  # pragma: no cover - compiled
+    """A row with a normal (not the agent's own, which bounds nothing and is never an edge,
+    so its place in the order changes no cell)."""
+    return frames[row, 0] != 0.0 or frames[row, 1] != 0.0
+
+
+@njit(cache=True)
+def _floor_zero(value):  # pragma: no cover - compiled
+    """``np.maximum(value, 0.0)``: NaN kept, ``-0.0`` becomes ``0.0`` (as numpy gives here)."""
+    return value if value > 0.0 or value != value else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def cost_moments(
+    frames, lower, active, p, means, l00, l10, l11, sqrt_half, g_scale, two_pi
+):  # pragma: no cover - compiled
+    """First pass of H: the cells, their edge table, the closed-form moments and the far pieces.
+
+    ``frames, lower, active`` (b, C) are the sorted rows of the cells' half-planes and their
+    intersection (:func:`oavc.geometry._intersect_halfplanes`), ``p (b, 2)`` the agents. The
+    vertices are ``geometry._emit_kernel``'s, padded as :func:`oavc.density._padded_vertices`
+    pads them; the edge table, the distances and the near/far split are
+    :class:`oavc.density._Edges`'s; near rows get :func:`near_moments`, far rows the pieces of
+    :func:`oavc.density._far_pieces` (side, then row, then edge), whose integrals the caller
+    takes with numpy. ``ok`` is False for what this pass leaves to the general path: a cell of
+    fewer than 3 vertices, a clockwise one, the mean on a cell boundary, an edge-less cell.
+
+    Returns ok, table (8, b, K), dist2 (b,), far row indices (r,), mass (b,), first (b, 2),
+    second (b, 2, 2) (near rows filled), and per piece t0, t1, log_pref, h2, edge (index into
+    the far rows' (r, K) edges), mirrored.
+    """
+    b, c = active.shape
+    counts = np.zeros(b, dtype=np.int64)
+    for i in range(b):
+        for k in range(c):
+            counts[i] += active[i, k]
+    width = counts.max()
+    padded = np.empty((b, width + 1, 2))
+    for i in range(b):
+        row = 0
+        for k in range(c):
+            if active[i, k]:
+                n_x, n_y, offset = frames[i, k, 0], frames[i, k, 1], frames[i, k, 2]
+                padded[i, row, 0] = (n_x * offset + lower[i, k] * frames[i, k, 3]) + p[i, 0]
+                padded[i, row, 1] = (n_y * offset + lower[i, k] * frames[i, k, 4]) + p[i, 1]
+                row += 1
+        for j in range(row, width + 1):
+            padded[i, j, 0], padded[i, j, 1] = padded[i, 0, 0], padded[i, 0, 1]
+    table, clockwise = edge_table(padded, means, l00, l10, l11)
+    dist2, mass = np.zeros(b), np.zeros(b)
+    first, second = np.zeros((b, 2)), np.zeros((b, 2, 2))
+    ok = counts.min() >= 3 and not clockwise.any()
+    inside = np.zeros(b, dtype=np.bool_)
+    far = np.zeros(b, dtype=np.bool_)
+    for i in range(b):
+        h_min, nearest = np.inf, np.inf
+        for j in range(width):
+            if table[_LENGTH, i, j] == 0.0:
+                table[_H, i, j] = np.inf
+            h, t_a, t_b = table[_H, i, j], table[_T_A, i, j], table[_T_B, i, j]
+            t_c = max(t_a, min(t_b, 0.0))
+            h_min = min(h_min, h)
+            nearest = min(nearest, h * h + t_c * t_c)
+        ok = ok and h_min != 0.0 and h_min != np.inf
+        inside[i] = h_min > 0.0
+        dist2[i] = 0.0 if h_min >= 0.0 else nearest
+        far[i] = dist2[i] > 25.0
+    far_rows, near_rows = np.flatnonzero(far), np.flatnonzero(~far)
+    if ok and near_rows.size:
+        near_table = np.empty((8, near_rows.size, width))
+        for r in range(near_rows.size):
+            near_table[:, r, :] = table[:, near_rows[r], :]
+        winding = inside[near_rows].astype(np.float64)
+        m, f, s = near_moments(near_table, winding, True, sqrt_half, g_scale, two_pi)
+        for r in range(near_rows.size):
+            i = near_rows[r]
+            mass[i], first[i], second[i] = m[r], f[r], s[r]
+    t0, t1, log_pref, h2, edge, mirrored = _far_piece_list(table, far_rows, dist2)
+    return ok, table, dist2, far_rows, mass, first, second, t0, t1, log_pref, h2, edge, mirrored
+
+
+@njit(cache=True, error_model="numpy")
+def _far_piece_list(table, far_rows, dist2):  # pragma: no cover - compiled
+    """The pieces of :func:`oavc.density._far_pieces` for the far rows of ``table``, in its order
+    (``t0 = max(+-t, 0)`` ends, ``log_pref = 0.5 (s^2 - h^2 - t0^2)``, kept above -40)."""
+    r, width = far_rows.size, table.shape[2]
+    total = 2 * r * width
+    t0, t1, log_pref = np.empty(total), np.empty(total), np.empty(total)
+    h2, edge = np.empty(total), np.empty(total, dtype=np.int64)
+    mirrored = np.empty(total, dtype=np.bool_)
+    count = 0
+    for side in range(2):
+        for rr in range(r):
+            i = far_rows[rr]
+            for j in range(width):
+                t_a, t_b, h = table[_T_A, i, j], table[_T_B, i, j], table[_H, i, j]
+                if side == 0:
+                    start, end = _floor_zero(t_a * 1.0), _floor_zero(-(t_b * -1.0))
+                else:
+                    start, end = _floor_zero(t_b * -1.0), _floor_zero(-(t_a * 1.0))
+                square = h * h
+                scale = 0.5 * (dist2[i] - square - start * start)
+                if end > start and scale > -40.0:
+                    t0[count], t1[count], log_pref[count] = start, end, scale
+                    h2[count], edge[count], mirrored[count] = square, rr * width + j, side == 1
+                    count += 1
+    return (t0[:count], t1[:count], log_pref[:count], h2[:count], edge[:count], mirrored[:count])
+
+
+@njit(cache=True, error_model="numpy")
+def piece_node_terms(t0, t1, log_pref, linear_below, decay_cut):  # pragma: no cover - compiled
+    """The (P, 4) rows ``t0^2, B, C, log_pref`` of :func:`oavc.density._piece_integrals`, in its
+    operations (``span``, ``length`` and the linear/v choice per piece), for its node product."""
+    rows = np.empty((t0.size, 4))
+    for q in range(t0.size):
+        start = t0[q]
+        t0_sq = start * start
+        span = min((t1[q] - start) * (t1[q] + start), 2.0 * decay_cut)
+        length = span / (math.sqrt(t0_sq + span) + start)
+        linear = start < linear_below
+        rows[q, 0] = t0_sq
+        rows[q, 1] = 2.0 * start * length if linear else 0.0
+        rows[q, 2] = length * length if linear else span
+        rows[q, 3] = log_pref[q]
+    return rows
+
+
+@njit(cache=True, error_model="numpy")
+def piece_node_values(nodes, h2):  # pragma: no cover - compiled
+    """``f = slope / sqrt(t^2) * exp(exponent)`` and ``f / (h2 + t^2)`` at the nodes (each
+    (P, N)) from the node product ``nodes (P, 3 N)`` (:func:`oavc.density._piece_integrals`);
+    the caller sums them with the Gauss-Legendre weights (numpy's product)."""
+    pieces, count = nodes.shape[0], nodes.shape[1] // 3
+    f, f_inverse = np.empty((pieces, count)), np.empty((pieces, count))
+    for q in range(pieces):
+        for j in range(count):
+            t_sq = nodes[q, j]
+            value = nodes[q, count + j] / math.sqrt(t_sq)
+            value *= np.exp(nodes[q, 2 * count + j])
+            f[q, j] = value
+            f_inverse[q, j] = value / (h2[q] + t_sq)
+    return f, f_inverse
+
+
+@njit(cache=True, error_model="numpy")
+def cost_total(
+    table,
+    far_rows,
+    dist2,
+    mass,
+    first,
+    second,
+    edge,
+    mirrored,
+    t0,
+    t1,
+    log_pref,
+    g,
+    k,
+    p,
+    means,
+    l00,
+    l10,
+    l11,
+    two_pi,
+):  # pragma: no cover - compiled
+    """Second pass of H: the far rows' moments from the piece integrals ``g, k``
+    (:func:`oavc.density._far_moments`), then :meth:`oavc.density._Moments.cost` per cell and
+    the cells' sum (numpy's pairwise sum, as ``np.sum``)."""
+    b, width = table.shape[1], table.shape[2]
+    r = far_rows.size
+    scale_g = 1.0 / two_pi
+    far_mass, flux_y, flux_x = np.zeros(r), np.zeros(r), np.zeros(r)
+    g_edge, tphi_edge = np.zeros(r * width), np.zeros(r * width)
+    for q in range(edge.size):
+        e = edge[q]
+        row = e // width
+        i = far_rows[row]
+        j = e - row * width
+        g_q = g[q] * scale_g
+        far_mass[row] += -table[_H, i, j] * k[q]
+        flux_y[row] += -table[_UY, i, j] * g_q
+        flux_x[row] += table[_UX, i, j] * g_q
+        tphi = np.exp(log_pref[q]) * -np.expm1(-0.5 * (t1[q] - t0[q]) * (t1[q] + t0[q])) / two_pi
+        g_edge[e] += g_q
+        tphi_edge[e] += -tphi if mirrored[q] else tphi
+    sums = np.empty((4, width))
+    log_scale = np.zeros(b)
+    for row in range(r):
+        i = far_rows[row]
+        m = far_mass[row] / two_pi
+        mass[i], first[i, 0], first[i, 1] = m, flux_y[row], flux_x[row]
+        log_scale[i] = -0.5 * dist2[i]
+        for j in range(width):
+            g_j, tphi = g_edge[row * width + j], tphi_edge[row * width + j]
+            t_a, ux, uy = table[_T_A, i, j], table[_UX, i, j], table[_UY, i, j]
+            line_x = (table[_AX, i, j] - t_a * ux) * g_j + ux * tphi
+            line_y = (table[_AY, i, j] - t_a * uy) * g_j + uy * tphi
+            sums[0, j], sums[1, j] = uy * line_x, uy * line_y
+            sums[2, j], sums[3, j] = -ux * line_x, -ux * line_y
+        o00 = m * 1.0 - _row_sum(sums[0])
+        o01 = m * 0.0 - _row_sum(sums[1])
+        o10 = m * 0.0 - _row_sum(sums[2])
+        o11 = m * 1.0 - _row_sum(sums[3])
+        second[i, 0, 0], second[i, 1, 1] = 0.5 * (o00 + o00), 0.5 * (o11 + o11)
+        second[i, 0, 1], second[i, 1, 0] = 0.5 * (o01 + o10), 0.5 * (o10 + o01)
+    m00, m01, m11 = l00 * l00 + l10 * l10, l10 * l11, l11 * l11
+    costs = np.empty(b)
+    for i in range(b):
+        m = _floor_zero(mass[i])
+        px = (p[i, 0] - means[0]) / l00
+        py = ((p[i, 1] - means[1]) - l10 * px) / l11
+        f0, f1 = first[i, 0], first[i, 1]
+        c00 = (second[i, 0, 0] - px * f0) - px * f0 + px * px * m
+        c01 = (second[i, 0, 1] - px * f1) - py * f0 + px * py * m
+        c11 = (second[i, 1, 1] - py * f1) - py * f1 + py * py * m
+        trace = m00 * c00 + 2.0 * m01 * c01 + m11 * c11
+        costs[i] = _floor_zero(trace * np.exp(log_scale[i]))
+    return _row_sum(costs)
