@@ -19,9 +19,12 @@ without CasADi in the loop:
   allows). Speed rows at steps where the rest at N is too close to allow that speed anyway,
   ``(N - k) dt a_max <= v_max cos(pi/8)``, cannot bind and are left out (the last 5 of 19 at the
   defaults); the plans are verified against every row anyway.
-- **Small working set.** One ``daqp.Model`` and one constraint matrix per row count, shared by the
-  agents with that count: an agent's cell rows are formed into it just before its solve (measured
-  with 50 agents: 6x faster than one matrix and one workspace per agent, which left the caches).
+- **Small working set.** One daqp workspace and one constraint matrix per row count, shared by
+  the agents with that count: an agent's cell rows are formed into it just before its solve
+  (measured with 50 agents: 6x faster than one matrix and one workspace per agent, which left the
+  caches). The workspace is driven through daqp's C functions, renewing only the cell rows of its
+  normalized matrix, one compiled pass per row count and tick
+  (`oavc.controllers.mpc_workspace`).
 - **Warm start.** Each agent starts from the active set of its own previous solve, kept by the
   controller and handed to daqp as constraint senses, rows matched by identity (measured on
   paper_moving_target: about 3 iterations per solve instead of about 20 from scratch).
@@ -42,23 +45,21 @@ Compiled passes (numba, ``cache=True``; issue 12): the bounds of every agent's s
 rows (`_fill_bounds`), the row count and the warm-start senses are one compiled pass each, with
 the numpy formulation's operations in its order (the same bounds bit for bit:
 tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
-speed normals, the gradient, the cell rows, ``w -> U``) stay numpy calls: a kernel would sum them
+speed normals, the gradient, ``w -> U``) stay numpy calls: a kernel would sum them
 in its own order (and BLAS may fuse multiply-adds), and daqp would see other last bits.
 
-Where the time of a solve goes (paper_moving_target's 4,016 calls, CPU, measured on the loaded
-machine): daqp's own ``update`` about 30 us (it copies and normalizes every one of the ~229 rows,
-40 columns, each call; the warm working set has only ~4 rows, 2 iterations warm against 6 from
-scratch) and its ``solve`` about 10 us, the cell-row product about 5 us; daqp's Python glue is
-small: driving its C functions directly through ctypes (the workspace functions the wheel
-exports, ``daqp_update_ldp`` and ``daqp_solve`` on the same arrays, the same answers bit for
-bit) measured no faster than ``daqp.Model`` in an A/B on the same calls (1.12 against 1.10 ms
-per tick), so it was dropped. What is left per agent is daqp itself; a further cut needs fewer
-rows or another solver.
+Where the time of a solve went through ``daqp.Model`` (paper_moving_target's 4,016 calls, CPU,
+measured on the loaded machine): daqp's ``update`` about 30 us (it copies and normalizes every
+one of the ~229 rows, 40 columns, each call; the warm working set has only ~4 rows, 2 iterations
+warm against 6 from scratch), its ``solve`` about 10 us, the cell-row product about 5 us.
+Driving daqp's C functions through ctypes with the same full update measured no faster (1.12
+against 1.10 ms per tick); what the compiled pass of `oavc.controllers.mpc_workspace` saves is
+the constant rows' copy and normalization and the Python per agent: 0.68 -> 0.40 ms per tick
+on paper_moving_target's recorded calls, 5.2 -> 2.2 ms at n = 100 (CPU, A/B in one shell).
 """
 
 from __future__ import annotations
 
-import daqp
 import numpy as np
 from numba import njit
 
@@ -70,6 +71,7 @@ from oavc.controllers.mpc_model import (
     prediction_matrices,
     recovery_profile,
 )
+from oavc.controllers.mpc_workspace import Workspace
 
 DAQP_SETTINGS = {"primal_tol": 1e-9}  # as the CasADi path (mpc_qp._QP_OPTIONS): see there
 _ACTIVE, _LOWER = 1, 2  # daqp's constraint sense flags
@@ -146,16 +148,15 @@ class LeastDistanceQP:
         self.lower = np.full((n_agents, n_full), -_NO_BOUND)
         self.upper[:, :n_accel], self.lower[:, :n_accel] = bound_a, -bound_a
         self._speed_recovery = recovery_profile(config, speed=True)[:n_speed]
-        self._identity = np.eye(n_inputs)
         # one daqp workspace per row count, shared by the agents of that count: the warm start is
         # each agent's own (its active set, passed in as constraint senses)
-        self._workspaces: dict[int, tuple[daqp.Model, np.ndarray, np.ndarray]] = {}
+        self._workspaces: dict[int, Workspace] = {}
         self._warm = np.zeros((n_agents, n_full), dtype=np.intc)
         self.iterations = self.solves = self.rows_used = 0
         self.used = np.zeros(n_agents, int)  # cell rows of each agent in the last call
 
     def data(self, state, unit_a, unit_b, goal, a_prev) -> tuple[np.ndarray, int]:
-        """Fill every agent's bounds (its cell rows are formed in `_solve_one`).
+        """Fill every agent's bounds (its cell rows are formed by its workspace).
 
         Returns
         -------
@@ -201,39 +202,35 @@ class LeastDistanceQP:
         sizes = self._cell_start + self.config.horizon * self.used[agents]
         solutions = np.empty((len(agents), 2 * self.config.horizon))
         multipliers = np.zeros((len(agents), n_used))
-        for j, (i, size) in enumerate(zip(agents.tolist(), sizes.tolist(), strict=True)):
-            solutions[j], multipliers[j, :size] = self._solve_one(i, unit_a[i], linear[i], size)
+        for size in np.unique(sizes).tolist():  # each workspace sees its agents in their order
+            members = np.flatnonzero(sizes == size)
+            workspace, first_set_up = self._workspaces.get(size), False
+            if workspace is None:
+                first_set_up = True
+                workspace = self._workspaces[size] = self._workspace(
+                    agents[members[0]], unit_a, linear, size
+                )
+            self.iterations += workspace.solve(
+                members, agents, unit_a, self._cell_basis, linear, self.upper, self.lower,
+                self._warm, first_set_up, solutions, multipliers,
+            )  # fmt: skip
+        self.solves += len(agents)
         self.rows_used += sizes.sum()
         if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
             _active_set(multipliers, agents, self._warm)
         return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)
 
-    def _solve_one(self, i: int, cell_a, linear, size: int) -> tuple[np.ndarray, np.ndarray]:
-        """One agent's daqp call on its first ``size`` rows: (w, multipliers); NaN w and zero
-        multipliers on failure. Its cell rows are formed here, in the workspace's matrix."""
-        upper, lower, warm = self.upper[i, :size], self.lower[i, :size], self._warm[i, :size]
-        workspace = self._workspaces.get(size)
-        if workspace is None:
-            model, rows = daqp.Model(), np.zeros((size, 2 * self.config.horizon))
-            rows[: self._cell_start] = self._constant_rows
-            cell = rows[self._cell_start :].reshape(-1, self._cell_basis.shape[1])
-            np.matmul(cell_a[: len(cell)], self._cell_basis, out=cell)
-            model.settings = DAQP_SETTINGS
-            model.setup(self._identity, linear, rows, upper, lower, warm)
-            self._workspaces[size] = model, rows, cell
-        else:
-            model, rows, cell = workspace
-            np.matmul(cell_a[: len(cell)], self._cell_basis, out=cell)
-            model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=warm)
-        w, _, flag, info = model.solve()
-        if flag < 1 and warm.any():  # a rejected warm start: once more from scratch
-            model.update(f=linear, A=rows, bupper=upper, blower=lower, sense=np.zeros_like(warm))
-            w, _, flag, info = model.solve()
-        self.iterations += info["iterations"]
-        self.solves += 1
-        if flag < 1:
-            return np.full_like(w, np.nan), 0.0
-        return w, info["lam"]
+    def _workspace(self, i: int, unit_a, linear, size: int) -> Workspace:
+        """The daqp workspace for ``size`` rows, set up with agent i's problem (its cell rows
+        formed in the workspace's matrix, which the later agents of that size reuse)."""
+        rows = np.zeros((size, 2 * self.config.horizon))
+        rows[: self._cell_start] = self._constant_rows
+        cell = rows[self._cell_start :].reshape(-1, self._cell_basis.shape[1])
+        np.matmul(unit_a[i, : len(cell)], self._cell_basis, out=cell)
+        return Workspace(
+            rows, self._cell_start, linear[i], self.upper[i, :size], self.lower[i, :size],
+            self._warm[i, :size], DAQP_SETTINGS,
+        )  # fmt: skip
 
 
 @njit(cache=True)
