@@ -9,13 +9,20 @@ does it), and an agent's update is split as daqp would do it:
 
 - its cell rows are formed (into the constraint matrix A, which daqp reads when it refines the
   solution) and written into M normalized with daqp's arithmetic in daqp's order (``A_ij RinvD_j``,
-  the sum of squares from the left, ``1 / sqrt``, one product per entry: the same numbers bit
-  for bit, checked against daqp's own M in tests/test_mpc_workspace.py); the constant rows of M,
+  the sum of squares from the left, ``1 / sqrt``, one product per entry); the constant rows of M,
   normalized by the setup, stay;
+- ``v = f RinvD`` and ``d = b scaling + M v`` (``daqp_update_v``, ``daqp_update_d``) for every
+  row, ``M v`` summed in the order of the wheel's compiled loop (see `_row_products`), four
+  and two rows at a time where daqp does one;
 - ``reset_daqp_workspace`` (what ``daqp_update_M`` does after forming M), then
-  ``daqp_update_ldp`` with the mask of the linear term, the bounds and the senses (not of M):
-  the senses copied and checked against the bounds, ``v``, ``d = b scaling + M v`` and the warm
-  start activated exactly as in the full update.
+  ``daqp_update_ldp`` with the mask of the senses alone: the senses copied and checked against
+  the bounds and the warm start activated exactly as in the full update.
+
+M, its scaling, v and d come out as daqp's own update forms them, bit for bit, and the answers as
+``daqp.Model``'s (tests/test_mpc_workspace.py: a daqp built to sum in another order fails
+there). Measured on paper_moving_target's recorded calls (CPU, A/B in one shell): the MPC tick
+0.68 -> 0.40 ms renewing only the cell rows, at n = 100 5.2 -> 2.2 ms, and 2.28 -> 2.14 ms with
+v and d formed here (daqp's ``update_d`` alone took ~8 us of the ~20 us per agent).
 
 The full update leaves M untouched when the bounds are inconsistent (``upper < lower``); the
 bounds built by `LeastDistanceQP` never are (the speed rows are at least ``2 v_max cos(pi/8)``
@@ -45,7 +52,7 @@ from numba import njit, types
 from oavc.geometry import _fma
 
 _MASK_FULL = 2 | 4 | 8 | 16  # DAQP_UPDATE_M | _v | _d | _sense (daqp.Model.update with A)
-_MASK_KEEP_M = 4 | 8 | 16  # the same without M
+_MASK_SENSE = 16  # DAQP_UPDATE_sense alone (M, v and d formed here)
 _pointer, _double, _int = ctypes.c_void_p, ctypes.c_double, ctypes.c_int
 
 
@@ -185,6 +192,9 @@ class Workspace:
             raise RuntimeError("daqp workspace: expected a diagonal Hessian and no simple bounds")
         self.M, self.scaling = _array(work.M, (n_rows, n)), _array(work.scaling, (n_rows,))
         self.rinv_d = _array(work.RinvD, (n,)).copy() if work.RinvD else np.ones(n)
+        self.v = _array(work.v, (n,))
+        self.dupper, self.dlower = _array(work.dupper, (n_rows,)), _array(work.dlower, (n_rows,))
+        self.sums = np.zeros(n_rows)  # scratch of the compiled pass
         self._result.x, self._result.lam = self.x.ctypes.data, self.lam.ctypes.data
         self.pointers = np.array(
             [ctypes.addressof(work), ctypes.addressof(problem), ctypes.addressof(self._result)],
@@ -201,7 +211,8 @@ class Workspace:
         """Solve agents ``agents[members]`` in order (see `solve_group`); daqp iterations."""
         return solve_group(
             self.pointers, self.problem_slots, self.result_slots, self.result_values,
-            self.rows, self.M, self.scaling, self.rinv_d, self.x, self.lam, self.cold,
+            self.rows, self.M, self.scaling, self.rinv_d, self.v, self.dupper, self.dlower,
+            self.sums, self.x, self.lam, self.cold,
             self.zero_tol, self.cell_start, first_set_up, members, agents, cell_a, basis,
             linear, upper, lower, warm, solutions, multipliers,
         )  # fmt: skip
@@ -209,8 +220,8 @@ class Workspace:
 
 @njit(cache=True)
 def solve_group(
-    pointers, problem_slots, result_slots, result_values, rows, M, scaling, rinv_d, x, lam, cold,
-    zero_tol, cell_start, first_set_up, members, agents, cell_a, basis, linear, upper, lower,
+    pointers, problem_slots, result_slots, result_values, rows, M, scaling, rinv_d, v, dupper,
+    dlower, sums, x, lam, cold, zero_tol, cell_start, first_set_up, members, agents, cell_a, basis, linear, upper, lower,
     warm, solutions, multipliers,
 ):  # fmt: skip  # pragma: no cover - compiled; tested in tests/test_mpc_workspace.py
     """Solve, in order, the problems of agents ``i = agents[j]``, ``j`` in ``members``, on one
@@ -226,33 +237,40 @@ def solve_group(
     iterations = 0
     for jj in range(members.shape[0]):
         j, i = members[jj], agents[members[jj]]
-        mask = _MASK_KEEP_M
         if jj > 0 or not first_set_up:
             for r in range((n_rows - cell_start) // n_steps):
                 a_0, a_1 = cell_a[i, r, 0], cell_a[i, r, 1]
                 for k in range(n_steps):
                     row = cell_start + r * n_steps + k
-                    total = 0.0
                     for c in range(n):
                         value = _fma(a_1, basis[1, k * n + c], _fma(a_0, basis[0, k * n + c], 0.0))
                         rows[row, c] = value
-                        entry = value * rinv_d[c]
-                        M[row, c] = entry
-                        total += entry * entry
-                    if total < zero_tol:  # a zero row: daqp's full update marks it
-                        mask = _MASK_FULL
-                    else:
-                        factor = 1 / math.sqrt(total)
-                        scaling[row] = factor
-                        for c in range(n):
-                            M[row, c] *= factor
+                        M[row, c] = value * rinv_d[c]
+            _squared_norms(M, cell_start, n_rows, sums)
+            zero_row = False
+            for row in range(cell_start, n_rows):
+                if sums[row] < zero_tol:  # a zero row: daqp's full update marks it
+                    zero_row = True
+                else:
+                    factor = 1 / math.sqrt(sums[row])
+                    scaling[row] = factor
+                    for c in range(n):
+                        M[row, c] *= factor
             problem_slots[_F] = linear.ctypes.data + i * linear.strides[0]
             problem_slots[_BUPPER] = upper.ctypes.data + i * upper.strides[0]
             problem_slots[_BLOWER] = lower.ctypes.data + i * lower.strides[0]
             problem_slots[_SENSE] = warm.ctypes.data + i * warm.strides[0]
-            if mask == _MASK_KEEP_M:
+            if zero_row:
+                _update_ldp(_MASK_FULL, work, problem)
+            else:  # daqp_update_v and daqp_update_d, then the senses by daqp
+                for c in range(n):
+                    v[c] = linear[i, c] * rinv_d[c]
+                _row_products(M, v, sums)
+                for row in range(n_rows):
+                    dupper[row] = upper[i, row] * scaling[row] + sums[row]
+                    dlower[row] = lower[i, row] * scaling[row] + sums[row]
                 _reset(work)
-            _update_ldp(mask, work, problem)
+                _update_ldp(_MASK_SENSE, work, problem)
         flag = _solve_once(work, result, result_slots, result_values)
         if flag < 1 and _any(warm[i, :n_rows]):  # a rejected warm start: once more from scratch
             problem_slots[_SENSE] = cold.ctypes.data
@@ -264,6 +282,58 @@ def solve_group(
         for c in range(n_rows):
             multipliers[j, c] = lam[c] if flag >= 1 else 0.0
     return iterations
+
+
+@njit(cache=True)
+def _squared_norms(M, first, last, out):  # pragma: no cover - compiled
+    """``out[r] = sum_c M[r, c]^2`` summed from the left (``daqp_normalize_M``), rows ``first <= r
+    < last``: four rows at a time (four independent sums in flight)."""
+    n = M.shape[1]
+    r = first
+    while r + 4 <= last:
+        s_0 = s_1 = s_2 = s_3 = 0.0
+        for c in range(n):
+            s_0 += M[r, c] * M[r, c]
+            s_1 += M[r + 1, c] * M[r + 1, c]
+            s_2 += M[r + 2, c] * M[r + 2, c]
+            s_3 += M[r + 3, c] * M[r + 3, c]
+        out[r], out[r + 1], out[r + 2], out[r + 3] = s_0, s_1, s_2, s_3
+        r += 4
+    for row in range(r, last):
+        total = 0.0
+        for c in range(n):
+            total += M[row, c] * M[row, c]
+        out[row] = total
+
+
+@njit(cache=True)
+def _row_products(M, v, out):  # pragma: no cover - compiled
+    """``out[r] = M[r] . v`` in the order of daqp's compiled ``daqp_update_d`` (the wheel's loop
+    is vectorized two lanes wide: per block of 4 columns ``lane_0 += p_c+2 + p_c``, ``lane_1 +=
+    p_c+3 + p_c+1``, then ``lane_1 + lane_0`` and the last ``n mod 4`` terms from the left; fewer
+    than 4 columns: from the left); two rows at a time."""
+    n_rows, n = M.shape
+    blocks = n // 4 if n >= 4 else 0
+    r = 0
+    while r < n_rows:
+        rows = 2 if r + 1 < n_rows else 1
+        lane_00 = lane_01 = lane_10 = lane_11 = 0.0
+        for q in range(blocks):
+            c = 4 * q
+            lane_00 += M[r, c + 2] * v[c + 2] + M[r, c] * v[c]
+            lane_01 += M[r, c + 3] * v[c + 3] + M[r, c + 1] * v[c + 1]
+            if rows == 2:
+                lane_10 += M[r + 1, c + 2] * v[c + 2] + M[r + 1, c] * v[c]
+                lane_11 += M[r + 1, c + 3] * v[c + 3] + M[r + 1, c + 1] * v[c + 1]
+        total_0, total_1 = lane_01 + lane_00, lane_11 + lane_10
+        for c in range(4 * blocks, n):
+            total_0 += M[r, c] * v[c]
+            if rows == 2:
+                total_1 += M[r + 1, c] * v[c]
+        out[r] = total_0
+        if rows == 2:
+            out[r + 1] = total_1
+        r += rows
 
 
 @njit(cache=True)

@@ -117,7 +117,7 @@ def test_a_cell_row_of_zero_norm_takes_daqps_full_update():
 
 
 def test_renewed_cell_rows_are_daqps_normalized_rows():
-    """M and its scaling after the compiled update equal those daqp's setup forms itself."""
+    """M, its scaling, v and d after the compiled update equal those daqp's setup forms."""
     rng = np.random.default_rng(7)
     qp = LeastDistanceQP(CONFIG, 2)
     state = np.hstack([rng.uniform(-1, 1, (2, 2)), rng.uniform(-0.5, 0.5, (2, 2))])
@@ -136,6 +136,8 @@ def test_renewed_cell_rows_are_daqps_normalized_rows():
     assert renewed.rows.tobytes() == fresh.rows.tobytes()
     assert renewed.M.tobytes() == fresh.M.tobytes()
     assert renewed.scaling.tobytes() == fresh.scaling.tobytes()
+    for name in ("v", "dupper", "dlower"):  # daqp_update_v and daqp_update_d as compiled
+        assert getattr(renewed, name).tobytes() == getattr(fresh, name).tobytes()
     again = np.empty_like(solutions)
     fresh.solve(members, agents, *args[:-1], True, again, np.zeros_like(multipliers))
     assert again[1].tobytes() == solutions[1].tobytes()
