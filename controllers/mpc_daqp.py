@@ -54,8 +54,10 @@ one of the ~229 rows, 40 columns, each call; the warm working set has only ~4 ro
 warm against 6 from scratch), its ``solve`` about 10 us, the cell-row product about 5 us.
 Driving daqp's C functions through ctypes with the same full update measured no faster (1.12
 against 1.10 ms per tick); what the compiled pass of `oavc.controllers.mpc_workspace` saves is
-the constant rows' copy and normalization and the Python per agent: 0.68 -> 0.40 ms per tick
-on paper_moving_target's recorded calls, 5.2 -> 2.2 ms at n = 100 (CPU, A/B in one shell).
+the constant rows' copy and normalization, most of daqp's ``update_d`` (several rows at a time
+there) and the Python per agent: on the recorded calls of real runs (CPU, median,
+A/B alternating in one shell) 0.75 -> 0.43 ms per MPC tick on paper_moving_target (75 -> 43 us
+per agent-solve), 5.8 -> 2.3 ms at n = 100, m = 300 (58 -> 23 us), the same plans bit for bit.
 """
 
 from __future__ import annotations

@@ -22,7 +22,10 @@ M, its scaling, v and d come out as daqp's own update forms them, bit for bit, a
 ``daqp.Model``'s (tests/test_mpc_workspace.py: a daqp built to sum in another order fails
 there). Measured on paper_moving_target's recorded calls (CPU, A/B in one shell): the MPC tick
 0.68 -> 0.40 ms renewing only the cell rows, at n = 100 5.2 -> 2.2 ms, and 2.28 -> 2.14 ms with
-v and d formed here (daqp's ``update_d`` alone took ~8 us of the ~20 us per agent).
+v and d formed here (daqp's ``update_d`` alone took ~8 us of the ~20 us per agent). Forming
+the cell rows side by side (transposed, so that the sums run along SIMD lanes) and copying them
+into M measured slower (19 against 15 us per agent at n = 100), and so did forming A, M and the
+norms in one pass four rows at a time (no difference within the scatter): dropped.
 
 The full update leaves M untouched when the bounds are inconsistent (``upper < lower``); the
 bounds built by `LeastDistanceQP` never are (the speed rows are at least ``2 v_max cos(pi/8)``
@@ -140,6 +143,7 @@ def _array(address: int, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _free(library, work) -> None:
+    """What ``daqp.Model`` frees of its workspace (the struct itself is ctypes')."""
     library.free_daqp_workspace(ctypes.byref(work))
     library.free_daqp_ldp(ctypes.byref(work))
 
@@ -200,11 +204,8 @@ class Workspace:
             [ctypes.addressof(work), ctypes.addressof(problem), ctypes.addressof(self._result)],
             dtype=np.intp,
         )
-        self.problem_slots, self.result_slots = (
-            _view(problem, np.int64),
-            _view(self._result, np.int32),
-        )
-        self.result_values = _view(self._result, np.float64)
+        self.problem_slots = _view(problem, np.int64)
+        self.result_slots, self.result_values = (_view(self._result, t) for t in (np.int32, float))
 
     def solve(self, members, agents, cell_a, basis, linear, upper, lower, warm, first_set_up,
               solutions, multipliers) -> int:  # fmt: skip
@@ -212,17 +213,17 @@ class Workspace:
         return solve_group(
             self.pointers, self.problem_slots, self.result_slots, self.result_values,
             self.rows, self.M, self.scaling, self.rinv_d, self.v, self.dupper, self.dlower,
-            self.sums, self.x, self.lam, self.cold,
-            self.zero_tol, self.cell_start, first_set_up, members, agents, cell_a, basis,
-            linear, upper, lower, warm, solutions, multipliers,
+            self.sums, self.x, self.lam, self.cold, self.zero_tol, self.cell_start,
+            first_set_up, members, agents, cell_a, basis, linear, upper, lower, warm,
+            solutions, multipliers,
         )  # fmt: skip
 
 
 @njit(cache=True)
 def solve_group(
     pointers, problem_slots, result_slots, result_values, rows, M, scaling, rinv_d, v, dupper,
-    dlower, sums, x, lam, cold, zero_tol, cell_start, first_set_up, members, agents, cell_a, basis, linear, upper, lower,
-    warm, solutions, multipliers,
+    dlower, sums, x, lam, cold, zero_tol, cell_start, first_set_up, members, agents, cell_a,
+    basis, linear, upper, lower, warm, solutions, multipliers,
 ):  # fmt: skip  # pragma: no cover - compiled; tested in tests/test_mpc_workspace.py
     """Solve, in order, the problems of agents ``i = agents[j]``, ``j`` in ``members``, on one
     workspace: ``w`` into ``solutions[j]`` (NaN where daqp failed), multipliers into
@@ -347,6 +348,7 @@ def _solve_once(work, result, result_slots, result_values):  # pragma: no cover 
 
 @njit(cache=True)
 def _any(values):  # pragma: no cover - compiled
+    """``values.any()``."""
     for value in values:
         if value != 0:
             return True
