@@ -662,11 +662,13 @@ def _far_edge_terms(ends, h, h2, dist2_edges, far_edges):
 
     ``dist2_edges`` (E,) is the squared whitened distance of each edge's cell.
     """
-    count = len(h)
-    pieces = _far_pieces(ends, h2, dist2_edges, far_edges)
-    edge = pieces.edge
-    mass = np.bincount(edge, h[edge] * pieces.k, minlength=count) * (-1.0 / _TWO_PI)
-    return mass, np.bincount(edge, pieces.g, minlength=count) * (1.0 / _TWO_PI)
+    edge, rows, piece_h2 = density_kernels.far_pieces(
+        ends, h2, dist2_edges, far_edges, _DECAY_CUT, _LINEAR_BELOW
+    )
+    f, f_k = density_kernels.far_node_values(rows @ _NODE_MAP, piece_h2, _N_NODES)
+    return density_kernels.far_edge_sums(
+        edge, h, f @ _HALF_WEIGHTS, f_k @ _HALF_WEIGHTS, len(h), -1.0 / _TWO_PI, 1.0 / _TWO_PI
+    )
 
 
 def _flat_moments(flat: _FlatCells, means: np.ndarray, chol):

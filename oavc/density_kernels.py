@@ -224,3 +224,90 @@ def near_moments(table, winding, second, sqrt_half, g_scale, two_pi):  # pragma:
         moments[i, 0, 0], moments[i, 1, 1] = 0.5 * (o00 + o00), 0.5 * (o11 + o11)
         moments[i, 0, 1], moments[i, 1, 0] = 0.5 * (o01 + o10), 0.5 * (o10 + o01)
     return mass, first, moments
+
+
+@njit(cache=True, error_model="numpy")
+def far_pieces(ends, h2, dist2, usable, decay_cut, linear_below):  # pragma: no cover - compiled
+    """The far path's pieces of the flat edges (:func:`oavc.density._far_pieces` with
+    :func:`oavc.density._piece_integrals`' inputs), in their order: the ``+t`` side of every
+    edge, then the ``-t`` side.
+
+    ``ends (2, E)`` are ``t_a, t_b``, ``h2 (E,)`` the squared line distances, ``dist2 (E,)``
+    each edge's cell distance squared, ``usable (E,)`` the edges to integrate. Returns the
+    pieces' edges (P,), the rows ``(t0^2, B, C, log_pref)`` (P, 4) that the node map turns into
+    the nodes' values, and ``h2`` of each piece (P,). ``max``/``min`` are numpy's (equal values
+    give the second operand, NaN propagates).
+    """
+    count = h2.shape[0]
+    edge = np.empty(2 * count, dtype=np.int64)
+    starts = np.empty(2 * count)
+    stops = np.empty(2 * count)
+    prefs = np.empty(2 * count)
+    pieces = 0
+    for side in range(2):
+        for e in range(count):
+            if side == 0:
+                t0, t1 = ends[0, e] * 1.0, -(ends[1, e] * -1.0)
+            else:
+                t0, t1 = ends[1, e] * -1.0, -(ends[0, e] * 1.0)
+            t0 = _maximum_zero(t0)
+            t1 = _maximum_zero(t1)
+            log_pref = 0.5 * (dist2[e] - h2[e] - t0 * t0)
+            if t1 > t0 and log_pref > -decay_cut and usable[e]:
+                edge[pieces], starts[pieces], stops[pieces] = e, t0, t1
+                prefs[pieces] = log_pref
+                pieces += 1
+    rows = np.empty((pieces, 4))
+    piece_h2 = np.empty(pieces)
+    for q in range(pieces):
+        t0, t1 = starts[q], stops[q]
+        t0_sq = t0 * t0
+        span = (t1 - t0) * (t1 + t0)
+        span = span if span < 2.0 * decay_cut or span != span else 2.0 * decay_cut
+        length = span / (np.sqrt(t0_sq + span) + t0)
+        linear = t0 < linear_below
+        rows[q, 0] = t0_sq
+        rows[q, 1] = 2.0 * t0 * length if linear else 0.0
+        rows[q, 2] = length * length if linear else span
+        rows[q, 3] = prefs[q]
+        piece_h2[q] = h2[edge[q]]
+    return edge[:pieces].copy(), rows, piece_h2
+
+
+@njit(cache=True)
+def _maximum_zero(value):  # pragma: no cover - compiled
+    """``np.maximum(value, 0.0)``: ``value`` if above 0 or NaN, else +0.0."""
+    return value if value > 0.0 or value != value else 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def far_node_values(nodes, piece_h2, n_nodes):  # pragma: no cover - compiled
+    """The integrands at the Gauss-Legendre nodes of :func:`oavc.density._piece_integrals`:
+    ``f = slope / sqrt(t^2) * exp(exponent)`` and ``f / (h2 + t^2)``, each (P, n_nodes), from
+    the nodes' values ``(t^2, slope, exponent)`` (P, 3 n_nodes)."""
+    pieces = nodes.shape[0]
+    f = np.empty((pieces, n_nodes))
+    f_k = np.empty((pieces, n_nodes))
+    for q in range(pieces):
+        for j in range(n_nodes):
+            t_sq = nodes[q, j]
+            value = nodes[q, n_nodes + j] / np.sqrt(t_sq)
+            value *= np.exp(nodes[q, 2 * n_nodes + j])
+            f[q, j] = value
+            f_k[q, j] = value / (piece_h2[q] + t_sq)
+    return f, f_k
+
+
+@njit(cache=True)
+def far_edge_sums(edge, h, g, k, count, mass_scale, g_scale):  # pragma: no cover - compiled
+    """Per edge (count,): ``mass_scale * sum h k`` and ``g_scale * sum g`` over its pieces, in
+    the pieces' order (numpy's ``bincount``)."""
+    mass, flux = np.zeros(count), np.zeros(count)
+    for q in range(edge.shape[0]):
+        e = edge[q]
+        mass[e] += h[e] * k[q]
+        flux[e] += g[q]
+    for e in range(count):
+        mass[e] *= mass_scale
+        flux[e] *= g_scale
+    return mass, flux

@@ -673,3 +673,67 @@ def test_near_moment_kernel_matches_the_numpy_moments(second):
         assert (moments is None) == (not second)
         if second:
             assert np.array_equal(moments, expected[2])
+
+
+def _far_edge_terms_numpy(ends, h, h2, dist2_edges, far_edges):
+    """The numpy formulation of ``density._far_edge_terms`` (the far-path kernels' reference):
+    the pieces and their Gauss-Legendre integrals of ``density._far_pieces``, summed per edge."""
+    from oavc import density as d
+
+    count = len(h)
+    pieces = d._far_pieces(ends, h2, dist2_edges, far_edges)
+    edge = pieces.edge
+    mass = np.bincount(edge, h[edge] * pieces.k, minlength=count) * (-1.0 / d._TWO_PI)
+    return mass, np.bincount(edge, pieces.g, minlength=count) * (1.0 / d._TWO_PI)
+
+
+def _flat_far_inputs(rng, n, sigma):
+    """The far-path inputs of ``density._flat_moments`` for OAVC cells of a random scene under
+    a sharp density (most cells beyond ``FAR_DISTANCE``)."""
+    from oavc import density as d
+    from oavc.geometry import compute_cells
+
+    side = 6.0 * np.sqrt(n / 9)
+    edges = None
+    while edges is None:  # a scene where some agent has a cell, no edge line through the mean
+        p = rng.uniform(0.3, side - 0.3, (n, 2))
+        obstacles = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(0.05, 0.3, n)])
+        cells = compute_cells(p, obstacles, (0, 0, side, side), "oavc", 0.1).vertices
+        flat, _ = d._flat_cells(cells)
+        if flat is not None:
+            mean = rng.uniform(0, side, 2)
+            cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
+            pair = flat.whitened_edges(d._as_means(mean, 1), d._as_cholesky(cov, 1))
+            edges = d._flat_edges(pair, flat)
+    _, ends, h = edges
+    h2 = h * h
+    t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
+    dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
+    dist2[np.minimum.reduceat(h, flat.starts) > 0.0] = 0.0
+    far = dist2 > d.FAR_DISTANCE**2
+    return ends, h, h2, flat.repeat(dist2), flat.repeat(far)
+
+
+@pytest.mark.parametrize("n", [2, 9, 40, 150])
+def test_far_edge_kernels_match_the_numpy_pieces(n):
+    """The flat path's far-edge mass terms and edge integrals bit for bit (pieces on both sides
+    of the foot, cut pieces, both integration variables, a signed zero at the foot), from 1 to
+    several hundred pieces (OpenBLAS's product order at every remainder of four)."""
+    from oavc import density as d
+
+    rng = np.random.default_rng(23 + n)
+    for trial in range(8):
+        inputs = _flat_far_inputs(rng, n, rng.choice([0.05, 0.3, 1.0]))
+        if trial == 0:  # an edge starting exactly at its foot, on either side
+            inputs[0][0, 0], inputs[0][1, 1] = -0.0, 0.0
+        mass, g = d._far_edge_terms(*inputs)
+        expected_mass, expected_g = _far_edge_terms_numpy(*inputs)
+        assert np.array_equal(mass, expected_mass) and np.array_equal(g, expected_g)
+        assert np.array_equal(np.signbit(mass), np.signbit(expected_mass))
+        assert np.array_equal(np.signbit(g), np.signbit(expected_g))
+    one = tuple(array[..., :1].copy() for array in _flat_far_inputs(rng, 9, 0.1))
+    one[4][:] = True  # a single edge: one or two pieces
+    assert all(
+        np.array_equal(x, y)
+        for x, y in zip(d._far_edge_terms(*one), _far_edge_terms_numpy(*one), strict=True)
+    )
