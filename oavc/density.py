@@ -564,16 +564,16 @@ def _collapse_identical(values, n: int, shape: tuple):
 class _FlatCells:
     """Non-empty polygons of at least 3 vertices, stacked: ``verts`` (E, 2), ``counts`` (c,).
 
-    ``starts`` (c,) and ``lasts`` (c,) index each polygon's first and last vertex; edge ``e``
-    runs from vertex ``e`` to the next one around its polygon.
+    ``starts`` (c,), ``ends`` (c,) and ``lasts`` (c,) index each polygon's first, past-the-last
+    and last vertex; edge ``e`` runs from vertex ``e`` to the next one around its polygon.
     """
 
     def __init__(self, verts: np.ndarray, starts, ends):
         self.verts = verts
-        ends = np.array(ends)
+        self.ends = np.array(ends)
         self.starts = np.array(starts)
-        self.counts = ends - self.starts
-        self.lasts = ends - 1
+        self.counts = self.ends - self.starts
+        self.lasts = self.ends - 1
 
     @classmethod
     def stacked(cls, arrays: list[np.ndarray], counts: list[int]) -> _FlatCells:
@@ -581,27 +581,6 @@ class _FlatCells:
         ends = np.cumsum(counts)
         verts = np.concatenate(arrays) if len(arrays) > 1 else arrays[0]
         return cls(verts, ends - counts, ends)
-
-    def repeat(self, per_cell: np.ndarray) -> np.ndarray:
-        """Per-cell values (c, ...) repeated onto the edges (E, ...)."""
-        return np.repeat(per_cell, self.counts, axis=0)
-
-    def whitened_edges(self, means: np.ndarray, chol) -> np.ndarray:
-        """Edge start and end points ``L^{-1} (q - mean)`` as complex ``wx + i wy``, (2, E)."""
-        l00, l10, l11 = chol
-        rel = self.verts - (means if len(means) == 1 else self.repeat(means))
-        pair = np.empty((2, len(rel)), dtype=np.complex128)
-        w = pair[0]
-        if isinstance(l00, float):  # shared covariance: one 2 x 2 map
-            inverse_t = np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
-            np.matmul(rel, inverse_t, out=w.view(np.float64).reshape(-1, 2))
-        else:
-            l00, l10, l11 = (self.repeat(c) for c in chol)
-            w.real = rel[:, 0] / l00
-            w.imag = (rel[:, 1] - l10 * w.real) / l11
-        pair[1, :-1] = w[1:]
-        pair[1, self.lasts] = w[self.starts]
-        return pair
 
 
 def _flat_cells(cells: list) -> tuple[_FlatCells | None, np.ndarray | None]:
@@ -627,86 +606,39 @@ def _flat_cells(cells: list) -> tuple[_FlatCells | None, np.ndarray | None]:
     return flat, (None if len(filled) == len(cells) else np.array(filled))
 
 
-def _flat_edges(pair: np.ndarray, flat: _FlatCells):
-    """Per edge: conj of the unit direction (E,), ``ends`` = (t_a, t_b) (2, E), ``h`` (E,).
-
-    ``pair`` (2, E) holds the whitened edge ends. None when an edge has zero length, a polygon is
-    clockwise or an edge line passes through the origin (the general path handles those).
-    """
-    direction = pair[1] - pair[0]
-    length = np.abs(direction)
-    if not length.all():
-        return None
-    u_conj = direction.conj() / length
-    foot = pair * u_conj  # (t_a - i h, t_b - i h)
-    ends = foot.real
-    h = -foot[0].imag
-    if not h.all():
-        return None
-    twice_area = np.add.reduceat(length * h, flat.starts)
-    if (twice_area < 0.0).any():
-        return None
-    return u_conj, ends, h
-
-
-def _flat_near_terms(ends, h, h2):
-    """Closed-form per-edge mass term and ``g = int_edge phi ds`` (both (E,)); h != 0 here."""
-    mass_e, tails, sigma = _near_edge_terms(ends, h)
-    g = tails * np.copysign(0.5 * _INV_SQRT_2PI, sigma)
-    g *= np.exp(-0.5 * h2)
-    return mass_e, g
-
-
-def _far_edge_terms(ends, h, h2, dist2_edges, far_edges):
-    """Scaled far-path per-edge mass term and g (both (E,), zero off the far edges).
-
-    ``dist2_edges`` (E,) is the squared whitened distance of each edge's cell.
-    """
-    edge, rows, piece_h2 = density_kernels.far_pieces(
-        ends, h2, dist2_edges, far_edges, _DECAY_CUT, _LINEAR_BELOW
-    )
-    f, f_k = density_kernels.far_node_values(rows @ _NODE_MAP, piece_h2, _N_NODES)
-    return density_kernels.far_edge_sums(
-        edge, h, f @ _HALF_WEIGHTS, f_k @ _HALF_WEIGHTS, len(h), -1.0 / _TWO_PI, 1.0 / _TWO_PI
-    )
-
-
 def _flat_moments(flat: _FlatCells, means: np.ndarray, chol):
-    """Whitened (log_scale, mass_s, centroid_w as complex) of the flat cells, or None if unusual."""
-    pair = flat.whitened_edges(means, chol)
-    edges = _flat_edges(pair, flat)
-    if edges is None:
+    """Masses (c,) and whitened centroids (c, 2) of the flat cells, or None if unusual.
+
+    Unusual: a zero-length edge, a clockwise cell, an edge line through the mean, a mass that
+    is not positive, a centroid that is not finite or outside its cell (the general path
+    handles those). Cells beyond ``FAR_DISTANCE`` take the scaled path (their edge pieces of
+    :func:`_far_pieces`), the others the closed form. Two compiled passes
+    (:func:`oavc.density_kernels.flat_edges`, :func:`oavc.density_kernels.flat_moments`, the
+    numpy formulation's operations, kept in the tests); the pieces' node map and
+    Gauss-Legendre sums stay numpy products (OpenBLAS's order).
+    """
+    l00, l10, l11 = chol
+    shared = isinstance(l00, float)
+    if shared:
+        l00, l10, l11 = np.array([l00]), np.array([l10]), np.array([l11])
+    ok, start_w, u_conj, ends, h, inside, dist2, far, edge, rows, piece_h2 = (
+        density_kernels.flat_edges(
+            flat.verts, flat.starts, flat.ends, means, l00, l10, l11, shared,
+            FAR_DISTANCE**2, _DECAY_CUT, _LINEAR_BELOW,
+        )
+    )  # fmt: skip
+    if not ok:
         return None
-    u_conj, ends, h = edges
-    inside = np.minimum.reduceat(h, flat.starts) > 0.0
-    h2 = h * h
-    t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
-    dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
-    dist2[inside] = 0.0
-    far = dist2 > FAR_DISTANCE**2
-    log_scale = 0.0
-    if not far.any():
-        mass_e, g = _flat_near_terms(ends, h, h2)
-    else:
-        far_edges = flat.repeat(far)
-        mass_e, g = _far_edge_terms(ends, h, h2, flat.repeat(dist2), far_edges)
-        if 2 * np.count_nonzero(far) < len(far):  # mostly near: all edges, then pick
-            near_mass, near_g = _flat_near_terms(ends, h, h2)
-            mass_e = np.where(far_edges, mass_e, near_mass)
-            g = np.where(far_edges, g, near_g)
-        elif not far.all():
-            near = np.flatnonzero(~far_edges)
-            mass_e[near], g[near] = _flat_near_terms(ends[:, near], h[near], h2[near])
-        log_scale = np.where(far, -0.5 * dist2, 0.0)
-    mass = np.maximum(inside + np.add.reduceat(mass_e, flat.starts), 0.0)
-    # first moment -sum n g, outward normal n = -i u: i * sum(u g) = i * conj(sum(conj(u) g))
-    centroid = 1j * np.add.reduceat(u_conj * g, flat.starts).conj() / mass
-    if not (mass > 0.0).all() or not np.isfinite(centroid).all():
-        return None
-    side = (u_conj * (flat.repeat(centroid) - pair[0])).imag  # cross(u, c - a) >= 0 inside
-    if (np.minimum.reduceat(side, flat.starts) < 0.0).any():
-        return None
-    return log_scale, mass, centroid
+    g = k = piece_h2
+    if len(edge):
+        f, f_k = density_kernels.far_node_values(rows @ _NODE_MAP, piece_h2, _N_NODES)
+        g, k = f @ _HALF_WEIGHTS, f_k @ _HALF_WEIGHTS
+    density_kernels.special_functions()
+    ok, _, masses, centroid = density_kernels.flat_moments(
+        flat.starts, flat.ends, start_w, u_conj, ends, h, inside, dist2, far, edge, g, k,
+        _SQRT_HALF, 0.5 * _INV_SQRT_2PI, _TWO_PI,
+    )  # fmt: skip
+    return (masses, centroid) if ok else None
 
 
 def _fast_mass_centroids(cells: list, mean, cov):
@@ -735,8 +667,7 @@ def _flat_mass_centroids(flat: _FlatCells, filled, n: int, means: np.ndarray, ch
     moments = _flat_moments(flat, means, chol)
     if moments is None:
         return None
-    log_scale, mass, centroid_w = moments
-    masses = mass * np.exp(log_scale) if isinstance(log_scale, np.ndarray) else mass
+    masses, centroid_w = moments
     centroids = _unwhitened(centroid_w, means, chol)
     if filled is None:
         return masses, centroids
@@ -746,12 +677,11 @@ def _flat_mass_centroids(flat: _FlatCells, filled, n: int, means: np.ndarray, ch
 
 
 def _unwhitened(centroid_w: np.ndarray, means: np.ndarray, chol) -> np.ndarray:
-    """World points ``mean + L c`` (c, 2) from whitened complex points (c,)."""
+    """World points ``mean + L c`` (c, 2) from whitened points (c, 2)."""
     l00, l10, l11 = chol
     if isinstance(l00, float):
-        points = np.ascontiguousarray(centroid_w).view(np.float64).reshape(-1, 2)
-        return points @ np.array([[l00, l10], [0.0, l11]]) + means
-    cx, cy = centroid_w.real, centroid_w.imag
+        return centroid_w @ np.array([[l00, l10], [0.0, l11]]) + means
+    cx, cy = centroid_w[:, 0], centroid_w[:, 1]
     return means + np.stack([l00 * cx, l10 * cx + l11 * cy], axis=1)
 
 

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 from numba import njit, types
+from numba.extending import intrinsic
 
 #: Rows of the edge table (as ``oavc.density``).
 _T_A, _T_B, _H, _UY, _UX, _AX, _AY, _LENGTH = range(8)
@@ -311,3 +312,218 @@ def far_edge_sums(edge, h, g, k, count, mass_scale, g_scale):  # pragma: no cove
         mass[e] *= mass_scale
         flux[e] *= g_scale
     return mass, flux
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
+    """``a * b + c`` rounded once (LLVM's fma), in compiled code."""
+    signature = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, sig, args):
+        return builder.fma(*args)
+
+    return signature, codegen
+
+
+@njit(cache=True)
+def _maximum(a, b):  # pragma: no cover - compiled
+    """``np.maximum(a, b)``: NaN propagates, equal values give ``b``."""
+    return a if a > b or a != a else b
+
+
+@njit(cache=True)
+def _minimum(a, b):  # pragma: no cover - compiled
+    """``np.minimum(a, b)``: NaN propagates, equal values give ``b``."""
+    return a if a < b or a != a else b
+
+
+@njit(cache=True)
+def _segment_sum(values, start, stop):  # pragma: no cover - compiled
+    """``np.add.reduceat``'s sum of ``values[start:stop]``: the first value plus numpy's
+    pairwise sum of the rest (from -0.0 below 8 values)."""
+    count = stop - start - 1
+    if count < 8:
+        rest = -0.0
+        for i in range(start + 1, stop):
+            rest += values[i]
+        return values[start] + rest
+    return values[start] + _pairwise(values, start + 1, count)
+
+
+@njit(cache=True)
+def _complex_segment_sum(values, start, stop):  # pragma: no cover - compiled
+    """One component (``values``, real or imaginary parts) of ``np.add.reduceat``'s sum of
+    complex ``[start:stop]``: the first value plus numpy's complex pairwise sum of the rest
+    (four running sums from 4 values on; at most 64 values)."""
+    count = stop - start - 1
+    first = start + 1
+    if count < 4:
+        rest = -0.0
+        for i in range(first, stop):
+            rest += values[i]
+        return values[start] + rest
+    r0, r1, r2, r3 = values[first], values[first + 1], values[first + 2], values[first + 3]
+    i = 4
+    while i < count - count % 4:
+        r0 += values[first + i]
+        r1 += values[first + i + 1]
+        r2 += values[first + i + 2]
+        r3 += values[first + i + 3]
+        i += 4
+    rest = (r0 + r1) + (r2 + r3)
+    while i < count:
+        rest += values[first + i]
+        i += 1
+    return values[start] + rest
+
+
+@njit(cache=True, error_model="numpy")
+def flat_edges(
+    verts, starts, ends, means, l00, l10, l11, shared, far_distance2, decay_cut, linear_below
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """The whitened edges of :func:`oavc.density._flat_moments` and the far path's pieces.
+
+    ``verts (E, 2)`` counter-clockwise cells, cell ``c`` the rows ``starts[c]:ends[c]``;
+    ``means (1 or c, 2)``; ``l00, l10, l11`` the Cholesky entries, (1,) with ``shared``, else
+    (c,). The shared map is numpy's ``rel @ inverse_t`` (OpenBLAS: fused multiply-adds from +0);
+    the complex operations are numpy's (``abs`` as ``larger * sqrt(fma(r, r, 1))``, division by
+    a real as Smith's, products as ``fma(ar, br, -(ai bi)) + i fma(ar, bi, ai br)``).
+
+    Returns ``ok`` (False where numpy's formulation gives up: a zero-length edge, an edge line
+    through the mean, a clockwise cell), per edge the whitened start ``(E, 2)``, ``conj(u)``
+    ``(E, 2)``, ``ends = (t_a, t_b)`` (2, E) and ``h`` (E,), per cell ``inside``, ``dist2`` and
+    ``far`` (c,), and the pieces of :func:`far_pieces` of the far cells' edges.
+    """
+    count, cells = verts.shape[0], starts.shape[0]
+    start_w, u_conj = np.empty((count, 2)), np.empty((count, 2))
+    t_ends, h = np.empty((2, count)), np.empty(count)
+    inside, dist2 = np.empty(cells, dtype=np.bool_), np.empty(cells)
+    far = np.zeros(cells, dtype=np.bool_)
+    edge_dist2, edge_far = np.empty(count), np.zeros(count, dtype=np.bool_)
+    h2, area = np.empty(count), np.empty(count)
+    ok = True
+    if shared:
+        i00, i01, i11 = 1.0 / l00[0], -l10[0] / (l00[0] * l11[0]), 1.0 / l11[0]
+    for c in range(cells):
+        s = c if means.shape[0] > 1 else 0
+        for e in range(starts[c], ends[c]):
+            rx, ry = verts[e, 0] - means[s, 0], verts[e, 1] - means[s, 1]
+            if shared:
+                start_w[e, 0] = _fma(ry, 0.0, _fma(rx, i00, 0.0))
+                start_w[e, 1] = _fma(ry, i11, _fma(rx, i01, 0.0))
+            else:
+                start_w[e, 0] = rx / l00[c]
+                start_w[e, 1] = (ry - l10[c] * start_w[e, 0]) / l11[c]
+    for c in range(cells):
+        low_h, low_d = np.inf, np.inf
+        for e in range(starts[c], ends[c]):
+            nxt = e + 1 if e + 1 < ends[c] else starts[c]
+            ax, ay = start_w[e, 0], start_w[e, 1]
+            dx, dy = start_w[nxt, 0] - ax, start_w[nxt, 1] - ay
+            big, small = max(abs(dx), abs(dy)), min(abs(dx), abs(dy))
+            if big == 0.0:
+                ok = False
+                big = 1.0
+            ratio = small / big
+            length = big * np.sqrt(_fma(ratio, ratio, 1.0))
+            rat = 0.0 / length  # Smith's division of conj(d) by length + 0i
+            scale = 1.0 / (length + 0.0 * rat)
+            ur, ui = (dx + -dy * rat) * scale, (-dy - dx * rat) * scale
+            u_conj[e, 0], u_conj[e, 1] = ur, ui
+            t_ends[0, e] = _fma(ax, ur, -(ay * ui))
+            h[e] = -_fma(ax, ui, ay * ur)
+            bx, by = start_w[nxt, 0], start_w[nxt, 1]
+            t_ends[1, e] = _fma(bx, ur, -(by * ui))
+            if h[e] == 0.0:
+                ok = False
+            area[e] = length * h[e]
+            h2[e] = h[e] * h[e]
+            t_c = _maximum(t_ends[0, e], _minimum(t_ends[1, e], 0.0))
+            low_h = _minimum(low_h, h[e]) if e > starts[c] else h[e]
+            value = h2[e] + t_c * t_c
+            low_d = _minimum(low_d, value) if e > starts[c] else value
+        if _segment_sum(area, starts[c], ends[c]) < 0.0:
+            ok = False
+        inside[c] = low_h > 0.0
+        dist2[c] = 0.0 if inside[c] else low_d
+        far[c] = dist2[c] > far_distance2
+        for e in range(starts[c], ends[c]):
+            edge_dist2[e], edge_far[e] = dist2[c], far[c]
+    edge, rows, piece_h2 = far_pieces(t_ends, h2, edge_dist2, edge_far, decay_cut, linear_below)
+    return ok, start_w, u_conj, t_ends, h, inside, dist2, far, edge, rows, piece_h2
+
+
+@njit(cache=True, error_model="numpy")
+def flat_moments(
+    starts,
+    ends,
+    start_w,
+    u_conj,
+    t_ends,
+    h,
+    inside,
+    dist2,
+    far,
+    edge,
+    g_pieces,
+    k_pieces,
+    sqrt_half,
+    g_scale,
+    two_pi,
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """Masses and whitened centroids of :func:`oavc.density._flat_moments` from
+    :func:`flat_edges`' output and the far pieces' integrals ``g_pieces, k_pieces`` (P,).
+
+    Near edges take the closed form (scipy's Owen's T and erfc), far edges their pieces' sums;
+    the per-cell sums are ``np.add.reduceat``'s. Returns ``ok`` (False where numpy's
+    formulation gives up: a mass that is not positive, a centroid that is not finite or
+    outside its cell), the scaled masses (c,), the true masses (c,, ``mass exp(-dist2 / 2)``
+    for the far cells) and the whitened centroids (c, 2).
+    """
+    count, cells = h.shape[0], starts.shape[0]
+    mass_e, flux_r, flux_i = np.empty(count), np.empty(count), np.empty(count)
+    far_mass, far_g = far_edge_sums(edge, h, g_pieces, k_pieces, count, -1.0 / two_pi, 1.0 / two_pi)
+    mass, masses = np.empty(cells), np.empty(cells)
+    centroid = np.empty((cells, 2))
+    ok = True
+    for c in range(cells):
+        for e in range(starts[c], ends[c]):
+            if far[c]:
+                mass_e[e], g = far_mass[e], far_g[e]
+            else:
+                t_a, t_b, line = t_ends[0, e], t_ends[1, e], h[e]
+                scale = abs(line)
+                mass_e[e] = _owens_t(scale, t_a / line, 0) - _owens_t(scale, t_b / line, 0)
+                sigma = math.copysign(sqrt_half, t_b)
+                tails = _erfc(sigma * t_a, 0) - _erfc(sigma * t_b, 0)
+                g = tails * math.copysign(g_scale, sigma)
+                g *= np.exp(-0.5 * (line * line))
+            ur, ui = u_conj[e, 0], u_conj[e, 1]
+            flux_r[e] = _fma(ur, g, -(ui * 0.0))  # conj(u) * (g + 0i)
+            flux_i[e] = _fma(ur, 0.0, ui * g)
+        total = _maximum(
+            (1.0 if inside[c] else 0.0) + _segment_sum(mass_e, starts[c], ends[c]), 0.0
+        )
+        sum_r = _complex_segment_sum(flux_r, starts[c], ends[c])
+        sum_i = -_complex_segment_sum(flux_i, starts[c], ends[c])  # conj
+        first_r = _fma(0.0, sum_r, -(1.0 * sum_i))  # 1j * conj(sum)
+        first_i = _fma(0.0, sum_i, 1.0 * sum_r)
+        mass[c] = total
+        if not total > 0.0:
+            ok = False
+            total = 1.0
+        rat = 0.0 / total  # Smith's division by total + 0i
+        scale = 1.0 / (total + 0.0 * rat)
+        cr, ci = (first_r + first_i * rat) * scale, (first_i - first_r * rat) * scale
+        if not (np.isfinite(cr) and np.isfinite(ci)):
+            ok = False
+        centroid[c, 0], centroid[c, 1] = cr, ci
+        low = np.inf
+        for e in range(starts[c], ends[c]):
+            dr, di = cr - start_w[e, 0], ci - start_w[e, 1]
+            side = _fma(u_conj[e, 0], di, u_conj[e, 1] * dr)  # Im(conj(u) (c - a))
+            low = _minimum(low, side) if e > starts[c] else side
+        if low < 0.0:
+            ok = False
+        masses[c] = mass[c] * np.exp(-0.5 * dist2[c]) if far[c] else mass[c]
+    return ok, mass, masses, centroid

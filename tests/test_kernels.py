@@ -675,65 +675,135 @@ def test_near_moment_kernel_matches_the_numpy_moments(second):
             assert np.array_equal(moments, expected[2])
 
 
-def _far_edge_terms_numpy(ends, h, h2, dist2_edges, far_edges):
-    """The numpy formulation of ``density._far_edge_terms`` (the far-path kernels' reference):
-    the pieces and their Gauss-Legendre integrals of ``density._far_pieces``, summed per edge."""
+def _flat_moments_numpy(flat, means, chol):
+    """The numpy formulation of ``density._flat_moments`` (the flat-path kernels' reference):
+    whitened edges as complex numbers, the closed form on the near cells' edges, the pieces of
+    ``density._far_pieces`` on the far cells' edges, per-cell sums by ``np.add.reduceat``.
+    Masses (c,) and whitened centroids (c, 2), or None where the fast path gives up."""
     from oavc import density as d
 
-    count = len(h)
-    pieces = d._far_pieces(ends, h2, dist2_edges, far_edges)
-    edge = pieces.edge
-    mass = np.bincount(edge, h[edge] * pieces.k, minlength=count) * (-1.0 / d._TWO_PI)
-    return mass, np.bincount(edge, pieces.g, minlength=count) * (1.0 / d._TWO_PI)
+    def repeat(per_cell):
+        return np.repeat(per_cell, flat.counts, axis=0)
+
+    l00, l10, l11 = chol
+    rel = flat.verts - (means if len(means) == 1 else repeat(means))
+    pair = np.empty((2, len(rel)), dtype=np.complex128)
+    w = pair[0]
+    if isinstance(l00, float):  # shared covariance: one 2 x 2 map
+        inverse_t = np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
+        np.matmul(rel, inverse_t, out=w.view(np.float64).reshape(-1, 2))
+    else:
+        l00, l10, l11 = (repeat(c) for c in chol)
+        w.real = rel[:, 0] / l00
+        w.imag = (rel[:, 1] - l10 * w.real) / l11
+    pair[1, :-1] = w[1:]
+    pair[1, flat.lasts] = w[flat.starts]
+    direction = pair[1] - pair[0]
+    length = np.abs(direction)
+    if not length.all():
+        return None
+    u_conj = direction.conj() / length
+    foot = pair * u_conj  # (t_a - i h, t_b - i h)
+    ends = foot.real
+    h = -foot[0].imag
+    if not h.all() or (np.add.reduceat(length * h, flat.starts) < 0.0).any():
+        return None
+
+    def near_terms(ends, h, h2):
+        mass_e, tails, sigma = d._near_edge_terms(ends, h)
+        g = tails * np.copysign(0.5 * d._INV_SQRT_2PI, sigma)
+        g *= np.exp(-0.5 * h2)
+        return mass_e, g
+
+    inside = np.minimum.reduceat(h, flat.starts) > 0.0
+    h2 = h * h
+    t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
+    dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
+    dist2[inside] = 0.0
+    far = dist2 > d.FAR_DISTANCE**2
+    log_scale = 0.0
+    if not far.any():
+        mass_e, g = near_terms(ends, h, h2)
+    else:
+        far_edges = repeat(far)
+        pieces = d._far_pieces(ends, h2, repeat(dist2), far_edges)
+        edge, count = pieces.edge, len(h)
+        mass_e = np.bincount(edge, h[edge] * pieces.k, minlength=count) * (-1.0 / d._TWO_PI)
+        g = np.bincount(edge, pieces.g, minlength=count) * (1.0 / d._TWO_PI)
+        if 2 * np.count_nonzero(far) < len(far):  # mostly near: all edges, then pick
+            near_mass, near_g = near_terms(ends, h, h2)
+            mass_e = np.where(far_edges, mass_e, near_mass)
+            g = np.where(far_edges, g, near_g)
+        elif not far.all():
+            near = np.flatnonzero(~far_edges)
+            mass_e[near], g[near] = near_terms(ends[:, near], h[near], h2[near])
+        log_scale = np.where(far, -0.5 * dist2, 0.0)
+    mass = np.maximum(inside + np.add.reduceat(mass_e, flat.starts), 0.0)
+    # first moment -sum n g, outward normal n = -i u: i * sum(u g) = i * conj(sum(conj(u) g))
+    centroid = 1j * np.add.reduceat(u_conj * g, flat.starts).conj() / mass
+    if not (mass > 0.0).all() or not np.isfinite(centroid).all():
+        return None
+    side = (u_conj * (repeat(centroid) - pair[0])).imag  # cross(u, c - a) >= 0 inside
+    if (np.minimum.reduceat(side, flat.starts) < 0.0).any():
+        return None
+    masses = mass * np.exp(log_scale) if isinstance(log_scale, np.ndarray) else mass
+    return masses, np.column_stack([centroid.real, centroid.imag])
 
 
-def _flat_far_inputs(rng, n, sigma):
-    """The far-path inputs of ``density._flat_moments`` for OAVC cells of a random scene under
-    a sharp density (most cells beyond ``FAR_DISTANCE``)."""
+def _flat_scene(rng, n):
+    """The stacked OAVC cells of a random scene at the paper's density (side 6 m per 9 agents),
+    or None when every agent is blocked."""
     from oavc import density as d
     from oavc.geometry import compute_cells
 
     side = 6.0 * np.sqrt(n / 9)
-    edges = None
-    while edges is None:  # a scene where some agent has a cell, no edge line through the mean
-        p = rng.uniform(0.3, side - 0.3, (n, 2))
-        obstacles = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(0.05, 0.3, n)])
-        cells = compute_cells(p, obstacles, (0, 0, side, side), "oavc", 0.1).vertices
-        flat, _ = d._flat_cells(cells)
-        if flat is not None:
-            mean = rng.uniform(0, side, 2)
-            cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
-            pair = flat.whitened_edges(d._as_means(mean, 1), d._as_cholesky(cov, 1))
-            edges = d._flat_edges(pair, flat)
-    _, ends, h = edges
-    h2 = h * h
-    t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
-    dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
-    dist2[np.minimum.reduceat(h, flat.starts) > 0.0] = 0.0
-    far = dist2 > d.FAR_DISTANCE**2
-    return ends, h, h2, flat.repeat(dist2), flat.repeat(far)
+    p = rng.uniform(0.3, side - 0.3, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(0.05, 0.3, n)])
+    flat, _ = d._flat_cells(compute_cells(p, obstacles, (0, 0, side, side), "oavc", 0.1).vertices)
+    return flat, side
 
 
-@pytest.mark.parametrize("n", [2, 9, 40, 150])
-def test_far_edge_kernels_match_the_numpy_pieces(n):
-    """The flat path's far-edge mass terms and edge integrals bit for bit (pieces on both sides
-    of the foot, cut pieces, both integration variables, a signed zero at the foot), from 1 to
-    several hundred pieces (OpenBLAS's product order at every remainder of four)."""
+@pytest.mark.parametrize("n", [1, 2, 9, 40, 150])
+@pytest.mark.parametrize("shared", [True, False])
+def test_flat_moment_kernels_match_the_numpy_moments(n, shared):
+    """Masses and whitened centroids of the planner's flat path bit for bit (signs of zeros
+    too), and the same verdict where it gives up: near, far and mixed cells (sharp and wide
+    densities; far pieces on both sides of the foot, cut, in both integration variables),
+    shared or per-cell densities, a clockwise cell, a zero-length edge, the mean on an edge
+    line."""
     from oavc import density as d
 
-    rng = np.random.default_rng(23 + n)
-    for trial in range(8):
-        inputs = _flat_far_inputs(rng, n, rng.choice([0.05, 0.3, 1.0]))
-        if trial == 0:  # an edge starting exactly at its foot, on either side
-            inputs[0][0, 0], inputs[0][1, 1] = -0.0, 0.0
-        mass, g = d._far_edge_terms(*inputs)
-        expected_mass, expected_g = _far_edge_terms_numpy(*inputs)
-        assert np.array_equal(mass, expected_mass) and np.array_equal(g, expected_g)
-        assert np.array_equal(np.signbit(mass), np.signbit(expected_mass))
-        assert np.array_equal(np.signbit(g), np.signbit(expected_g))
-    one = tuple(array[..., :1].copy() for array in _flat_far_inputs(rng, 9, 0.1))
-    one[4][:] = True  # a single edge: one or two pieces
-    assert all(
-        np.array_equal(x, y)
-        for x, y in zip(d._far_edge_terms(*one), _far_edge_terms_numpy(*one), strict=True)
-    )
+    rng = np.random.default_rng(31 + n + 100 * shared)
+    compared = given_up = 0
+    for trial in range(12):
+        flat, side = _flat_scene(rng, n)
+        if flat is None:
+            continue
+        c = len(flat.starts)
+        sigma = rng.choice([0.05, 0.3, 1.0, 4.0])
+        cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
+        if shared:
+            means, chol = d._as_means(rng.uniform(0, side, 2), c), d._as_cholesky(cov, c)
+        else:
+            means = d._as_means(rng.uniform(0, side, (c, 2)), c)
+            chol = d._as_cholesky(cov * rng.uniform(0.5, 2.0, (c, 1, 1)), c)
+        if trial == 1:  # a clockwise cell
+            start, end = flat.starts[0], flat.ends[0]
+            flat.verts[start:end] = flat.verts[start:end][::-1].copy()
+        elif trial == 2:  # a zero-length edge
+            flat.verts[flat.starts[0] + 1] = flat.verts[flat.starts[0]]
+        elif trial == 3:  # the mean on an edge line (at a vertex)
+            means = means.copy()
+            means[0] = flat.verts[flat.starts[0]]
+        compiled, reference = (
+            d._flat_moments(flat, means, chol),
+            _flat_moments_numpy(flat, means, chol),
+        )
+        assert (compiled is None) == (reference is None)
+        if reference is None:
+            given_up += 1
+            continue
+        compared += 1
+        for x, y in zip(compiled, reference, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+    assert compared >= 4 and given_up >= 1
