@@ -1071,6 +1071,14 @@ def _select_sorted(world, agents, p, table, k):
     the (k+1)-th smallest h (``inf`` if none is left); ``C = 4 + k``.
     """
     b, width = table.h.shape
+    ids = _NO_IDS if table.ids is None else table.ids
+    arena_h = world.arena_h if b == len(world.p) else world.arena_h[agents]
+    frames, sources, bound, unique = _selected_frames(
+        world.sites, p, table.h, table.dist, ids, k, arena_h, _ARENA_FRAMES
+    )
+    if unique:
+        return frames, frames[..., 2], sources, bound
+    # ties: numpy's selection and sort orders, which fix the order of the tied rows
     if k >= width:
         columns = _all_columns(b, width)
     else:
@@ -1087,6 +1095,92 @@ def _select_sorted(world, agents, p, table, k):
 
 
 _NO_IDS = np.zeros((0, 0), dtype=np.intp)  # a table whose column j is site j
+
+
+@njit(cache=True, error_model="numpy")
+def _selected_frames(
+    sites, p, h, dist, ids, k, arena_h, arena_frames
+):  # pragma: no cover - compiled; tested against the numpy selection
+    """:func:`_select_sorted` in one pass where its result does not depend on how ties are
+    broken: frames (b, 4 + k, 5), sources (b, 4 + k), bound (b,) and ``unique``.
+
+    Per row the ``k + 1`` smallest h are kept in a sorted buffer (the ``k`` selected, then the
+    bound), and the arena rows and the selected frames (:func:`_frame_rows`' arithmetic) are
+    sorted by normal angle. Unusable rows (h = inf: zero normal and direction, offset 1) never
+    bound a cell nor become an edge (:func:`_intersect_halfplanes`), so which of them are
+    selected and where they sort is immaterial. ``unique`` is False, and the result not to be
+    used, when a finite h ties at the selection boundary or two usable rows share an angle
+    (then numpy's partition and sort orders decide the cell's rows).
+    """
+    b, width = h.shape
+    k = min(k, width)
+    keep = min(k + 1, width)
+    arena = arena_frames.shape[0]
+    c = arena + k
+    frames = np.empty((b, c, 5))
+    sources = np.empty((b, c), dtype=np.intp)
+    bound = np.full(b, np.inf)
+    values, chosen = np.empty(keep), np.empty(keep, dtype=np.int64)
+    raw, raw_sources = np.empty((c, 5)), np.empty(c, dtype=np.intp)
+    angles, usable, order = np.empty(c), np.empty(c, dtype=np.bool_), np.empty(c, dtype=np.int64)
+    for i in range(b):
+        filled = 0
+        for column in range(width):
+            value = h[i, column]
+            if value != value:
+                return frames, sources, bound, False
+            if filled < keep:
+                j = filled
+                filled += 1
+            elif value < values[keep - 1]:
+                j = keep - 1
+            else:
+                continue
+            while j > 0 and values[j - 1] > value:
+                values[j], chosen[j] = values[j - 1], chosen[j - 1]
+                j -= 1
+            values[j], chosen[j] = value, column
+        if keep > k:
+            if k > 0 and values[k - 1] == values[k] and values[k] < np.inf:
+                return frames, sources, bound, False
+            bound[i] = values[k]
+        for row in range(arena):
+            for col in range(5):
+                raw[row, col] = arena_frames[row, col]
+            raw[row, 2] = arena_h[i, row]
+            raw_sources[row], usable[row] = -1, True
+        px, py = p[i, 0], p[i, 1]
+        for j in range(k):
+            column = chosen[j]
+            site = column if ids.shape[0] == 0 else ids[i, column]
+            d, offset = dist[i, column], h[i, column]
+            n_x, n_y = (sites[site, 0] - px) / d, (sites[site, 1] - py) / d
+            row = arena + j
+            raw[row, 0] = _fma(n_y, 0.0, _fma(n_x, 1.0, 0.0))
+            raw[row, 1] = _fma(n_y, 1.0, _fma(n_x, 0.0, 0.0))
+            raw[row, 2] = offset if offset < np.inf else 1.0
+            raw[row, 3] = _fma(n_y, -1.0, _fma(n_x, 0.0, 0.0))
+            raw[row, 4] = _fma(n_y, 0.0, _fma(n_x, 1.0, 0.0))
+            raw_sources[row], usable[row] = site, offset < np.inf
+        for row in range(c):  # insertion sort by angle
+            angle = math.atan2(raw[row, 1], raw[row, 0])
+            angles[row] = angle
+            j = row
+            while j > 0 and angles[order[j - 1]] > angle:
+                order[j] = order[j - 1]
+                j -= 1
+            order[j] = row
+        tied = 0  # usable rows in the current run of equal angles
+        for q in range(c):
+            if q == 0 or angles[order[q]] != angles[order[q - 1]]:
+                tied = 0
+            tied += usable[order[q]]
+            if tied > 1:
+                return frames, sources, bound, False
+            for col in range(5):
+                frames[i, q, col] = raw[order[q], col]
+            sources[i, q] = raw_sources[order[q]]
+    return frames, sources, bound, True
 
 
 @functools.lru_cache(maxsize=16)

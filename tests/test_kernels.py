@@ -557,9 +557,79 @@ def test_frame_kernel_matches_the_numpy_selection(kind, sensing, view):
             for k in (1, 5, 16, table.h.shape[1]):
                 compiled = g._select_sorted(world, agents, p, table, k)
                 reference = _select_sorted_numpy(world, agents, p, table, k)
-                for x, y in zip(compiled, reference, strict=True):
-                    assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
-                    assert np.array_equal(np.signbit(x), np.signbit(y))
+                _assert_same_selection(compiled, reference, p)
+
+
+def _assert_same_selection(compiled, reference, p):
+    """Two ``_select_sorted`` results agree: bounds, and per agent the usable rows (arena
+    sides and finite candidates, nonzero normals) in the same order bit for bit (signs of
+    zeros too) with their sources; as many unusable rows (zero normal and direction, offset 1),
+    wherever they sort; and so the same cells, row for row."""
+    from oavc import geometry as g
+
+    frames, offsets, sources, bound = compiled
+    assert np.array_equal(bound, reference[3]) and np.array_equal(offsets, frames[..., 2])
+    assert frames.shape == reference[0].shape and sources.dtype == reference[2].dtype
+    for i in range(len(frames)):
+        rows = []
+        for x, ids in ((frames[i], sources[i]), (reference[0][i], reference[2][i])):
+            usable = (x[:, 0] != 0.0) | (x[:, 1] != 0.0)
+            assert np.all(x[~usable][:, [0, 1, 3, 4]] == 0.0) and np.all(x[~usable][:, 2] == 1.0)
+            rows.append((x[usable], ids[usable]))
+        (x, x_ids), (y, y_ids) = rows
+        assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+        assert np.array_equal(x_ids, y_ids)
+    agents = np.arange(len(p))
+    cells = []
+    for frames, offsets, ids, _ in (compiled, reference):
+        active, lower, rho = g._intersect_halfplanes(frames, offsets, 6e-9)
+        certified = np.ones(len(p), dtype=bool)
+        cells.append((rho, g._emit(agents, p, frames, offsets, ids, active, lower, certified)))
+    (rho, emitted), (expected_rho, expected) = cells
+    assert np.array_equal(rho, expected_rho) and list(emitted[:3]) == list(expected[:3])
+    for x, y in zip(emitted[3:], expected[3:], strict=True):
+        assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+
+
+@pytest.mark.parametrize("kind", ["voronoi_obstacles", "oavc"])
+def test_frame_selection_with_ties_takes_numpy_orders(kind):
+    """Where ties decide the rows (two identical sites: two usable rows with one angle; or equal
+    finite offsets at the selection boundary), the one-pass selection declines and the result
+    is numpy's partition and sort, bit for bit including the unusable rows."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(8)
+    n, m = 10, 8
+    p = rng.uniform(0.3, 5.7, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.3, m)])
+    obstacles[1] = obstacles[0]
+    p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, 2.0)
+    world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.1)
+    agents = np.arange(n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table = g._candidate_table(world, agents)
+        k = table.h.shape[1]
+        arena_h = world.arena_h
+        ids = g._NO_IDS
+        *_, unique = g._selected_frames(
+            world.sites, p, table.h, table.dist, ids, k, arena_h, g._ARENA_FRAMES
+        )
+        assert not unique  # obstacles 0 and 1 give the agents near them two identical rows
+        compiled = g._select_sorted(world, agents, p, table, k)
+        reference = _select_sorted_numpy(world, agents, p, table, k)
+        for x, y in zip(compiled, reference, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+        h = table.h.copy()
+        h[0, :3] = 0.5  # three equal finite offsets across the boundary of k = 2
+        tied = table._replace(h=h)
+        *_, unique = g._selected_frames(
+            world.sites, p, h, table.dist, ids, 2, arena_h, g._ARENA_FRAMES
+        )
+        assert not unique
+        compiled = g._select_sorted(world, agents, p, tied, 2)
+        reference = _select_sorted_numpy(world, agents, p, tied, 2)
+        for x, y in zip(compiled, reference, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
 
 
 def _edge_table_numpy(padded, means, chol):
