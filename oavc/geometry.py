@@ -523,12 +523,23 @@ def _view_site_ids(m, n, selected, workspace):
     if workspace._site_ids is not None and workspace._site_ids[0] == key:
         return workspace._site_ids[1]
     site_ids = workspace.array("site_ids", (selected.size, m + n), np.intp)
-    site_ids[:, :m] = np.arange(m)
-    site_ids[:, m:] = m + selected[:, None] * n + np.arange(n)
-    site_ids[np.arange(selected.size), m + selected] = m + selected
+    _fill_view_site_ids(site_ids, m, n, selected)
     site_ids.flags.writeable = False
     workspace._site_ids = (key, site_ids)
     return site_ids
+
+
+@njit(cache=True)
+def _fill_view_site_ids(site_ids, m, n, selected):  # pragma: no cover - compiled
+    """Fill the (b, m + n) ids of :func:`_view_site_ids` in place (the agents planned vary
+    from tick to tick, so the table is refilled often)."""
+    for row in range(selected.shape[0]):
+        i = selected[row]
+        for j in range(m):
+            site_ids[row, j] = j
+        for k in range(n):
+            site_ids[row, m + k] = m + i * n + k
+        site_ids[row, m + i] = m + i
 
 
 def into_free_space(points, obstacles, bounds, inset: float, around_obstacles: bool = True):

@@ -877,3 +877,22 @@ def test_flat_moment_kernels_match_the_numpy_moments(n, shared):
         for x, y in zip(compiled, reference, strict=True):
             assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
     assert compared >= 4 and given_up >= 1
+
+
+def test_view_site_ids_kernel_gives_the_numpy_table():
+    """The views' site ids of every agent subset, refilled in a kept buffer, as numpy builds
+    them: the obstacles, then view i's agents, its own entry at site m + i."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(9)
+    workspace = g.Workspace()
+    for m, n in ((0, 1), (3, 4), (30, 10), (7, 25)):
+        for _ in range(3):
+            selected = np.flatnonzero(rng.random(n) < 0.7) if n > 1 else np.arange(n)
+            expected = np.empty((selected.size, m + n), dtype=np.intp)
+            expected[:, :m] = np.arange(m)
+            expected[:, m:] = m + selected[:, None] * n + np.arange(n)
+            expected[np.arange(selected.size), m + selected] = m + selected
+            site_ids = g._view_site_ids(m, n, selected, workspace)
+            assert site_ids.dtype == expected.dtype and np.array_equal(site_ids, expected)
+            assert not site_ids.flags.writeable
