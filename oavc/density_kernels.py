@@ -17,7 +17,8 @@ import math
 
 import numpy as np
 from numba import njit, types
-from numba.extending import intrinsic
+
+from oavc.geometry import _fma
 
 #: Rows of the edge table (as ``oavc.density``).
 _T_A, _T_B, _H, _UY, _UX, _AX, _AY, _LENGTH = range(8)
@@ -312,17 +313,6 @@ def far_edge_sums(edge, h, g, k, count, mass_scale, g_scale):  # pragma: no cove
         mass[e] *= mass_scale
         flux[e] *= g_scale
     return mass, flux
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):  # pragma: no cover - compiled
-    """``a * b + c`` rounded once (LLVM's fma), in compiled code."""
-    signature = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, sig, args):
-        return builder.fma(*args)
-
-    return signature, codegen
 
 
 @njit(cache=True)
