@@ -557,9 +557,79 @@ def test_frame_kernel_matches_the_numpy_selection(kind, sensing, view):
             for k in (1, 5, 16, table.h.shape[1]):
                 compiled = g._select_sorted(world, agents, p, table, k)
                 reference = _select_sorted_numpy(world, agents, p, table, k)
-                for x, y in zip(compiled, reference, strict=True):
-                    assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True)
-                    assert np.array_equal(np.signbit(x), np.signbit(y))
+                _assert_same_selection(compiled, reference, p)
+
+
+def _assert_same_selection(compiled, reference, p):
+    """Two ``_select_sorted`` results agree: bounds, and per agent the usable rows (arena
+    sides and finite candidates, nonzero normals) in the same order bit for bit (signs of
+    zeros too) with their sources; as many unusable rows (zero normal and direction, offset 1),
+    wherever they sort; and so the same cells, row for row."""
+    from oavc import geometry as g
+
+    frames, offsets, sources, bound = compiled
+    assert np.array_equal(bound, reference[3]) and np.array_equal(offsets, frames[..., 2])
+    assert frames.shape == reference[0].shape and sources.dtype == reference[2].dtype
+    for i in range(len(frames)):
+        rows = []
+        for x, ids in ((frames[i], sources[i]), (reference[0][i], reference[2][i])):
+            usable = (x[:, 0] != 0.0) | (x[:, 1] != 0.0)
+            assert np.all(x[~usable][:, [0, 1, 3, 4]] == 0.0) and np.all(x[~usable][:, 2] == 1.0)
+            rows.append((x[usable], ids[usable]))
+        (x, x_ids), (y, y_ids) = rows
+        assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+        assert np.array_equal(x_ids, y_ids)
+    agents = np.arange(len(p))
+    cells = []
+    for frames, offsets, ids, _ in (compiled, reference):
+        active, lower, rho = g._intersect_halfplanes(frames, offsets, 6e-9)
+        certified = np.ones(len(p), dtype=bool)
+        cells.append((rho, g._emit(agents, p, frames, offsets, ids, active, lower, certified)))
+    (rho, emitted), (expected_rho, expected) = cells
+    assert np.array_equal(rho, expected_rho) and list(emitted[:3]) == list(expected[:3])
+    for x, y in zip(emitted[3:], expected[3:], strict=True):
+        assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+
+
+@pytest.mark.parametrize("kind", ["voronoi_obstacles", "oavc"])
+def test_frame_selection_with_ties_takes_numpy_orders(kind):
+    """Where ties decide the rows (two identical sites: two usable rows with one angle; or equal
+    finite offsets at the selection boundary), the one-pass selection declines and the result
+    is numpy's partition and sort, bit for bit including the unusable rows."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(8)
+    n, m = 10, 8
+    p = rng.uniform(0.3, 5.7, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, 6, (m, 2)), rng.uniform(0.05, 0.3, m)])
+    obstacles[1] = obstacles[0]
+    p, obstacle_set, box, r_s, s = g._validate(p, obstacles, (0, 0, 6, 6), kind, 0.1, 2.0)
+    world = g._make_world(p, obstacle_set, box, kind, r_s, s, 0.1)
+    agents = np.arange(n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table = g._candidate_table(world, agents)
+        k = table.h.shape[1]
+        arena_h = world.arena_h
+        ids = g._NO_IDS
+        *_, unique = g._selected_frames(
+            world.sites, p, table.h, table.dist, ids, k, arena_h, g._ARENA_FRAMES
+        )
+        assert not unique  # obstacles 0 and 1 give the agents near them two identical rows
+        compiled = g._select_sorted(world, agents, p, table, k)
+        reference = _select_sorted_numpy(world, agents, p, table, k)
+        for x, y in zip(compiled, reference, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+        h = table.h.copy()
+        h[0, :3] = 0.5  # three equal finite offsets across the boundary of k = 2
+        tied = table._replace(h=h)
+        *_, unique = g._selected_frames(
+            world.sites, p, h, table.dist, ids, 2, arena_h, g._ARENA_FRAMES
+        )
+        assert not unique
+        compiled = g._select_sorted(world, agents, p, tied, 2)
+        reference = _select_sorted_numpy(world, agents, p, tied, 2)
+        for x, y in zip(compiled, reference, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
 
 
 def _edge_table_numpy(padded, means, chol):
@@ -673,3 +743,156 @@ def test_near_moment_kernel_matches_the_numpy_moments(second):
         assert (moments is None) == (not second)
         if second:
             assert np.array_equal(moments, expected[2])
+
+
+def _flat_moments_numpy(flat, means, chol):
+    """The numpy formulation of ``density._flat_moments`` (the flat-path kernels' reference):
+    whitened edges as complex numbers, the closed form on the near cells' edges, the pieces of
+    ``density._far_pieces`` on the far cells' edges, per-cell sums by ``np.add.reduceat``.
+    Masses (c,) and whitened centroids (c, 2), or None where the fast path gives up."""
+    from oavc import density as d
+
+    def repeat(per_cell):
+        return np.repeat(per_cell, flat.counts, axis=0)
+
+    l00, l10, l11 = chol
+    rel = flat.verts - (means if len(means) == 1 else repeat(means))
+    pair = np.empty((2, len(rel)), dtype=np.complex128)
+    w = pair[0]
+    if isinstance(l00, float):  # shared covariance: one 2 x 2 map
+        inverse_t = np.array([[1.0 / l00, -l10 / (l00 * l11)], [0.0, 1.0 / l11]])
+        np.matmul(rel, inverse_t, out=w.view(np.float64).reshape(-1, 2))
+    else:
+        l00, l10, l11 = (repeat(c) for c in chol)
+        w.real = rel[:, 0] / l00
+        w.imag = (rel[:, 1] - l10 * w.real) / l11
+    pair[1, :-1] = w[1:]
+    pair[1, flat.lasts] = w[flat.starts]
+    direction = pair[1] - pair[0]
+    length = np.abs(direction)
+    if not length.all():
+        return None
+    u_conj = direction.conj() / length
+    foot = pair * u_conj  # (t_a - i h, t_b - i h)
+    ends = foot.real
+    h = -foot[0].imag
+    if not h.all() or (np.add.reduceat(length * h, flat.starts) < 0.0).any():
+        return None
+
+    def near_terms(ends, h, h2):
+        mass_e, tails, sigma = d._near_edge_terms(ends, h)
+        g = tails * np.copysign(0.5 * d._INV_SQRT_2PI, sigma)
+        g *= np.exp(-0.5 * h2)
+        return mass_e, g
+
+    inside = np.minimum.reduceat(h, flat.starts) > 0.0
+    h2 = h * h
+    t_c = np.maximum(ends[0], np.minimum(ends[1], 0.0))
+    dist2 = np.minimum.reduceat(h2 + t_c * t_c, flat.starts)
+    dist2[inside] = 0.0
+    far = dist2 > d.FAR_DISTANCE**2
+    log_scale = 0.0
+    if not far.any():
+        mass_e, g = near_terms(ends, h, h2)
+    else:
+        far_edges = repeat(far)
+        pieces = d._far_pieces(ends, h2, repeat(dist2), far_edges)
+        edge, count = pieces.edge, len(h)
+        mass_e = np.bincount(edge, h[edge] * pieces.k, minlength=count) * (-1.0 / d._TWO_PI)
+        g = np.bincount(edge, pieces.g, minlength=count) * (1.0 / d._TWO_PI)
+        if 2 * np.count_nonzero(far) < len(far):  # mostly near: all edges, then pick
+            near_mass, near_g = near_terms(ends, h, h2)
+            mass_e = np.where(far_edges, mass_e, near_mass)
+            g = np.where(far_edges, g, near_g)
+        elif not far.all():
+            near = np.flatnonzero(~far_edges)
+            mass_e[near], g[near] = near_terms(ends[:, near], h[near], h2[near])
+        log_scale = np.where(far, -0.5 * dist2, 0.0)
+    mass = np.maximum(inside + np.add.reduceat(mass_e, flat.starts), 0.0)
+    # first moment -sum n g, outward normal n = -i u: i * sum(u g) = i * conj(sum(conj(u) g))
+    centroid = 1j * np.add.reduceat(u_conj * g, flat.starts).conj() / mass
+    if not (mass > 0.0).all() or not np.isfinite(centroid).all():
+        return None
+    side = (u_conj * (repeat(centroid) - pair[0])).imag  # cross(u, c - a) >= 0 inside
+    if (np.minimum.reduceat(side, flat.starts) < 0.0).any():
+        return None
+    masses = mass * np.exp(log_scale) if isinstance(log_scale, np.ndarray) else mass
+    return masses, np.column_stack([centroid.real, centroid.imag])
+
+
+def _flat_scene(rng, n):
+    """The stacked OAVC cells of a random scene at the paper's density (side 6 m per 9 agents),
+    or None when every agent is blocked."""
+    from oavc import density as d
+    from oavc.geometry import compute_cells
+
+    side = 6.0 * np.sqrt(n / 9)
+    p = rng.uniform(0.3, side - 0.3, (n, 2))
+    obstacles = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(0.05, 0.3, n)])
+    flat, _ = d._flat_cells(compute_cells(p, obstacles, (0, 0, side, side), "oavc", 0.1).vertices)
+    return flat, side
+
+
+@pytest.mark.parametrize("n", [1, 2, 9, 40, 150])
+@pytest.mark.parametrize("shared", [True, False])
+def test_flat_moment_kernels_match_the_numpy_moments(n, shared):
+    """Masses and whitened centroids of the planner's flat path bit for bit (signs of zeros
+    too), and the same verdict where it gives up: near, far and mixed cells (sharp and wide
+    densities; far pieces on both sides of the foot, cut, in both integration variables),
+    shared or per-cell densities, a clockwise cell, a zero-length edge, the mean on an edge
+    line."""
+    from oavc import density as d
+
+    rng = np.random.default_rng(31 + n + 100 * shared)
+    compared = given_up = 0
+    for trial in range(12):
+        flat, side = _flat_scene(rng, n)
+        if flat is None:
+            continue
+        c = len(flat.starts)
+        sigma = rng.choice([0.05, 0.3, 1.0, 4.0])
+        cov = sigma**2 * np.array([[1.0, 0.3], [0.3, 0.6]])
+        if shared:
+            means, chol = d._as_means(rng.uniform(0, side, 2), c), d._as_cholesky(cov, c)
+        else:
+            means = d._as_means(rng.uniform(0, side, (c, 2)), c)
+            chol = d._as_cholesky(cov * rng.uniform(0.5, 2.0, (c, 1, 1)), c)
+        if trial == 1:  # a clockwise cell
+            start, end = flat.starts[0], flat.ends[0]
+            flat.verts[start:end] = flat.verts[start:end][::-1].copy()
+        elif trial == 2:  # a zero-length edge
+            flat.verts[flat.starts[0] + 1] = flat.verts[flat.starts[0]]
+        elif trial == 3:  # the mean on an edge line (at a vertex)
+            means = means.copy()
+            means[0] = flat.verts[flat.starts[0]]
+        compiled, reference = (
+            d._flat_moments(flat, means, chol),
+            _flat_moments_numpy(flat, means, chol),
+        )
+        assert (compiled is None) == (reference is None)
+        if reference is None:
+            given_up += 1
+            continue
+        compared += 1
+        for x, y in zip(compiled, reference, strict=True):
+            assert np.array_equal(x, y) and np.array_equal(np.signbit(x), np.signbit(y))
+    assert compared >= 4 and given_up >= 1
+
+
+def test_view_site_ids_kernel_gives_the_numpy_table():
+    """The views' site ids of every agent subset, refilled in a kept buffer, as numpy builds
+    them: the obstacles, then view i's agents, its own entry at site m + i."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(9)
+    workspace = g.Workspace()
+    for m, n in ((0, 1), (3, 4), (30, 10), (7, 25)):
+        for _ in range(3):
+            selected = np.flatnonzero(rng.random(n) < 0.7) if n > 1 else np.arange(n)
+            expected = np.empty((selected.size, m + n), dtype=np.intp)
+            expected[:, :m] = np.arange(m)
+            expected[:, m:] = m + selected[:, None] * n + np.arange(n)
+            expected[np.arange(selected.size), m + selected] = m + selected
+            site_ids = g._view_site_ids(m, n, selected, workspace)
+            assert site_ids.dtype == expected.dtype and np.array_equal(site_ids, expected)
+            assert not site_ids.flags.writeable
