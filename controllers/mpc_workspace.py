@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import importlib.metadata
 import math
 import weakref
 
@@ -117,10 +118,26 @@ _update_ldp = types.ExternalFunction(
 _solve = types.ExternalFunction("daqp_solve", types.void(types.intp, types.intp))
 
 
+#: The daqp release whose structs (``_Problem`` ... ``_Workspace``) and compiled summation order
+#: (``_row_products``) this module mirrors; pinned in pyproject.toml and requirements.lock.
+DAQP_VERSION = "0.11.0"
+
+
 @functools.cache
 def _library() -> ctypes.CDLL:
-    """daqp's extension module, its functions also made visible to the compiled passes."""
+    """daqp's extension module, its functions also made visible to the compiled passes.
+
+    Raises RuntimeError for any other daqp release than :data:`DAQP_VERSION`: its structs could
+    be laid out otherwise, and writing into them would corrupt memory instead of failing.
+    """
     import llvmlite.binding as llvm
+
+    installed = importlib.metadata.version("daqp")
+    if installed != DAQP_VERSION:
+        raise RuntimeError(
+            f"daqp {installed} is installed, but oavc's MPC drives daqp {DAQP_VERSION}'s "
+            f"workspace directly: install daqp=={DAQP_VERSION} (requirements.lock)"
+        )
 
     llvm.load_library_permanently(daqp.__file__)
     library = ctypes.CDLL(daqp.__file__)

@@ -5,9 +5,13 @@ daqp's own update forms."""
 
 from __future__ import annotations
 
+import importlib.metadata
+
 import daqp
 import numpy as np
+import pytest
 
+from oavc.controllers import mpc_workspace
 from oavc.controllers.mpc import MPCConfig
 from oavc.controllers.mpc_daqp import DAQP_SETTINGS, LeastDistanceQP, _active_set
 from oavc.controllers.mpc_verify import normalize_cells
@@ -141,3 +145,19 @@ def test_renewed_cell_rows_are_daqps_normalized_rows():
     again = np.empty_like(solutions)
     fresh.solve(members, agents, *args[:-1], True, again, np.zeros_like(multipliers))
     assert again[1].tobytes() == solutions[1].tobytes()
+
+
+def test_another_daqp_release_is_refused_before_its_structs_are_touched(monkeypatch):
+    """The workspace mirrors daqp 0.11.0's structs: any other release stops with a message."""
+    real = importlib.metadata.version
+    monkeypatch.setattr(
+        importlib.metadata, "version", lambda name: "0.12.0" if name == "daqp" else real(name)
+    )
+    mpc_workspace._library.cache_clear()
+    try:
+        with pytest.raises(RuntimeError, match=r"daqp 0\.12\.0 is installed.*daqp==0\.11\.0"):
+            mpc_workspace._library()
+    finally:
+        monkeypatch.undo()
+        mpc_workspace._library.cache_clear()
+    assert mpc_workspace._library() is not None
