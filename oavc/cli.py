@@ -22,7 +22,7 @@ import signal
 import sys
 from pathlib import Path
 
-from oavc.errors import InputError
+from oavc.errors import InputError, caused_by_interrupt
 from oavc.summary import RunStatus
 
 EXIT_OK, EXIT_COLLISION, EXIT_BAD_INPUT, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -98,6 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv)
     except KeyboardInterrupt:
+        print("oavc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except ImportError as exc:  # an interrupt during a compiled module's import (errors.py)
+        if not caused_by_interrupt(exc):
+            raise
         print("oavc: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:

@@ -1,4 +1,5 @@
-"""Errors that the command line reports as one clear line and exit code 2."""
+"""Errors that the command line reports as one clear line and exit code 2, and how an interrupt
+is told apart from an error."""
 
 from __future__ import annotations
 
@@ -25,3 +26,20 @@ class InputError(ValueError):
 
 class ScenarioError(InputError):
     """A scenario file that cannot be loaded or describes an impossible world."""
+
+
+def caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` is, or was raised while handling or because of, a ``KeyboardInterrupt``.
+
+    An interrupt that lands inside code which wraps what it catches comes back as another
+    exception: pybind11 turns one during a module's initialization into ``ImportError:
+    initialization failed`` (``import mujoco`` at set-up), numba one while it loads or compiles a
+    kernel into its own errors. Such an exception is the user's stop, not a failure.
+    """
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False

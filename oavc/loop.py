@@ -21,7 +21,7 @@ from oavc.controllers.flight import (
     scaled_tracking_margin,
 )
 from oavc.density import configuration_cost
-from oavc.errors import ScenarioError
+from oavc.errors import ScenarioError, caused_by_interrupt
 from oavc.estimation import TargetEstimator, measure
 from oavc.fastpath import (
     CONTACT,
@@ -440,7 +440,10 @@ class Simulation:
         except KeyboardInterrupt:
             status = RunStatus.INTERRUPTED
         except Exception as exc:  # a failing stage ends the run; what came before is kept
-            status, error = RunStatus.ERROR, f"{type(exc).__name__}: {exc}"
+            if caused_by_interrupt(exc):  # an interrupt that a library wrapped (errors.py)
+                status = RunStatus.INTERRUPTED
+            else:
+                status, error = RunStatus.ERROR, f"{type(exc).__name__}: {exc}"
         except BaseException:
             recorder.end(None)
             raise
