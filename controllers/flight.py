@@ -649,11 +649,15 @@ def _control(
         p, q, r = omega[d, 0], omega[d, 1], omega[d, 2]
         f[12], f[13], f[14], f[15], f[16] = p, q, r, p, q
         f[17], f[18], f[19] = q * r, r * p, p * q
-        for j in range(4):
-            total = 0.0
-            for i in range(20):
-                total += f[i] * thrust_map[i, j]
-            out[d, j] = total
+        # the four sums side by side (each in the order of i, from 0.0): independent chains
+        t0 = t1 = t2 = t3 = 0.0
+        for i in range(20):
+            t0 += f[i] * thrust_map[i, 0]
+            t1 += f[i] * thrust_map[i, 1]
+            t2 += f[i] * thrust_map[i, 2]
+            t3 += f[i] * thrust_map[i, 3]
+        out[d, 0], out[d, 1], out[d, 2], out[d, 3] = t0, t1, t2, t3
+        for total in (t0, t1, t2, t3):
             finite = finite and math.isfinite(total)
             lowest = min(lowest, total)
             highest = max(highest, total)

@@ -390,12 +390,10 @@ class FastPath:
         pairs must be renewed first (:meth:`renew`)."""
         if A is not self._cells or target is not self._target:
             self._cells, self._target = A, target
-            self._cell_pack = np.concatenate(
-                [
-                    np.asarray(target, dtype=np.float64).ravel(),
-                    np.asarray(A, dtype=np.float64).ravel(),
-                    np.asarray(b, dtype=np.float64).ravel(),
-                ]
+            self._cell_pack = _pack_cells(
+                np.ascontiguousarray(target, dtype=np.float64),
+                np.ascontiguousarray(A, dtype=np.float64),
+                np.ascontiguousarray(b, dtype=np.float64),
             )
         metrics = self.metrics
         if metrics._anchor is None:
@@ -558,6 +556,37 @@ def _own(
         _v2(work, ints, _OWN_QUATERNION, n, 4),
     )  # fmt: skip
     return 0 if _all_finite(kinematics[0], kinematics[1]) else ESTIMATE_NOT_FINITE
+
+
+@njit(cache=True)
+def _pack_cells(target, A, b):  # pragma: no cover - compiled; tested against the uncut cells
+    """The target and the cells ``A`` (n, K, 2), ``b`` (n, K) for :func:`_step_figures`, cut
+    after the last row any cell uses: the padding rows ``0 . p <= b`` behind it (value 0, an
+    overflow when ``b < 0``) become one padding row per cell (``b`` -1 if any was an overflow,
+    else 1).
+    The figures are the same bits: a padding row adds ``max(worst, 0)`` to the running
+    maximum, which is the same after one such row as after many."""
+    n, k = b.shape
+    used = 0
+    for i in range(n):
+        for r in range(k):
+            if A[i, r, 0] != 0.0 or A[i, r, 1] != 0.0:
+                used = max(used, r + 1)
+    rows = used + 1 if used < k else k
+    pack = np.empty(2 + 3 * n * rows)
+    pack[0], pack[1] = target[0], target[1]
+    cut_A = pack[2 : 2 + 2 * n * rows].reshape((n, rows, 2))
+    cut_b = pack[2 + 2 * n * rows :].reshape((n, rows))
+    for i in range(n):
+        for r in range(used):
+            cut_A[i, r, 0], cut_A[i, r, 1], cut_b[i, r] = A[i, r, 0], A[i, r, 1], b[i, r]
+        if rows > used:  # the padding tail as one row, an overflow if any of it is one
+            overflow = False
+            for r in range(used, k):
+                overflow = overflow or b[i, r] < 0.0
+            cut_A[i, used, 0], cut_A[i, used, 1] = 0.0, 0.0
+            cut_b[i, used] = -1.0 if overflow else 1.0
+    return pack
 
 
 @njit(cache=True)

@@ -47,6 +47,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from oavc.geometry import _fma
+
 GRAVITY = 9.81  # m/s^2
 BOUND_SIGMAS = 3.72  # horizontal error > k sigma with probability exp(-k^2/2) = 1e-3
 BOUND_EXCEEDANCE = 1e-3  # the stated fraction of steps above position_bound
@@ -582,8 +584,21 @@ def _imu_step(
                 )
             for i in range(4):
                 x[a, k, i] = row[i]
-    FP = F @ P
-    P[:, :] = FP @ F.T + Q
+    # P <- F P F^T + Q, each product's sums as numba's matmul (BLAS) forms them here:
+    # fused multiply-adds from +0 in the order of the inner index (the same bits, tested)
+    FP = np.empty((4, 4))
+    for i in range(4):
+        for j in range(4):
+            total = 0.0
+            for m in range(4):
+                total = _fma(F[i, m], P[m, j], total)
+            FP[i, j] = total
+    for i in range(4):
+        for j in range(4):
+            total = 0.0
+            for m in range(4):
+                total = _fma(FP[i, m], F[j, m], total)
+            P[i, j] = total + Q[i, j]
     if due:  # a fix: z = p + e + w with H = (1, 0, 0, 1)
         ph = np.empty(4)
         for i in range(4):

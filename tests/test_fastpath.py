@@ -147,3 +147,56 @@ def test_a_perturbation_attached_after_the_start_acts_from_then_on():
     sim.step_ticks(100)
     assert sim._fast is None
     assert np.all(sim.truth.position[:, 2] < z0 - 0.3)
+
+
+def test_cut_cells_give_the_figures_of_the_whole_cells():
+    """The fast path's cell pack drops the padding rows behind the last used row (one row
+    stands for them): the step figures, exit flags and running figures are the same bits as
+    with every row, for padding in the middle and at the end, empty and overflowing cells."""
+    from oavc.fastpath import _FIELDS, _pack_cells, _shape, _step_figures
+
+    rng = np.random.default_rng(5)
+    n, k = 6, 12
+    sizes = [int(np.prod(_shape(shape, n))) for _, shape in _FIELDS]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    ints = np.concatenate([offsets[:-1], [n, 0, 0, 1, 0]]).astype(np.int64)
+    names = [name for name, _ in _FIELDS]
+
+    def view(work, name):
+        at = names.index(name)
+        return work[offsets[at] : offsets[at + 1]].reshape(_shape(_FIELDS[at][1], n))
+
+    for trial in range(200):
+        used = int(rng.integers(0, k + 1))
+        normals = rng.normal(size=(n, k, 2))
+        A = normals / np.linalg.norm(normals, axis=2, keepdims=True)
+        b = rng.normal(size=(n, k)) * 0.5
+        A[:, used:], b[:, used:] = 0.0, 1.0
+        holes = rng.random((n, k)) < 0.2  # padding rows among the used ones
+        A[holes] = 0.0
+        b[holes] = rng.choice([1.0, -1.0], size=int(holes.sum()))
+        if trial % 3 == 0 and used < k:  # an overflow in the tail
+            b[rng.integers(n), rng.integers(used, k)] = -1.0
+        if trial % 5 == 0:
+            A[0], b[0] = 0.0, 1.0  # an empty cell
+        target = rng.uniform(-1, 1, 2)
+        results = []
+        for pack in (np.concatenate([target, A.ravel(), b.ravel()]), _pack_cells(target, A, b)):
+            work = np.zeros(offsets[-1])
+            view(work, "true_position")[:, :2] = target * 0.5 + np.linspace(-0.5, 0.5, n)[:, None]
+            view(work, "misc")[3] = 10.0  # slack
+            view(work, "allowance")[:] = 0.05
+            stats = view(work, "stats")
+            stats[:] = 0.0, 0.0, np.inf, np.inf, 0.0, 0.0, 0.0
+            flags = np.zeros((2, n), dtype=np.bool_)
+            flags[0, ::2] = True
+            track = np.zeros(4)
+            candidates = view(work, "true_position")[:, :2].ravel().copy()  # anchors, no pairs
+            rows = np.array([0, 0], dtype=np.int64)
+            assert _step_figures(2, work, ints, flags, pack, candidates, rows, track)
+            results.append((work.copy(), flags.copy(), track.copy()))
+        (w1, f1, t1), (w2, f2, t2) = results
+        for name in ("stats", "out", "excursions"):
+            np.testing.assert_array_equal(view(w1, name), view(w2, name), err_msg=name)
+        np.testing.assert_array_equal(f1, f2)
+        np.testing.assert_array_equal(t1, t2)

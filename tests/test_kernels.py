@@ -673,3 +673,31 @@ def test_near_moment_kernel_matches_the_numpy_moments(second):
         assert (moments is None) == (not second)
         if second:
             assert np.array_equal(moments, expected[2])
+
+
+def test_onboard_covariance_step_is_numpys_matmul_bit_for_bit():
+    """The estimator kernel's ``P <- F P F^T + Q`` gives numpy's (BLAS) products to the last bit,
+    for the presets' filters along their runs and for random matrices."""
+    from oavc.onboard import PRESETS, ImuModel, PositionFilter, _imu_step
+
+    rng = np.random.default_rng(4)
+    cases = []
+    for fix in PRESETS.values():
+        flt = PositionFilter(fix, ImuModel(), 0.002)
+        cases.append((flt.F, flt.Q, flt.P0.copy(), 300))
+    for _ in range(300):
+        F = rng.normal(size=(4, 4)) * 10.0 ** rng.integers(-4, 2, (4, 4))
+        root = rng.normal(size=(4, 4))
+        cases.append((F, rng.normal(size=(4, 4)) * 1e-6, root @ root.T, 1))
+    n = 1
+    for F, Q, P, steps in cases:
+        scratch = [np.zeros((n, 3)) for _ in range(6)]
+        for _ in range(steps):
+            expected = F @ P @ F.T + Q
+            _imu_step(
+                np.eye(3)[None], np.zeros((n, 3)), *scratch[:2], np.zeros((4, n, 3)),
+                np.zeros((2, n, 3)), False, *scratch[2:], np.zeros((n, 3, 4)), P, F,
+                np.zeros(4), Q, np.zeros(9), np.zeros((3, n, 3)), np.zeros((n, 3, 3)),
+                np.zeros((n, 4)),
+            )  # fmt: skip
+            np.testing.assert_array_equal(P, expected)
