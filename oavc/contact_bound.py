@@ -96,6 +96,17 @@ class ContactGate:
         if flags != self._current:
             self._opt.disableflags = self._current = flags
 
+    @property
+    def skipping(self) -> bool:
+        """Whether the next step skips detection (after :meth:`before_step`)."""
+        return bool(self._current & CONTACT_FLAG)
+
+    def count(self, skipped: int) -> None:
+        """Count ``skipped`` steps that compiled code checked with the same bound (its flag
+        left set) in the statistics."""
+        self.steps += skipped
+        self.skipped += skipped
+
     def close(self) -> None:
         """End a step call: the user's flags again (always written: an interrupt between
         :meth:`before_step`'s write and its bookkeeping cannot leave detection off)."""

@@ -12,6 +12,13 @@ finite check, the step metrics and the log. :class:`FastPath` makes them three c
     mj_step2 -> own (motor lag, state read, on-board estimator, finite check)
              -> figures (clearances, tracking error, cell exits, the log's running figures)
 
+The steps whose contact detection the gate (:mod:`oavc.contact_bound`) turns off, nearly all
+of them, run in one compiled loop (:func:`_run_quiet`) that does the same per step, calling
+MuJoCo's ``mj_step1`` / ``mj_step2`` C functions directly (:mod:`oavc.native`: the same library,
+safe on those steps) and the gate's bound, with the stage timers read from the monotonic clock
+inside it; the steps it hands back (one that may touch, a renewal of the metrics' pairs) and
+models it cannot serve take the three calls from Python.
+
 Each kernel calls the very kernels of the general path (:func:`oavc.plant._joint_wrench`,
 :func:`controllers.flight._control`, :func:`oavc.onboard._imu_step`, :func:`oavc.metrics._figures`,
 ...) in the general path's order on the same numbers, so the two paths give bit-identical
@@ -47,10 +54,21 @@ import mujoco
 import numpy as np
 from numba import njit
 
+from oavc.contact_bound import _may_touch_packed
 from oavc.controllers.base import Plan, _reference
 from oavc.controllers.flight import FlightController, _control
 from oavc.faults.rotor_drag import RotorDrag
 from oavc.metrics import _figures
+from oavc.native import (
+    CLOCK,
+    CLOCK_ID,
+    STEP1,
+    STEP2,
+    addresses,
+    call_step,
+    clock_ns,
+    direct_calls_safe,
+)
 from oavc.onboard import OwnState, _all_finite, _imu_step
 from oavc.plant import DroneState, _clip_finite, _joint_wrench, _lag, _read_state
 
@@ -59,6 +77,8 @@ REFERENCE_EARLY, FLIGHT_NOT_FINITE, COMMAND_NOT_FINITE = 1, 2, 3
 DIVERGED, ESTIMATE_NOT_FINITE = 1, 2
 #: Why :meth:`FastPath.run` stopped before its last step (with the step it stopped at).
 DONE, CONTACT, FLY_FAILED, OWN_FAILED = 0, 1, 2, 3
+#: Why :func:`_run_quiet` handed a step back to Python (besides DONE, FLY_FAILED, OWN_FAILED).
+MAY_TOUCH, DRAW, RENEW = 4, 5, 6
 
 #: The float workspace: (name, shape in units of n drones, written "n") in order. State first
 #: (copied in and out), then scratch, then constants (copied in).
@@ -156,8 +176,14 @@ class FastPath:
         self.plan_pack = None  # set by set_plan
         self._cells = self._target = self._anchor = None
         self._pending = None
-        self._left = 0
-        self._imu_noise, self._fix_noise = np.zeros((1, 4, n, 3)), np.zeros((2, n, 3))
+        # the period's draws (steps, 4, n, 3) and the fix's; ints[_PENDING]: the next step's row
+        self._imu_noise, self._fix_noise = np.zeros((0, 4, n, 3)), np.zeros((2, n, 3))
+        calls = addresses()  # MuJoCo's step functions and the clock, for _run_quiet
+        self._calls = None
+        if calls is not None:
+            self._calls = np.concatenate([calls, [plant.model._address, plant.data._address]])
+        self._inner = np.zeros(4)  # _run_quiet's stage times (s)
+        self._stepped = False  # the direct calls once a step went through the bindings
 
     @classmethod
     def build(cls, sim) -> FastPath | None:
@@ -240,10 +266,10 @@ class FastPath:
                 onboard._pending_next, onboard.step_count, flt.every,
             )  # fmt: skip
             self._pending = onboard._pending
-            self._left = 0
-            if self._pending is not None:
-                self._left = len(self._pending[0]) - onboard._pending_next
+            if self._pending is not None:  # else none left: the next step draws (own)
                 self._imu_noise, self._fix_noise = self._pending
+            else:
+                self._imu_noise = np.zeros((onboard._pending_next, 4, self.n, 3))
         stats = v["stats"]
         stats[LAST_OBSTACLE] = log.last_obstacle_clearance
         stats[LAST_AGENT] = log.last_agent_clearance
@@ -302,6 +328,12 @@ class FastPath:
         with the cells ``A``, ``b`` and the ``target`` fixed; each stage's time added to
         ``timers`` (flight, physics, estimate, metrics).
 
+        Where the contact gate turns detection off, the steps run in one compiled loop
+        (:func:`_run_quiet`: the same kernels, MuJoCo's C functions called directly) when
+        :func:`oavc.native.direct_calls_safe`; it hands back the steps it does not fly (one
+        that may touch, one that needs a new period's draws) and a step whose candidate pairs
+        must be renewed after its estimate.
+
         Returns ``(reason, step, status, start)``: DONE (step = stop), CONTACT at ``step`` (its
         metrics written: the caller handles the contacts), FLY_FAILED / OWN_FAILED at ``step``
         with the kernel's status and the step's ``data.time`` before it. :attr:`reached` is
@@ -312,17 +344,49 @@ class FastPath:
         step1, step2, clock = mujoco.mj_step1, mujoco.mj_step2, time.perf_counter
         fly, own, figures = self.fly, self.own, self.figures
         flight = physics = estimate = metrics = 0.0
+        inner = self._inner  # _run_quiet's flight, physics, estimate, metrics (s)
         reason, step, status, start = DONE, stop, 0, 0.0
         self.reached = first
         gate = plant._contact_gate  # mjDSBL_CONTACT on the steps that cannot touch
         gated = plant.skip_contact_detection and gate.open()
         before = gate.before_step if gated else None
+        compiled = gated and self._stepped and direct_calls_safe(model)
         c0 = clock()
         try:
-            for k in range(first, stop):
+            k = first
+            while k < stop:
                 start = data.time
                 if before is not None:
                     before()
+                    if compiled and gate.skipping and self._quiet_ready(target, A, b):
+                        why, k, status, start, checked = _run_quiet(
+                            k, stop, dt, start, plant.timestep, self._calls, self.work,
+                            self.ints, self.plan_pack, plant._qpos_view, plant._qvel_view,
+                            plant._xmat_view, plant._applied_view, data.sensordata,
+                            plant._bad_state, self._imu_noise, self._fix_noise, self._flags,
+                            self._cell_pack, self._candidates, self._candidate_rows,
+                            self.sim.log.track, *gate._args, inner,
+                        )  # fmt: skip
+                        gate.count(checked)
+                        self.reached = k
+                        c1 = clock()
+                        flight += inner[0]
+                        physics += c1 - c0 - inner[0] - inner[2] - inner[3]  # with the call
+                        estimate += inner[2]
+                        metrics += inner[3]
+                        c0 = c1
+                        if status:  # FLY_FAILED, OWN_FAILED
+                            reason, step = why, k
+                            break
+                        if why == RENEW:  # step k flown and estimated; figures renewed
+                            self.renew()
+                            figures(k, target, A, b)
+                            k += 1
+                            self.reached = k
+                            c1 = clock()
+                            metrics += c1 - c0
+                            c0 = c1
+                        continue  # DONE at stop; MAY_TOUCH, DRAW: step k from here
                 step1(model, data)
                 c1 = clock()
                 status = fly(k * dt)
@@ -346,18 +410,27 @@ class FastPath:
                 estimate += c4 - c3
                 metrics += c5 - c4
                 c0 = c5
-                self.reached = k + 1
+                k += 1
+                self.reached = k
+                self._stepped = True  # a step through the bindings: direct calls from now on
                 if data.ncon and plant.in_contact():
-                    reason, step = CONTACT, k
+                    reason, step = CONTACT, k - 1
                     break
         finally:
             if gated:
                 gate.close()
-            timers["flight"] += flight
-            timers["physics"] += physics
-            timers["estimate"] += estimate
-            timers["metrics"] += metrics
+            timers["flight"] += float(flight)
+            timers["physics"] += float(physics)
+            timers["estimate"] += float(estimate)
+            timers["metrics"] += float(metrics)
         return reason, step, status, start
+
+    def _quiet_ready(self, target, A, b) -> bool:
+        """Whether :func:`_run_quiet` can start: the cells and candidate pairs packed (no
+        renewal due); the next period's draws taken when the last one's are used up."""
+        if self.realistic and self.ints[_PENDING] == len(self._imu_noise):
+            self._draw()
+        return self._pack(target, A, b)
 
     def fly(self, t: float) -> int:
         """After ``mj_step1``: reference at ``t``, flight controller, command, rotor wrench."""
@@ -370,24 +443,34 @@ class FastPath:
     def own(self) -> int:
         """After ``mj_step2``: motor lag, the true state, the on-board estimate, finite check."""
         plant = self.plant
-        if self.realistic:
-            if self._left == 0:  # the draws of the steps to the next fix, as the estimator's
-                onboard = self.onboard
-                onboard.step_count = int(self.ints[_COUNT])
-                onboard._draw_period()
-                self._pending = onboard._pending
-                self._imu_noise, self._fix_noise = self._pending
-                self.ints[_PENDING] = 0
-                self._left = len(self._imu_noise)
-            self._left -= 1
+        if self.realistic and self.ints[_PENDING] == len(self._imu_noise):
+            self._draw()
         return _own(
             self.work, self.ints, plant._qpos_view, plant._qvel_view, plant.data.sensordata,
             plant._bad_state, self._imu_noise, self._fix_noise,
         )  # fmt: skip
 
+    def _draw(self) -> None:
+        """The normal draws of the steps to the next fix, as the estimator's (its own stream:
+        drawn before a step's estimate, they are the same values as after its physics)."""
+        onboard = self.onboard
+        onboard.step_count = int(self.ints[_COUNT])
+        onboard._draw_period()
+        self._pending = onboard._pending
+        self._imu_noise, self._fix_noise = self._pending
+        self.ints[_PENDING] = 0
+
     def figures(self, step: int, target, A, b) -> bool:
         """The step metrics of step ``step`` into the log's arrays; False when the candidate
         pairs must be renewed first (:meth:`renew`)."""
+        return self._pack(target, A, b) and _step_figures(
+            step, self.work, self.ints, self._flags, self._cell_pack, self._candidates,
+            self._candidate_rows, self.sim.log.track,
+        )  # fmt: skip
+
+    def _pack(self, target, A, b) -> bool:
+        """Pack the cells and the metrics' candidate pairs for :func:`_step_figures` where they
+        changed; False when the pairs must be renewed first (:meth:`renew`)."""
         if A is not self._cells or target is not self._target:
             self._cells, self._target = A, target
             self._cell_pack = _pack_cells(
@@ -407,10 +490,7 @@ class FastPath:
             self._candidate_rows = np.concatenate(
                 [[agent_of.size, first.size], agent_of, first, second]
             ).astype(np.int64)
-        return _step_figures(
-            step, self.work, self.ints, self._flags, self._cell_pack, self._candidates,
-            self._candidate_rows, self.sim.log.track,
-        )  # fmt: skip
+        return True
 
     def renew(self) -> None:
         """Renew the metrics' candidate pairs at the current true positions."""
@@ -556,6 +636,101 @@ def _own(
         _v2(work, ints, _OWN_QUATERNION, n, 4),
     )  # fmt: skip
     return 0 if _all_finite(kinematics[0], kinematics[1]) else ESTIMATE_NOT_FINITE
+
+
+@njit(cache=True)
+def _run_quiet(
+    first,
+    stop,
+    dt,
+    start,
+    timestep,
+    calls,
+    work,
+    ints,
+    plan,
+    qpos,
+    qvel,
+    rotations,
+    applied,
+    sensordata,
+    bad,
+    imu_noise,
+    fix_noise,
+    flags,
+    cells,
+    candidates,
+    candidate_rows,
+    track,
+    gate_qpos,
+    gate_qvel,
+    gate_ints,
+    gate_floats,
+    times,
+):  # pragma: no cover - compiled; tested against the general path
+    """:meth:`FastPath.run`'s steps ``first`` (its contact detection already off) to ``stop``
+    in one call, each ``mj_step1``, :func:`_fly`, ``mj_step2``, :func:`_own`,
+    :func:`_step_figures` (MuJoCo's functions and the clock at ``calls``: step1, step2, clock,
+    clock id, model, data). Before each later step, the contact bound on the live ``qpos``
+    (:func:`oavc.contact_bound._may_touch`): a step it cannot skip (MAY_TOUCH) or that needs a
+    new period's draws (DRAW) is handed back unflown; RENEW: the step flown and estimated, its
+    figures to be written after the candidate pairs are renewed. No contact can arise on these
+    steps (detection off: ``ncon`` stays 0). ``start``: ``data.time`` before ``first``,
+    advanced as MuJoCo advances it. Writes the stage times (flight, physics, estimate,
+    metrics; s) into ``times``; returns ``(reason, step, status, start, checked)``, ``checked``
+    the steps after ``first`` the bound let skip detection."""
+    step1, step2, clock, clock_id, model, data = (
+        calls[STEP1], calls[STEP2], calls[CLOCK], calls[CLOCK_ID], calls[4], calls[5],
+    )  # fmt: skip
+    flight = physics = estimate = metrics = 0
+    reason, status, k = DONE, 0, first
+    realistic = ints[_REALISTIC] != 0
+    c0 = clock_ns(clock, clock_id)
+    while k < stop:
+        if k > first:
+            if _may_touch_packed(gate_qpos, gate_qvel, gate_ints, gate_floats):
+                reason = MAY_TOUCH
+                break
+            if realistic and ints[_PENDING] == imu_noise.shape[0]:
+                reason = DRAW
+                break
+        call_step(step1, model, data)
+        c1 = clock_ns(clock, clock_id)
+        status = _fly(k * dt, work, ints, plan, qvel, rotations, applied)
+        if status:
+            reason = FLY_FAILED
+            break
+        c2 = clock_ns(clock, clock_id)
+        call_step(step2, model, data)
+        c3 = clock_ns(clock, clock_id)
+        status = _own(work, ints, qpos, qvel, sensordata, bad, imu_noise, fix_noise)
+        if status:
+            reason = OWN_FAILED
+            break
+        c4 = clock_ns(clock, clock_id)
+        renew = not _step_figures(
+            k, work, ints, flags, cells, candidates, candidate_rows, track
+        )  # fmt: skip
+        c5 = clock_ns(clock, clock_id)
+        flight += c2 - c1
+        physics += c1 - c0 + c3 - c2
+        estimate += c4 - c3
+        metrics += c5 - c4
+        c0 = c5
+        if renew:
+            reason = RENEW
+            break
+        start += timestep
+        k += 1
+    times[0], times[1], times[2], times[3] = (
+        flight * 1e-9,
+        physics * 1e-9,
+        estimate * 1e-9,
+        metrics * 1e-9,
+    )
+    # step k's bound was counted here if step k ran (RENEW, a failure); else by the caller
+    checked = k - first if reason == RENEW or status else k - first - 1
+    return reason, k, status, start, checked
 
 
 @njit(cache=True)

@@ -990,8 +990,9 @@ class Simulation:
     def _fast_steps(self, first: int, stop: int) -> None:
         """Physics steps ``first`` to ``stop`` (excluded) on the fast path, with no stage but
         flight control, the estimator and the step metrics due: per step ``mj_step1``, then
-        three compiled calls around ``mj_step2`` (:meth:`FastPath.run`; the numbers of
-        :meth:`_fly_step` and :meth:`_observe`), then the contact check.
+        three compiled calls around ``mj_step2`` (:meth:`FastPath.run`, most steps in one
+        compiled loop; the numbers of :meth:`_fly_step` and :meth:`_observe`), then the contact
+        check.
 
         Stage timers: flight = reference, flight controller, command and the rotor wrench
         (with rotor drag); physics = ``mj_step1`` + ``mj_step2``; estimate = the motor lag, the

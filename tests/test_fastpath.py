@@ -7,10 +7,12 @@ hook.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
-from oavc import loop
+from oavc import fastpath, loop
 from oavc.controllers.base import Plan
 from oavc.outputs import trajectory_digest
 from oavc.paths import scenarios_dir
@@ -200,3 +202,66 @@ def test_cut_cells_give_the_figures_of_the_whole_cells():
             np.testing.assert_array_equal(view(w1, name), view(w2, name), err_msg=name)
         np.testing.assert_array_equal(f1, f2)
         np.testing.assert_array_equal(t1, t2)
+
+
+@pytest.mark.parametrize(
+    ("changes", "handed_back"),
+    [
+        ({}, set()),
+        ({"planner": {"name": "voronoi"}, "duration": 4.0}, {fastpath.MAY_TOUCH, fastpath.RENEW}),
+        ({"localization": {"model": "mocap"}}, {fastpath.DRAW}),  # fixes between broadcasts
+    ],
+    ids=["paper", "contacts", "draws"],
+)
+def test_the_compiled_run_of_steps_flies_the_step_by_step_fast_path(
+    changes, handed_back, monkeypatch
+):
+    """The quiet steps in one compiled loop calling MuJoCo's C functions (oavc/native.py) fly
+    the trajectory, figures and gate statistics of the fast path stepping from Python, also
+    with contacts (the steps near them handed back with detection on), renewed pairs and new
+    draws within a run of steps."""
+    runs = []
+    calls = []
+    quiet = fastpath._run_quiet
+    for direct in (True, False):
+        with monkeypatch.context() as patch:
+            if direct:
+
+                def counted(*args):
+                    outcome = quiet(*args)
+                    calls.append(outcome[0])
+                    return outcome
+
+                patch.setattr(fastpath, "_run_quiet", counted)
+            else:
+                patch.setattr(fastpath, "direct_calls_safe", lambda model: False)
+            sim = loop.prepare(scenario(**changes))
+            result = sim.fly(NullRecorder())
+            gate = sim.plant._contact_gate
+            runs.append(
+                (trajectory_digest(result.trajectory), figures(result), gate.steps, gate.skipped)
+            )
+    assert runs[0] == runs[1]
+    assert len(calls) > 50
+    assert handed_back <= set(calls)
+    if fastpath.MAY_TOUCH in handed_back:  # contacts, detection on near them
+        assert runs[0][1]["contacts"] > 0
+        assert runs[0][3] < runs[0][2]
+
+
+def test_the_compiled_clock_is_perf_counters():
+    from numba import njit
+
+    from oavc.native import CLOCK, CLOCK_ID, addresses, clock_ns
+
+    calls = addresses()
+    assert calls is not None  # Linux: MuJoCo's library and clock_gettime found
+
+    @njit
+    def now(calls):
+        return clock_ns(calls[CLOCK], calls[CLOCK_ID])
+
+    now(calls)
+    before = time.perf_counter_ns()
+    reading = now(calls)
+    assert before <= reading <= time.perf_counter_ns()

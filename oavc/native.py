@@ -1,0 +1,110 @@
+"""MuJoCo's ``mj_step1`` / ``mj_step2`` and the monotonic clock, called from compiled code.
+
+The fast path's run of quiet steps (:func:`oavc.fastpath._run_quiet`) is one compiled loop; it
+calls the C functions of the MuJoCo library the Python bindings loaded (the same library, found
+with ``RTLD_NOLOAD``: it is never loaded a second time) through their addresses, and reads
+``clock_gettime(CLOCK_MONOTONIC)`` (the clock of ``time.perf_counter``) for the stage timers.
+The addresses are arguments, never constants of the compiled code, so the kernels can be cached
+on disk.
+
+The bindings wrap each call in an error interceptor that turns ``mju_error`` into a Python
+exception; a direct call has none (MuJoCo's default handler would end the process). So the
+loop calls them only where nothing in the step can raise one (:func:`direct_calls_safe`): on
+steps with contact detection off in a model without any other constraint (no constraint rows:
+every step allocates the same memory as one the bindings already ran), no plugins, no Python
+callbacks (the bindings turn a raising one into ``mju_error``). Warnings (a diverging state)
+go to MuJoCo's log handler as through the bindings, and the bad-state counts are checked after
+each step as before.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import glob
+import os
+import time
+
+import mujoco
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+#: The entries of :func:`addresses`.
+STEP1, STEP2, CLOCK, CLOCK_ID = range(4)
+
+_CALLBACKS = (
+    "get_mjcb_passive", "get_mjcb_control", "get_mjcb_contactfilter", "get_mjcb_sensor",
+    "get_mjcb_time", "get_mjcb_act_dyn", "get_mjcb_act_gain", "get_mjcb_act_bias",
+    "get_mju_user_warning",
+)  # fmt: skip
+
+
+@functools.cache
+def addresses() -> np.ndarray | None:
+    """``mj_step1``, ``mj_step2``, ``clock_gettime`` and ``CLOCK_MONOTONIC`` (int64; indices
+    :data:`STEP1` ...), or None where they cannot be called directly (then the Python loop)."""
+    clock_id = getattr(time, "CLOCK_MONOTONIC", None)
+    if os.name != "posix" or clock_id is None or ctypes.sizeof(ctypes.c_long) != 8:
+        return None  # (a 64-bit struct timespec below)
+    here = os.path.dirname(mujoco.__file__)
+    for path in sorted(glob.glob(os.path.join(here, "libmujoco.so*"))):
+        try:  # the bindings' own copy, already loaded: never a second one
+            library = ctypes.CDLL(path, mode=os.RTLD_NOLOAD)
+            libc = ctypes.CDLL(None)
+            functions = (library.mj_step1, library.mj_step2, libc.clock_gettime)
+        except (OSError, AttributeError):
+            continue
+        found = [ctypes.cast(f, ctypes.c_void_p).value for f in functions]
+        return np.array([*found, clock_id], dtype=np.int64)
+    return None
+
+
+def direct_calls_safe(model: mujoco.MjModel) -> bool:
+    """Whether ``mj_step1`` / ``mj_step2`` of ``model`` can be called without the bindings'
+    error interceptor on steps with contact detection off (module doc): the functions found,
+    no constraint but contacts (equality, limits, tendons, friction loss, flexes), no plugins
+    and no Python callbacks."""
+    return (
+        addresses() is not None
+        and model.neq == model.ntendon == model.nflex == model.nplugin == 0
+        and not model.jnt_limited.any()
+        and not (model.dof_frictionloss > 0).any()
+        and all(getattr(mujoco, name)() is None for name in _CALLBACKS)
+    )
+
+
+@intrinsic
+def call_step(typingctx, function, model, data):  # pragma: no cover - compiled
+    """``function(model, data)``: a C ``void (*)(const mjModel*, mjData*)`` at the address
+    ``function``, with the structs' addresses (int64 each)."""
+    signature = types.none(types.int64, types.int64, types.int64)
+
+    def codegen(context, builder, sig, args):
+        pointer = ir.IntType(8).as_pointer()
+        kind = ir.FunctionType(ir.VoidType(), [pointer, pointer])
+        callee = builder.inttoptr(args[0], kind.as_pointer())
+        builder.call(callee, [builder.inttoptr(a, pointer) for a in args[1:]])
+        return context.get_dummy_value()
+
+    return signature, codegen
+
+
+@intrinsic
+def clock_ns(typingctx, function, clock_id):  # pragma: no cover - compiled
+    """``clock_gettime(clock_id)`` at the address ``function``, in integer nanoseconds."""
+    signature = types.int64(types.int64, types.int64)
+
+    def codegen(context, builder, sig, args):
+        i64 = ir.IntType(64)
+        spec = builder.alloca(ir.LiteralStructType([i64, i64]))  # struct timespec (LP64)
+        kind = ir.FunctionType(ir.IntType(32), [ir.IntType(32), spec.type])
+        callee = builder.inttoptr(args[0], kind.as_pointer())
+        builder.call(callee, [builder.trunc(args[1], ir.IntType(32)), spec])
+        zero = ir.Constant(ir.IntType(32), 0)
+        seconds = builder.load(builder.gep(spec, [zero, zero]))
+        nanoseconds = builder.load(builder.gep(spec, [zero, ir.Constant(ir.IntType(32), 1)]))
+        return builder.add(builder.mul(seconds, ir.Constant(i64, 1_000_000_000)), nanoseconds)
+
+    return signature, codegen
