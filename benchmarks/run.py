@@ -10,7 +10,8 @@ Prints, measured in this one run (medians over repetitions):
 - the share of loop time per stage (plan, MPC, flight control, physics, on-board estimate,
   metrics) and each stage's time per tick of its rate,
 - the flight controller's and the on-board estimator's time per step against one physics step
-  (the general path's calls, and the fast path's two kernels that the default loop calls),
+  (the general path's calls, and the fast path's two kernels as the default loop calls them:
+  inside its compiled run of quiet steps, and from Python on the steps handed back),
 - the closed loop with the Rerun recording, and its overhead over the unrecorded run,
 - the closed loop with the simulator's truth (``model = "perfect"`` / ``"ideal"``), for what the
   realistic defaults (on-board estimation, radio link) cost.
@@ -28,7 +29,9 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from numba import njit
 
+from oavc.fastpath import _PENDING, _fly, _own
 from oavc.loop import prepare, run
 from oavc.paths import scenarios_dir
 from oavc.plant import Plant
@@ -109,11 +112,55 @@ def per_step_costs(scenario, steps: int = 2000) -> dict[str, float]:
     fast = simulation._fast  # the loop's per-step fast path (oavc/fastpath.py), if it ran
     if fast is not None and fast.plan_pack is not None:
         t = simulation.now - simulation.dt  # the last step's time: the last plan's reference
-        # its two kernels as the loop calls them: reference + flight controller + command +
-        # rotor wrench; motor lag + state read + on-board estimator + finite check
-        costs["fast_flight"] = timed(lambda: fast.fly(t))
-        costs["fast_estimate"] = timed(fast.own)
+        # its two kernels: reference + flight controller + command + rotor wrench; motor lag +
+        # state read + on-board estimator + finite check. As the compiled run of quiet steps
+        # calls them (most steps: no call overhead, the draws taken from Python once per fix
+        # period), and as the steps handed back to Python call them
+        fly_args = (
+            t, fast.work, fast.ints, fast.plan_pack, plant._qvel_view, plant._xmat_view,
+            plant._applied_view,
+        )  # fmt: skip
+        costs["fast_flight"] = timed_cpu(lambda: _repeat_fly(steps, *fly_args)) / steps
+        costs["fast_estimate"] = timed_cpu(lambda: _own_periods(fast, steps)) / steps
+        costs["python_flight"] = timed(lambda: fast.fly(t))
+        costs["python_estimate"] = timed(fast.own)
     return costs
+
+
+def timed_cpu(call) -> float:
+    """CPU microseconds of one ``call()`` after a first one (compilation, caches)."""
+    call()
+    t0 = time.process_time()
+    call()
+    return (time.process_time() - t0) * 1e6
+
+
+@njit
+def _repeat_fly(count, t, work, ints, plan, qvel, rotations, applied):  # pragma: no cover
+    for _ in range(count):
+        _fly(t, work, ints, plan, qvel, rotations, applied)
+
+
+@njit
+def _repeat_own(count, work, ints, qpos, qvel, sensordata, bad, imu, fix):  # pragma: no cover
+    for _ in range(count):
+        _own(work, ints, qpos, qvel, sensordata, bad, imu, fix)
+
+
+def _own_periods(fast, steps: int) -> None:
+    """``steps`` estimator steps of the fast path as its compiled run makes them: per fix
+    period the draws (Python, :meth:`FastPath._draw`), then the period's steps of ``_own``."""
+    plant = fast.plant
+    done = 0
+    while done < steps:
+        if fast.ints[_PENDING] == len(fast._imu_noise):
+            fast._draw()
+        count = min(steps - done, len(fast._imu_noise) - int(fast.ints[_PENDING]))
+        _repeat_own(
+            count, fast.work, fast.ints, plant._qpos_view, plant._qvel_view,
+            plant.data.sensordata, plant._bad_state, fast._imu_noise, fast._fix_noise,
+        )  # fmt: skip
+        done += count
 
 
 def measure(duration: float, repeats: int) -> dict:
@@ -215,8 +262,14 @@ def print_figures(f: dict) -> None:
         both = s["fast_flight"] + s["fast_estimate"]
         print(
             f"  fast path: flight {s['fast_flight']:.1f} us (reference, controller, command, "
-            f"rotor wrench) + estimate {s['fast_estimate']:.1f} us (motor lag, state, estimator) "
-            f"= {both / s['physics_step']:.2f} x one physics step (the loop's calls)"
+            f"rotor wrench) + estimate {s['fast_estimate']:.1f} us (motor lag, state, estimator, "
+            f"the draws) = {both / s['physics_step']:.2f} x one physics step (its kernels as "
+            "the compiled run of quiet steps calls them)"
+        )
+        both = s["python_flight"] + s["python_estimate"]
+        print(
+            f"    called from Python (the steps handed back): flight {s['python_flight']:.1f} us"
+            f" + estimate {s['python_estimate']:.1f} us = {both / s['physics_step']:.2f} x"
         )
 
 

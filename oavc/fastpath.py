@@ -68,6 +68,7 @@ from oavc.native import (
     call_step,
     clock_ns,
     direct_calls_safe,
+    no_callbacks,
 )
 from oavc.onboard import OwnState, _all_finite, _imu_step
 from oavc.plant import DroneState, _clip_finite, _joint_wrench, _lag, _read_state
@@ -178,12 +179,11 @@ class FastPath:
         self._pending = None
         # the period's draws (steps, 4, n, 3) and the fix's; ints[_PENDING]: the next step's row
         self._imu_noise, self._fix_noise = np.zeros((0, 4, n, 3)), np.zeros((2, n, 3))
-        calls = addresses()  # MuJoCo's step functions and the clock, for _run_quiet
-        self._calls = None
-        if calls is not None:
-            self._calls = np.concatenate([calls, [plant.model._address, plant.data._address]])
+        self._calls = addresses()  # MuJoCo's step functions and the clock, for _run_quiet
+        self._structs = plant.model._address, plant.data._address  # mjModel*, mjData*
         self._inner = np.zeros(4)  # _run_quiet's stage times (s)
         self._stepped = False  # the direct calls once a step went through the bindings
+        self._direct = False  # and if direct_calls_safe (load)
 
     @classmethod
     def build(cls, sim) -> FastPath | None:
@@ -278,6 +278,7 @@ class FastPath:
         stats[MAX_EXCURSION] = log.max_excursion
         stats[CELL_EXITS] = log.cell_exits
         stats[N_LOGGED] = log.n_logged
+        self._direct = direct_calls_safe(plant.model)  # MuJoCo called from _run_quiet
         self._flags = np.zeros((2, self.n), dtype=np.bool_)  # outside, empty
         self._flags[0] = sim.outside
         self._cells = self._target = self._anchor = None
@@ -330,9 +331,9 @@ class FastPath:
 
         Where the contact gate turns detection off, the steps run in one compiled loop
         (:func:`_run_quiet`: the same kernels, MuJoCo's C functions called directly) when
-        :func:`oavc.native.direct_calls_safe`; it hands back the steps it does not fly (one
-        that may touch, one that needs a new period's draws) and a step whose candidate pairs
-        must be renewed after its estimate.
+        :func:`oavc.native.direct_calls_safe` and :func:`~oavc.native.no_callbacks`; it hands
+        back the steps it does not fly (one that may touch, one that needs a new period's
+        draws) and a step whose candidate pairs must be renewed after its estimate.
 
         Returns ``(reason, step, status, start)``: DONE (step = stop), CONTACT at ``step`` (its
         metrics written: the caller handles the contacts), FLY_FAILED / OWN_FAILED at ``step``
@@ -350,7 +351,7 @@ class FastPath:
         gate = plant._contact_gate  # mjDSBL_CONTACT on the steps that cannot touch
         gated = plant.skip_contact_detection and gate.open()
         before = gate.before_step if gated else None
-        compiled = gated and self._stepped and direct_calls_safe(model)
+        compiled = gated and self._stepped and self._direct and no_callbacks(self._calls)
         c0 = clock()
         try:
             k = first
@@ -360,7 +361,8 @@ class FastPath:
                     before()
                     if compiled and gate.skipping and self._quiet_ready(target, A, b):
                         why, k, status, start, checked = _run_quiet(
-                            k, stop, dt, start, plant.timestep, self._calls, self.work,
+                            k, stop, dt, start, plant.timestep, self._calls,
+                            *self._structs, self.work,
                             self.ints, self.plan_pack, plant._qpos_view, plant._qvel_view,
                             plant._xmat_view, plant._applied_view, data.sensordata,
                             plant._bad_state, self._imu_noise, self._fix_noise, self._flags,
@@ -640,38 +642,14 @@ def _own(
 
 @njit(cache=True)
 def _run_quiet(
-    first,
-    stop,
-    dt,
-    start,
-    timestep,
-    calls,
-    work,
-    ints,
-    plan,
-    qpos,
-    qvel,
-    rotations,
-    applied,
-    sensordata,
-    bad,
-    imu_noise,
-    fix_noise,
-    flags,
-    cells,
-    candidates,
-    candidate_rows,
-    track,
-    gate_qpos,
-    gate_qvel,
-    gate_ints,
-    gate_floats,
-    times,
-):  # pragma: no cover - compiled; tested against the general path
+    first, stop, dt, start, timestep, calls, model, data, work, ints, plan, qpos, qvel,
+    rotations, applied, sensordata, bad, imu_noise, fix_noise, flags, cells, candidates,
+    candidate_rows, track, gate_qpos, gate_qvel, gate_ints, gate_floats, times,
+):  # pragma: no cover - compiled; tested against the general path  # fmt: skip
     """:meth:`FastPath.run`'s steps ``first`` (its contact detection already off) to ``stop``
     in one call, each ``mj_step1``, :func:`_fly`, ``mj_step2``, :func:`_own`,
-    :func:`_step_figures` (MuJoCo's functions and the clock at ``calls``: step1, step2, clock,
-    clock id, model, data). Before each later step, the contact bound on the live ``qpos``
+    :func:`_step_figures` (MuJoCo's functions and the clock at ``calls``,
+    :func:`oavc.native.addresses`; ``model``, ``data``: the structs' addresses). Before each later step, the contact bound on the live ``qpos``
     (:func:`oavc.contact_bound._may_touch`): a step it cannot skip (MAY_TOUCH) or that needs a
     new period's draws (DRAW) is handed back unflown; RENEW: the step flown and estimated, its
     figures to be written after the candidate pairs are renewed. No contact can arise on these
@@ -679,9 +657,7 @@ def _run_quiet(
     advanced as MuJoCo advances it. Writes the stage times (flight, physics, estimate,
     metrics; s) into ``times``; returns ``(reason, step, status, start, checked)``, ``checked``
     the steps after ``first`` the bound let skip detection."""
-    step1, step2, clock, clock_id, model, data = (
-        calls[STEP1], calls[STEP2], calls[CLOCK], calls[CLOCK_ID], calls[4], calls[5],
-    )  # fmt: skip
+    step1, step2, clock, clock_id = calls[STEP1], calls[STEP2], calls[CLOCK], calls[CLOCK_ID]
     flight = physics = estimate = metrics = 0
     reason, status, k = DONE, 0, first
     realistic = ints[_REALISTIC] != 0

@@ -12,7 +12,8 @@ exception; a direct call has none (MuJoCo's default handler would end the proces
 loop calls them only where nothing in the step can raise one (:func:`direct_calls_safe`): on
 steps with contact detection off in a model without any other constraint (no constraint rows:
 every step allocates the same memory as one the bindings already ran), no plugins, no Python
-callbacks (the bindings turn a raising one into ``mju_error``). Warnings (a diverging state)
+callbacks (the bindings turn a raising one into ``mju_error``; the compiled loop reads MuJoCo's
+callback globals before it starts). Warnings (a diverging state)
 go to MuJoCo's log handler as through the bindings, and the bad-state counts are checked after
 each step as before.
 """
@@ -28,51 +29,83 @@ import time
 import mujoco
 import numpy as np
 from llvmlite import ir
-from numba import types
+from numba import njit, types
 from numba.extending import intrinsic
 
-#: The entries of :func:`addresses`.
-STEP1, STEP2, CLOCK, CLOCK_ID = range(4)
-
-_CALLBACKS = (
-    "get_mjcb_passive", "get_mjcb_control", "get_mjcb_contactfilter", "get_mjcb_sensor",
-    "get_mjcb_time", "get_mjcb_act_dyn", "get_mjcb_act_gain", "get_mjcb_act_bias",
-    "get_mju_user_warning",
+#: The entries of :func:`addresses`: the functions, the clock's id, MuJoCo's timer callback
+#: (its global's address and the value it holds without a Python one), then the globals of the
+#: callbacks that must be unset (:data:`HOOKS`).
+STEP1, STEP2, CLOCK, CLOCK_ID, TIMER, TIMER_DEFAULT, FIRST_HOOK = range(7)
+HOOKS = (
+    "mjcb_passive", "mjcb_control", "mjcb_contactfilter", "mjcb_sensor", "mjcb_act_dyn",
+    "mjcb_act_gain", "mjcb_act_bias", "mju_user_warning", "mju_user_error",
 )  # fmt: skip
+N_HOOKS = len(HOOKS)
 
 
 @functools.cache
 def addresses() -> np.ndarray | None:
-    """``mj_step1``, ``mj_step2``, ``clock_gettime`` and ``CLOCK_MONOTONIC`` (int64; indices
-    :data:`STEP1` ...), or None where they cannot be called directly (then the Python loop)."""
+    """The addresses of :data:`STEP1` ... (int64), or None where MuJoCo cannot be called
+    directly (then the Python loop)."""
     clock_id = getattr(time, "CLOCK_MONOTONIC", None)
     if os.name != "posix" or clock_id is None or ctypes.sizeof(ctypes.c_long) != 8:
         return None  # (a 64-bit struct timespec below)
+    if mujoco.get_mjcb_time() is not None:  # the timer's default value is read below
+        return None
     here = os.path.dirname(mujoco.__file__)
     for path in sorted(glob.glob(os.path.join(here, "libmujoco.so*"))):
         try:  # the bindings' own copy, already loaded: never a second one
             library = ctypes.CDLL(path, mode=os.RTLD_NOLOAD)
             libc = ctypes.CDLL(None)
             functions = (library.mj_step1, library.mj_step2, libc.clock_gettime)
-        except (OSError, AttributeError):
+            timer = ctypes.c_void_p.in_dll(library, "mjcb_time")
+            hooks = [ctypes.c_void_p.in_dll(library, name) for name in HOOKS]
+        except (OSError, AttributeError, ValueError):
             continue
         found = [ctypes.cast(f, ctypes.c_void_p).value for f in functions]
-        return np.array([*found, clock_id], dtype=np.int64)
+        timers = [ctypes.addressof(timer), timer.value or 0]
+        return np.array(
+            [*found, clock_id, *timers, *(ctypes.addressof(h) for h in hooks)], dtype=np.int64
+        )
     return None
 
 
 def direct_calls_safe(model: mujoco.MjModel) -> bool:
     """Whether ``mj_step1`` / ``mj_step2`` of ``model`` can be called without the bindings'
     error interceptor on steps with contact detection off (module doc): the functions found,
-    no constraint but contacts (equality, limits, tendons, friction loss, flexes), no plugins
-    and no Python callbacks."""
+    no constraint but contacts (equality, limits, tendons, friction loss, flexes) and no
+    plugins. The callbacks are checked before each compiled run (:func:`no_callbacks`)."""
     return (
         addresses() is not None
         and model.neq == model.ntendon == model.nflex == model.nplugin == 0
         and not model.jnt_limited.any()
         and not (model.dof_frictionloss > 0).any()
-        and all(getattr(mujoco, name)() is None for name in _CALLBACKS)
     )
+
+
+@njit(cache=True)
+def no_callbacks(calls):  # pragma: no cover - compiled
+    """Whether MuJoCo's callback globals (``calls``: :func:`addresses`) are unset, its timer at
+    its default: nothing in a step can call Python (whose errors the bindings turn into
+    ``mju_error``)."""
+    if load_word(calls[TIMER]) != calls[TIMER_DEFAULT]:
+        return False
+    for k in range(N_HOOKS):
+        if load_word(calls[FIRST_HOOK + k]) != 0:
+            return False
+    return True
+
+
+@intrinsic
+def load_word(typingctx, address):  # pragma: no cover - compiled
+    """The int64 stored at ``address``."""
+    signature = types.int64(types.int64)
+
+    def codegen(context, builder, sig, args):
+        word = ir.IntType(64)
+        return builder.load(builder.inttoptr(args[0], word.as_pointer()))
+
+    return signature, codegen
 
 
 @intrinsic

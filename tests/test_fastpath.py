@@ -265,3 +265,25 @@ def test_the_compiled_clock_is_perf_counters():
     before = time.perf_counter_ns()
     reading = now(calls)
     assert before <= reading <= time.perf_counter_ns()
+
+
+def test_a_python_callback_keeps_mujoco_behind_its_bindings(monkeypatch):
+    """A MuJoCo callback set from Python (the bindings turn its errors into ``mju_error``,
+    which only they intercept) keeps every step on the bindings' calls, and it runs."""
+    import mujoco
+
+    from oavc.native import no_callbacks
+
+    calls = []
+    monkeypatch.setattr(fastpath, "_run_quiet", lambda *args: calls.append(1))
+    seen = []
+    sim = loop.prepare(scenario(duration=0.1))
+    mujoco.set_mjcb_control(lambda model, data: seen.append(1))
+    try:
+        assert not no_callbacks(fastpath.addresses())
+        result = sim.fly(NullRecorder())
+    finally:
+        mujoco.set_mjcb_control(None)
+    assert no_callbacks(fastpath.addresses())
+    assert result.summary.status.value == "ok"
+    assert not calls and len(seen) >= 50
