@@ -4,8 +4,10 @@ Measured in this one run, alternating, CPU time of this process (robust on a sha
 paper_moving_target (10 drones, realistic defaults: Lighthouse estimator, radio link, rotor drag):
 
 - per physics step of the steps where no Python stage is due (no sensing, planner, controller,
-  broadcast or frame), mid-flight: the whole step (MuJoCo included) on each path, and bare
-  ``mj_step1`` + ``mj_step2`` on the same data;
+  broadcast or frame), mid-flight: the whole step (MuJoCo included) on each path (the fast
+  path's in its compiled run of steps, MuJoCo's C functions called directly, with contact
+  detection skipped where nothing can touch), and bare ``mj_step1`` + ``mj_step2`` on the same
+  data (detection every step);
 - the closed loop of ``--duration`` simulated seconds on each path (the general path forced by
   the rotor drag behind a Python wrapper: the same forces, bit-identical trajectories).
 

@@ -361,16 +361,15 @@ class FastPath:
                     before()
                     if compiled and gate.skipping and self._quiet_ready(target, A, b):
                         why, k, status, start, checked = _run_quiet(
-                            k, stop, dt, start, plant.timestep, self._calls,
-                            *self._structs, self.work,
-                            self.ints, self.plan_pack, plant._qpos_view, plant._qvel_view,
-                            plant._xmat_view, plant._applied_view, data.sensordata,
-                            plant._bad_state, self._imu_noise, self._fix_noise, self._flags,
-                            self._cell_pack, self._candidates, self._candidate_rows,
-                            self.sim.log.track, *gate._args, inner,
+                            k, stop, dt, start, plant.timestep, self._calls, *self._structs,
+                            self.work, self.ints, self.plan_pack, plant._qpos_view,
+                            plant._qvel_view, plant._xmat_view, plant._applied_view,
+                            data.sensordata, plant._bad_state, self._imu_noise,
+                            self._fix_noise, self._flags, self._cell_pack, self._candidates,
+                            self._candidate_rows, self.sim.log.track, *gate._args, inner,
                         )  # fmt: skip
-                        gate.count(checked)
                         self.reached = k
+                        gate.count(checked)
                         c1 = clock()
                         flight += inner[0]
                         physics += c1 - c0 - inner[0] - inner[2] - inner[3]  # with the call
@@ -649,9 +648,10 @@ def _run_quiet(
     """:meth:`FastPath.run`'s steps ``first`` (its contact detection already off) to ``stop``
     in one call, each ``mj_step1``, :func:`_fly`, ``mj_step2``, :func:`_own`,
     :func:`_step_figures` (MuJoCo's functions and the clock at ``calls``,
-    :func:`oavc.native.addresses`; ``model``, ``data``: the structs' addresses). Before each later step, the contact bound on the live ``qpos``
-    (:func:`oavc.contact_bound._may_touch`): a step it cannot skip (MAY_TOUCH) or that needs a
-    new period's draws (DRAW) is handed back unflown; RENEW: the step flown and estimated, its
+    :func:`oavc.native.addresses`; ``model``, ``data``: the structs' addresses). Before each
+    later step, the contact bound on the live ``qpos`` (:func:`oavc.contact_bound._may_touch`):
+    a step it cannot skip (MAY_TOUCH) or that needs a new period's draws (DRAW) is handed back
+    unflown; RENEW: the step flown and estimated, its
     figures to be written after the candidate pairs are renewed. No contact can arise on these
     steps (detection off: ``ncon`` stays 0). ``start``: ``data.time`` before ``first``,
     advanced as MuJoCo advances it. Writes the stage times (flight, physics, estimate,
@@ -714,8 +714,7 @@ def _pack_cells(target, A, b):  # pragma: no cover - compiled; tested against th
     """The target and the cells ``A`` (n, K, 2), ``b`` (n, K) for :func:`_step_figures`, cut
     after the last row any cell uses: the padding rows ``0 . p <= b`` behind it (value 0, an
     overflow when ``b < 0``) become one padding row per cell (``b`` -1 if any was an overflow,
-    else 1).
-    The figures are the same bits: a padding row adds ``max(worst, 0)`` to the running
+    else 1). The figures are the same bits: a padding row adds ``max(worst, 0)`` to the running
     maximum, which is the same after one such row as after many."""
     n, k = b.shape
     used = 0
