@@ -359,35 +359,45 @@ class FastPath:
                 start = data.time
                 if before is not None:
                     before()
-                    if compiled and gate.skipping and self._quiet_ready(target, A, b):
-                        why, k, status, start, checked = _run_quiet(
-                            k, stop, dt, start, plant.timestep, self._calls, *self._structs,
-                            self.work, self.ints, self.plan_pack, plant._qpos_view,
-                            plant._qvel_view, plant._xmat_view, plant._applied_view,
-                            data.sensordata, plant._bad_state, self._imu_noise,
-                            self._fix_noise, self._flags, self._cell_pack, self._candidates,
-                            self._candidate_rows, self.sim.log.track, *gate._args, inner,
-                        )  # fmt: skip
-                        self.reached = k
-                        gate.count(checked)
+                    if compiled and gate.skipping:  # steps from k in one compiled call
                         c1 = clock()
-                        flight += inner[0]
-                        physics += c1 - c0 - inner[0] - inner[2] - inner[3]  # with the call
-                        estimate += inner[2]
-                        metrics += inner[3]
-                        c0 = c1
-                        if status:  # FLY_FAILED, OWN_FAILED
-                            reason, step = why, k
-                            break
-                        if why == RENEW:  # step k flown and estimated; figures renewed
-                            self.renew()
-                            figures(k, target, A, b)
-                            k += 1
+                        physics += c1 - c0  # the gate's check, the loop
+                        if self.realistic and self.ints[_PENDING] == len(self._imu_noise):
+                            self._draw()  # the period's draws, as own() takes them
+                        c2 = clock()
+                        ready = self._pack(target, A, b)  # cells, pairs: False to renew
+                        c0 = clock()
+                        estimate += c2 - c1
+                        metrics += c0 - c2
+                        if ready:
+                            why, k, status, start, checked = _run_quiet(
+                                k, stop, dt, start, plant.timestep, self._calls, *self._structs,
+                                self.work, self.ints, self.plan_pack, plant._qpos_view,
+                                plant._qvel_view, plant._xmat_view, plant._applied_view,
+                                data.sensordata, plant._bad_state, self._imu_noise,
+                                self._fix_noise, self._flags, self._cell_pack, self._candidates,
+                                self._candidate_rows, self.sim.log.track, *gate._args, inner,
+                            )  # fmt: skip
                             self.reached = k
+                            gate.count(checked)
                             c1 = clock()
-                            metrics += c1 - c0
+                            flight += inner[0]
+                            physics += c1 - c0 - inner[0] - inner[2] - inner[3]  # with the call
+                            estimate += inner[2]
+                            metrics += inner[3]
                             c0 = c1
-                        continue  # DONE at stop; MAY_TOUCH, DRAW: step k from here
+                            if status:  # FLY_FAILED, OWN_FAILED
+                                reason, step = why, k
+                                break
+                            if why == RENEW:  # step k flown and estimated; figures renewed
+                                self.renew()
+                                figures(k, target, A, b)
+                                k += 1
+                                self.reached = k
+                                c1 = clock()
+                                metrics += c1 - c0
+                                c0 = c1
+                            continue  # DONE at stop; MAY_TOUCH, DRAW: step k from here
                 step1(model, data)
                 c1 = clock()
                 status = fly(k * dt)
@@ -425,13 +435,6 @@ class FastPath:
             timers["estimate"] += float(estimate)
             timers["metrics"] += float(metrics)
         return reason, step, status, start
-
-    def _quiet_ready(self, target, A, b) -> bool:
-        """Whether :func:`_run_quiet` can start: the cells and candidate pairs packed (no
-        renewal due); the next period's draws taken when the last one's are used up."""
-        if self.realistic and self.ints[_PENDING] == len(self._imu_noise):
-            self._draw()
-        return self._pack(target, A, b)
 
     def fly(self, t: float) -> int:
         """After ``mj_step1``: reference at ``t``, flight controller, command, rotor wrench."""
