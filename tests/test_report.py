@@ -44,11 +44,7 @@ def test_safety_rows_give_shares_quantiles_and_counts_per_scenario_and_method_an
     walls = safety[("walls", "oavc", "mpc")]
     assert walls["runs"] == 20 and walls["errors"] == 0 and walls["collision_free"] == 1.0
     low, p5, median = walls["obstacle"]
-    assert (
-        low == pytest.approx(0.01)
-        and p5 == pytest.approx(0.0195)
-        and median == pytest.approx(0.105)
-    )
+    assert low == pytest.approx(0.01) and p5 == pytest.approx(0.0195) and median == pytest.approx(0.105)
     assert walls["cell_exits"] == (10, 10) and walls["solves"] == 2000
     assert safety[("walls", "voronoi", "mpc")]["collision_free"] == 0.0  # never pooled with oavc
     forest = safety[("forest", "oavc", "mpc")]
