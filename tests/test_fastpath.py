@@ -7,10 +7,12 @@ hook.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
-from oavc import loop
+from oavc import fastpath, loop
 from oavc.controllers.base import Plan
 from oavc.outputs import trajectory_digest
 from oavc.paths import scenarios_dir
@@ -147,3 +149,141 @@ def test_a_perturbation_attached_after_the_start_acts_from_then_on():
     sim.step_ticks(100)
     assert sim._fast is None
     assert np.all(sim.truth.position[:, 2] < z0 - 0.3)
+
+
+def test_cut_cells_give_the_figures_of_the_whole_cells():
+    """The fast path's cell pack drops the padding rows behind the last used row (one row
+    stands for them): the step figures, exit flags and running figures are the same bits as
+    with every row, for padding in the middle and at the end, empty and overflowing cells."""
+    from oavc.fastpath import _FIELDS, _pack_cells, _shape, _step_figures
+
+    rng = np.random.default_rng(5)
+    n, k = 6, 12
+    sizes = [int(np.prod(_shape(shape, n))) for _, shape in _FIELDS]
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    ints = np.concatenate([offsets[:-1], [n, 0, 0, 1, 0]]).astype(np.int64)
+    names = [name for name, _ in _FIELDS]
+
+    def view(work, name):
+        at = names.index(name)
+        return work[offsets[at] : offsets[at + 1]].reshape(_shape(_FIELDS[at][1], n))
+
+    for trial in range(200):
+        used = int(rng.integers(0, k + 1))
+        normals = rng.normal(size=(n, k, 2))
+        A = normals / np.linalg.norm(normals, axis=2, keepdims=True)
+        b = rng.normal(size=(n, k)) * 0.5
+        A[:, used:], b[:, used:] = 0.0, 1.0
+        holes = rng.random((n, k)) < 0.2  # padding rows among the used ones
+        A[holes] = 0.0
+        b[holes] = rng.choice([1.0, -1.0], size=int(holes.sum()))
+        if trial % 3 == 0 and used < k:  # an overflow in the tail
+            b[rng.integers(n), rng.integers(used, k)] = -1.0
+        if trial % 5 == 0:
+            A[0], b[0] = 0.0, 1.0  # an empty cell
+        target = rng.uniform(-1, 1, 2)
+        results = []
+        for pack in (np.concatenate([target, A.ravel(), b.ravel()]), _pack_cells(target, A, b)):
+            work = np.zeros(offsets[-1])
+            view(work, "true_position")[:, :2] = target * 0.5 + np.linspace(-0.5, 0.5, n)[:, None]
+            view(work, "misc")[3] = 10.0  # slack
+            view(work, "allowance")[:] = 0.05
+            stats = view(work, "stats")
+            stats[:] = 0.0, 0.0, np.inf, np.inf, 0.0, 0.0, 0.0
+            flags = np.zeros((2, n), dtype=np.bool_)
+            flags[0, ::2] = True
+            track = np.zeros(4)
+            candidates = view(work, "true_position")[:, :2].ravel().copy()  # anchors, no pairs
+            rows = np.array([0, 0], dtype=np.int64)
+            assert _step_figures(2, work, ints, flags, pack, candidates, rows, track)
+            results.append((work.copy(), flags.copy(), track.copy()))
+        (w1, f1, t1), (w2, f2, t2) = results
+        for name in ("stats", "out", "excursions"):
+            np.testing.assert_array_equal(view(w1, name), view(w2, name), err_msg=name)
+        np.testing.assert_array_equal(f1, f2)
+        np.testing.assert_array_equal(t1, t2)
+
+
+@pytest.mark.parametrize(
+    ("changes", "handed_back"),
+    [
+        ({}, set()),
+        ({"planner": {"name": "voronoi"}, "duration": 4.0}, {fastpath.MAY_TOUCH, fastpath.RENEW}),
+        ({"localization": {"model": "mocap"}}, {fastpath.DRAW}),  # fixes between broadcasts
+    ],
+    ids=["paper", "contacts", "draws"],
+)
+def test_the_compiled_run_of_steps_flies_the_step_by_step_fast_path(
+    changes, handed_back, monkeypatch
+):
+    """The quiet steps in one compiled loop calling MuJoCo's C functions (oavc/native.py) fly
+    the trajectory, figures and gate statistics of the fast path stepping from Python, also
+    with contacts (the steps near them handed back with detection on), renewed pairs and new
+    draws within a run of steps."""
+    runs = []
+    calls = []
+    quiet = fastpath._run_quiet
+    for direct in (True, False):
+        with monkeypatch.context() as patch:
+            if direct:
+
+                def counted(*args):
+                    outcome = quiet(*args)
+                    calls.append(outcome[0])
+                    return outcome
+
+                patch.setattr(fastpath, "_run_quiet", counted)
+            else:
+                patch.setattr(fastpath, "direct_calls_safe", lambda model: False)
+            sim = loop.prepare(scenario(**changes))
+            result = sim.fly(NullRecorder())
+            gate = sim.plant._contact_gate
+            runs.append(
+                (trajectory_digest(result.trajectory), figures(result), gate.steps, gate.skipped)
+            )
+    assert runs[0] == runs[1]
+    assert len(calls) > 50
+    assert handed_back <= set(calls)
+    if fastpath.MAY_TOUCH in handed_back:  # contacts, detection on near them
+        assert runs[0][1]["contacts"] > 0
+        assert runs[0][3] < runs[0][2]
+
+
+def test_the_compiled_clock_is_perf_counters():
+    from numba import njit
+
+    from oavc.native import CLOCK, CLOCK_ID, addresses, clock_ns
+
+    calls = addresses()
+    assert calls is not None  # Linux: MuJoCo's library and clock_gettime found
+
+    @njit
+    def now(calls):
+        return clock_ns(calls[CLOCK], calls[CLOCK_ID])
+
+    now(calls)
+    before = time.perf_counter_ns()
+    reading = now(calls)
+    assert before <= reading <= time.perf_counter_ns()
+
+
+def test_a_python_callback_keeps_mujoco_behind_its_bindings(monkeypatch):
+    """A MuJoCo callback set from Python (the bindings turn its errors into ``mju_error``,
+    which only they intercept) keeps every step on the bindings' calls, and it runs."""
+    import mujoco
+
+    from oavc.native import no_callbacks
+
+    calls = []
+    monkeypatch.setattr(fastpath, "_run_quiet", lambda *args: calls.append(1))
+    seen = []
+    sim = loop.prepare(scenario(duration=0.1))
+    mujoco.set_mjcb_control(lambda model, data: seen.append(1))
+    try:
+        assert not no_callbacks(fastpath.addresses())
+        result = sim.fly(NullRecorder())
+    finally:
+        mujoco.set_mjcb_control(None)
+    assert no_callbacks(fastpath.addresses())
+    assert result.summary.status.value == "ok"
+    assert not calls and len(seen) >= 50
