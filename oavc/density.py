@@ -989,10 +989,10 @@ def _compiled_configuration_cost(p, bounds, mean, cov, near) -> float | None:
 
 def _compiled_piece_integrals(t0, t1, h2, log_pref):
     """:func:`_piece_integrals`'s numbers: its elementwise steps compiled
-    (:func:`oavc.density_kernels.piece_node_terms`, :func:`~oavc.density_kernels.piece_node_values`),
+    (:func:`oavc.density_kernels.piece_node_terms`, :func:`~oavc.density_kernels.far_node_values`),
     its three matrix products left to numpy (OpenBLAS fixes their rounding)."""
     terms = density_kernels.piece_node_terms(t0, t1, log_pref, _LINEAR_BELOW, _DECAY_CUT)
-    f, f_inverse = density_kernels.piece_node_values(terms @ _NODE_MAP, h2)
+    f, f_inverse = density_kernels.far_node_values(terms @ _NODE_MAP, h2, _N_NODES)
     return f @ _HALF_WEIGHTS, f_inverse @ _HALF_WEIGHTS
 
 

@@ -337,12 +337,6 @@ def _real_row(frames, row):  # pragma: no cover - compiled
     return frames[row, 0] != 0.0 or frames[row, 1] != 0.0
 
 
-@njit(cache=True)
-def _floor_zero(value):  # pragma: no cover - compiled
-    """``np.maximum(value, 0.0)``: NaN kept, ``-0.0`` becomes ``0.0`` (as numpy gives here)."""
-    return value if value > 0.0 or value != value else 0.0
-
-
 @njit(cache=True, error_model="numpy")
 def cost_moments(
     frames, lower, active, p, means, l00, l10, l11, sqrt_half, g_scale, two_pi
@@ -428,9 +422,9 @@ def _far_piece_list(table, far_rows, dist2):  # pragma: no cover - compiled
             for j in range(width):
                 t_a, t_b, h = table[_T_A, i, j], table[_T_B, i, j], table[_H, i, j]
                 if side == 0:
-                    start, end = _floor_zero(t_a * 1.0), _floor_zero(-(t_b * -1.0))
+                    start, end = _maximum_zero(t_a * 1.0), _maximum_zero(-(t_b * -1.0))
                 else:
-                    start, end = _floor_zero(t_b * -1.0), _floor_zero(-(t_a * 1.0))
+                    start, end = _maximum_zero(t_b * -1.0), _maximum_zero(-(t_a * 1.0))
                 square = h * h
                 scale = 0.5 * (dist2[i] - square - start * start)
                 if end > start and scale > -40.0:
@@ -448,7 +442,8 @@ def piece_node_terms(t0, t1, log_pref, linear_below, decay_cut):  # pragma: no c
     for q in range(t0.size):
         start = t0[q]
         t0_sq = start * start
-        span = min((t1[q] - start) * (t1[q] + start), 2.0 * decay_cut)
+        span = (t1[q] - start) * (t1[q] + start)
+        span = span if span < 2.0 * decay_cut or span != span else 2.0 * decay_cut  # np.minimum
         length = span / (math.sqrt(t0_sq + span) + start)
         linear = start < linear_below
         rows[q, 0] = t0_sq
@@ -456,23 +451,6 @@ def piece_node_terms(t0, t1, log_pref, linear_below, decay_cut):  # pragma: no c
         rows[q, 2] = length * length if linear else span
         rows[q, 3] = log_pref[q]
     return rows
-
-
-@njit(cache=True, error_model="numpy")
-def piece_node_values(nodes, h2):  # pragma: no cover - compiled
-    """``f = slope / sqrt(t^2) * exp(exponent)`` and ``f / (h2 + t^2)`` at the nodes (each
-    (P, N)) from the node product ``nodes (P, 3 N)`` (:func:`oavc.density._piece_integrals`);
-    the caller sums them with the Gauss-Legendre weights (numpy's product)."""
-    pieces, count = nodes.shape[0], nodes.shape[1] // 3
-    f, f_inverse = np.empty((pieces, count)), np.empty((pieces, count))
-    for q in range(pieces):
-        for j in range(count):
-            t_sq = nodes[q, j]
-            value = nodes[q, count + j] / math.sqrt(t_sq)
-            value *= np.exp(nodes[q, 2 * count + j])
-            f[q, j] = value
-            f_inverse[q, j] = value / (h2[q] + t_sq)
-    return f, f_inverse
 
 
 @njit(cache=True, error_model="numpy")
@@ -540,7 +518,7 @@ def cost_total(
     m00, m01, m11 = l00 * l00 + l10 * l10, l10 * l11, l11 * l11
     costs = np.empty(b)
     for i in range(b):
-        m = _floor_zero(mass[i])
+        m = _maximum_zero(mass[i])
         px = (p[i, 0] - means[0]) / l00
         py = ((p[i, 1] - means[1]) - l10 * px) / l11
         f0, f1 = first[i, 0], first[i, 1]
@@ -548,7 +526,7 @@ def cost_total(
         c01 = (second[i, 0, 1] - px * f1) - py * f0 + px * py * m
         c11 = (second[i, 1, 1] - py * f1) - py * f1 + py * py * m
         trace = m00 * c00 + 2.0 * m01 * c01 + m11 * c11
-        costs[i] = _floor_zero(trace * np.exp(log_scale[i]))
+        costs[i] = _maximum_zero(trace * np.exp(log_scale[i]))
     return _row_sum(costs)
 
 
@@ -583,19 +561,11 @@ def far_pieces(ends, h2, dist2, usable, decay_cut, linear_below):  # pragma: no 
                 edge[pieces], starts[pieces], stops[pieces] = e, t0, t1
                 prefs[pieces] = log_pref
                 pieces += 1
-    rows = np.empty((pieces, 4))
+    rows = piece_node_terms(
+        starts[:pieces], stops[:pieces], prefs[:pieces], linear_below, decay_cut
+    )
     piece_h2 = np.empty(pieces)
     for q in range(pieces):
-        t0, t1 = starts[q], stops[q]
-        t0_sq = t0 * t0
-        span = (t1 - t0) * (t1 + t0)
-        span = span if span < 2.0 * decay_cut or span != span else 2.0 * decay_cut
-        length = span / (np.sqrt(t0_sq + span) + t0)
-        linear = t0 < linear_below
-        rows[q, 0] = t0_sq
-        rows[q, 1] = 2.0 * t0 * length if linear else 0.0
-        rows[q, 2] = length * length if linear else span
-        rows[q, 3] = prefs[q]
         piece_h2[q] = h2[edge[q]]
     return edge[:pieces].copy(), rows, piece_h2
 
