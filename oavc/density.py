@@ -123,12 +123,8 @@ def _as_cholesky(cov, n: int) -> tuple:
     """
     c = np.asarray(cov, dtype=float)
     if c.shape == (2, 2):
-        entries = c.ravel().tolist()
-        if not all(map(math.isfinite, entries)):
-            raise ValueError("cov contains non-finite values")
-        error = _cov_error(*entries, xp=_Scalar)
-        sqrt, maximum = math.sqrt, max
-    elif c.shape == (n, 2, 2):
+        return _shared_cholesky(np.ascontiguousarray(c).tobytes())
+    if c.shape == (n, 2, 2):
         if not np.isfinite(c).all():
             raise ValueError("cov contains non-finite values")
         entries = (c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1])
@@ -138,7 +134,25 @@ def _as_cholesky(cov, n: int) -> tuple:
         raise ValueError(f"cov must have shape (2, 2) or ({n}, 2, 2), got {c.shape}")
     if error:
         raise ValueError(error)
-    c00, c01, c10, c11 = entries
+    return _cholesky(*entries, np.sqrt, np.maximum)
+
+
+@functools.lru_cache(maxsize=16)
+def _shared_cholesky(cov: bytes) -> tuple:
+    """:func:`_as_cholesky` of one (2, 2) covariance given by its float64 bytes, remembered
+    (the loop's covariance repeats from tick to tick; keyed by the bits, so -0.0 is not
+    served 0.0's factors; raised errors are not remembered)."""
+    entries = tuple(np.frombuffer(cov).tolist())
+    if not all(map(math.isfinite, entries)):
+        raise ValueError("cov contains non-finite values")
+    error = _cov_error(*entries, xp=_Scalar)
+    if error:
+        raise ValueError(error)
+    return _cholesky(*entries, math.sqrt, max)
+
+
+def _cholesky(c00, c01, c10, c11, sqrt, maximum) -> tuple:
+    """``l00, l10, l11`` of ``cov + reg I = L L^T`` (floats with math's, arrays with numpy's)."""
     reg = COV_REGULARIZATION * (c00 + c11)
     l00 = sqrt(c00 + reg)
     l10 = 0.5 * (c01 + c10) / l00
