@@ -129,7 +129,6 @@ def _as_cholesky(cov, n: int) -> tuple:
             raise ValueError("cov contains non-finite values")
         entries = (c[:, 0, 0], c[:, 0, 1], c[:, 1, 0], c[:, 1, 1])
         error = _cov_error(*entries, xp=np)
-        sqrt, maximum = np.sqrt, np.maximum
     else:
         raise ValueError(f"cov must have shape (2, 2) or ({n}, 2, 2), got {c.shape}")
     if error:

@@ -419,7 +419,7 @@ def compute_view_cells(
     if stacked.ndim != 3 or stacked.shape[2] != 2 or stacked.shape[0] != stacked.shape[1]:
         raise ValueError(f"views must have shape (n, n, 2), got {stacked.shape}")
     n = len(stacked)
-    own = np.ascontiguousarray(stacked[np.arange(n), np.arange(n)])
+    own = np.ascontiguousarray(stacked.reshape(-1, 2)[:: n + 1])  # views[i, i]
     p, obstacle_set, box, _, s = _validate(own, obstacles, bounds, kind, 0.0, sensing_radius)
     if not np.isfinite(stacked).all():
         raise ValueError("views must be finite")
@@ -454,24 +454,80 @@ def compute_view_cells(
         table = _candidate_table(
             world, selected, site_ids, _infinities(selected.size), workspace=workspace
         )
-        agent_dist = table.dist[:, m:]
-        if agent_dist.size and agent_dist.min() <= COINCIDENCE_TOLERANCE:
-            row, k = np.argwhere(agent_dist <= COINCIDENCE_TOLERANCE)[0]
+        # coincident neighbours, too-near ones yielded to (their row through, just beyond,
+        # the agent), blocked agents: one compiled pass
+        empty = np.zeros(n, dtype=bool)
+        row, k, blocked = _screen_view_rows(
+            table.h, table.dist, m, world.arena_h, selected, yield_to_neighbours,
+            COINCIDENCE_TOLERANCE, YIELD_OFFSET, empty,
+        )  # fmt: skip
+        if row >= 0:
             i = selected[row]
             raise ValueError(f"agents {i} and {k} coincide in agent {i}'s view")
-        if yield_to_neighbours:  # a too-near neighbour's row through (just beyond) the agent
-            agent_rows = table.h[:, m:]
-            np.maximum(agent_rows, YIELD_OFFSET, out=agent_rows)
-        arena_h = world.arena_h if everyone else world.arena_h[selected]
-        blocked = (arena_h.min(axis=1) < 0.0) | _blocked(table)
-        free_rows = np.flatnonzero(~blocked)
+        free = (table, selected) if blocked == 0 else _unblocked_rows(table, selected, empty)
         scale = max(box[2] - box[0], box[3] - box[1])
         # view sites m + i n + k name agent k: their sources become m + k
-        passes = _certified_cells(world, *_free_rows(table, selected, free_rows), scale, (m, n))
-    empty = np.zeros(n, dtype=bool)
-    empty[selected[blocked]] = True
+        passes = _certified_cells(world, *free, scale, (m, n))
     full = _assemble(n, passes, empty)
     return full if everyone else _listed(full, selected)
+
+
+def _unblocked_rows(table, selected, empty):
+    """The table rows and agents of ``selected`` whose entry of ``empty`` (n,) is False."""
+    free_rows = np.flatnonzero(~empty[selected])
+    return table.rows(free_rows), selected[free_rows]
+
+
+@njit(cache=True)
+def _screen_view_rows(
+    h, dist, m, arena_h, selected, yielding, tolerance, yield_offset, empty
+):  # pragma: no cover - compiled; tested against the numpy formulation
+    """The checks between the views' candidate table and the cells, in one pass.
+
+    Returns ``(row, k, blocked)``: ``row >= 0`` when ``dist[row, m + k] <= tolerance`` is the
+    first such entry (row-major) of the agent columns, which then have no NaN (numpy's
+    ``min`` of them would be NaN); then nothing else is done. Else, with ``yielding``, the
+    agent columns of ``h`` are raised to ``yield_offset`` in place (``np.maximum``: NaN
+    stays), and agent ``selected[i]`` is blocked (``empty`` set True) when the minimum of its
+    arena offsets ``arena_h[selected[i]]`` is < 0 or that of its row of ``h`` is <= 0 (NaN
+    minima block nothing, as numpy's NaN-propagating ``min``); ``blocked`` counts them.
+    """
+    b, width = h.shape
+    first_row, first_k, nan = -1, -1, False
+    for i in range(b):
+        for c in range(m, width):
+            d = dist[i, c]
+            if d != d:
+                nan = True
+            elif d <= tolerance and first_row < 0:
+                first_row, first_k = i, c - m
+    if first_row >= 0 and not nan:
+        return first_row, first_k, 0
+    blocked = 0
+    for i in range(b):
+        if yielding:
+            for c in range(m, width):
+                if h[i, c] < yield_offset:
+                    h[i, c] = yield_offset
+        low = np.inf
+        for c in range(width):
+            value = h[i, c]
+            if value < low or value != value:
+                low = value
+                if value != value:
+                    break
+        arena = np.inf
+        agent = selected[i]
+        for side in range(arena_h.shape[1]):
+            value = arena_h[agent, side]
+            if value < arena or value != value:
+                arena = value
+                if value != value:
+                    break
+        if arena < 0.0 or low <= 0.0:
+            empty[agent] = True
+            blocked += 1
+    return -1, -1, blocked
 
 
 class Workspace:

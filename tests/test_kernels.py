@@ -924,3 +924,51 @@ def test_onboard_covariance_step_is_numpys_matmul_bit_for_bit():
                 np.zeros((n, 4)),
             )  # fmt: skip
             np.testing.assert_array_equal(P, expected)
+
+
+def _numpy_screen(h, dist, m, arena_h, selected, yielding, tolerance, offset, n):
+    """The numpy formulation of ``geometry._screen_view_rows`` (compute_view_cells' checks)."""
+    agent_dist = dist[:, m:]
+    if agent_dist.size and agent_dist.min() <= tolerance:
+        row, k = np.argwhere(agent_dist <= tolerance)[0]
+        return (row, k), None, None
+    if yielding:
+        np.maximum(h[:, m:], offset, out=h[:, m:])
+    blocked = (arena_h[selected].min(axis=1) < 0.0) | (h.min(axis=1, initial=np.inf) <= 0.0)
+    empty = np.zeros(n, dtype=bool)
+    empty[selected[blocked]] = True
+    return None, h, empty
+
+
+@pytest.mark.parametrize("yielding", [False, True])
+def test_view_screen_kernel_matches_the_numpy_checks(yielding):
+    """Coincident neighbours (first entry, row-major; none when a NaN is among them),
+    yielded rows (NaN kept) and blocked agents (NaN minima block nothing), as numpy finds
+    them."""
+    from oavc import geometry as g
+
+    rng = np.random.default_rng(13)
+    m, n, tolerance, offset = 5, 8, 1e-6, 0.02
+    for trial in range(60):
+        selected = np.flatnonzero(rng.random(n) < 0.7)
+        h = rng.uniform(-0.1, 2.0, (selected.size, m + n))
+        dist = rng.uniform(0.0, 3.0, (selected.size, m + n))
+        arena_h = rng.uniform(-0.05, 3.0, (n, 4))
+        if trial % 3 == 0 and dist.size:  # coincident neighbours
+            dist[rng.integers(0, selected.size, 2), m + rng.integers(0, n, 2)] = 0.0
+        if trial % 4 == 1 and h.size:  # NaN entries
+            h.reshape(-1)[rng.integers(0, h.size, 3)] = np.nan
+            arena_h.reshape(-1)[rng.integers(0, arena_h.size, 2)] = np.nan
+            dist.reshape(-1)[rng.integers(0, dist.size, 1)] = np.nan
+        where, h_ref, empty_ref = _numpy_screen(
+            h.copy(), dist, m, arena_h, selected, yielding, tolerance, offset, n
+        )
+        empty = np.zeros(n, dtype=bool)
+        row, k, blocked = g._screen_view_rows(
+            h, dist, m, arena_h, selected, yielding, tolerance, offset, empty
+        )
+        if where is not None:
+            assert (row, k) == tuple(where)
+            continue
+        assert row < 0 and blocked == empty_ref.sum()
+        assert np.array_equal(h, h_ref, equal_nan=True) and np.array_equal(empty, empty_ref)
