@@ -562,3 +562,25 @@ def test_flat_mass_centroids_equal_the_list_form_where_the_fast_path_gives_up(re
     np.testing.assert_array_equal(masses, listed[0])
     np.testing.assert_array_equal(centroids, listed[1])
     assert np.isfinite(centroids).all() and masses.sum() > 0.0
+
+
+def test_shared_cholesky_is_remembered_by_bits_and_errors_every_time():
+    """The remembered factors of a (2, 2) covariance are the formula's, -0.0 keeps its sign
+    (the cache key is the bits), and a bad covariance raises at every call."""
+    from oavc.density import COV_REGULARIZATION, _as_cholesky
+
+    for cov in ([[0.3, 0.0], [0.0, 0.2]], [[0.3, -0.0], [-0.0, 0.2]], [[0.5, 0.1], [0.1, 0.4]]):
+        c = np.array(cov)
+        reg = COV_REGULARIZATION * (c[0, 0] + c[1, 1])
+        l00 = np.sqrt(c[0, 0] + reg)
+        l10 = 0.5 * (c[0, 1] + c[1, 0]) / l00
+        d11 = c[1, 1] + reg
+        expected = (l00, l10, np.sqrt(max(d11 - l10 * l10, COV_REGULARIZATION * d11)))
+        for _ in range(2):
+            got = _as_cholesky(c, 3)
+            assert np.array_equal(np.signbit(got), np.signbit(expected)) and got == expected
+    for _ in range(2):
+        with pytest.raises(ValueError, match="symmetric"):
+            _as_cholesky(np.array([[1.0, 0.5], [0.0, 1.0]]), 3)
+        with pytest.raises(ValueError, match="non-finite"):
+            _as_cholesky(np.array([[np.nan, 0.0], [0.0, 1.0]]), 3)
