@@ -143,6 +143,7 @@ class CellMPC:
         reserve = config.nominal_accel_fraction < 1
         if self._direct:  # one problem: rows that cannot bind (and padding) are left out
             self._direct_qp = LeastDistanceQP(self.nominal, self.n_agents)
+            self._everyone = np.arange(self.n_agents)
             self._emergency = (
                 LeastDistanceQP(config, self.n_agents, warm_start=False) if reserve else None
             )
@@ -155,6 +156,7 @@ class CellMPC:
                 self._functions[n_rows] = (single, mapped)
             self._emergency = build_qp(config) if reserve else None
         self._plan: Plan | None = None
+        self._state = np.empty((self.n_agents, 4))
         self.total_solves = 0
         self.total_fallbacks = 0
         self.total_emergency = 0
@@ -194,6 +196,8 @@ class CellMPC:
 
     def _call_direct(self, state, unit_a, unit_b, goal, applied, agents) -> np.ndarray:
         """Solve the QPs of ``agents`` (bool) with daqp directly; inputs (n, N, 2), 0 elsewhere."""
+        if agents.all():  # the usual tick: the inputs as the QP returns them
+            return self._direct_qp.solve(state, unit_a, unit_b, goal, applied, self._everyone)
         accel = np.zeros((self.n_agents, self.config.horizon, 2))
         group = np.flatnonzero(agents)
         if group.size:
@@ -279,13 +283,21 @@ class CellMPC:
         if not everyone:
             unit_a[~to_solve], unit_b[~to_solve] = 0.0, 1.0  # trivially feasible dummy problems
         guess, applied = self._warm_start_and_previous_input(t)
-        state = np.hstack([position, velocity])
+        state = self._state  # (p, v) of every agent, refilled each call
+        state[:, :2], state[:, 2:] = position, velocity
         if self._direct:
             accel = self._call_direct(state, unit_a, unit_b, goal, applied, to_solve)
         else:
             accel = self._call_solver(state, unit_a, unit_b, goal, applied, guess)
         positions, velocities = rollout(position, velocity, accel, self.config.dt)
         ok = to_solve & verify_plans(self.nominal, unit_a, unit_b, positions, velocities, accel)
+        all_ok = bool(ok.all())
+        if all_ok:  # the usual tick: every agent solved and verified
+            plan = Plan(t, accel, positions, velocities, self.config.dt)
+            self.total_solves += self.n_agents
+            self._plan = plan
+            status = [SolveStatus.OK] * self.n_agents
+            return ControlStep(plan, ok, 0, time.perf_counter() - start, status, 0)
         rescued = self._solve_emergency(to_solve & ~ok, state, unit_a, unit_b, goal, applied)
         for i, agent_accel in rescued.items():
             accel[i] = agent_accel
@@ -298,15 +310,12 @@ class CellMPC:
         all_ok = bool(ok.all())
         if not all_ok:
             plan = merge_plans(ok, plan, self._fallback_plan(t, position, velocity))
-        if everyone and all_ok and not rescued:  # the usual tick: every agent solved and verified
-            status = [SolveStatus.OK] * self.n_agents
-        else:
-            status = np.full(self.n_agents, SolveStatus.FAILED, dtype=object)
-            status[ok] = SolveStatus.OK
-            status[emergency] = SolveStatus.EMERGENCY
-            status[active & ~valid] = SolveStatus.INVALID_CELL
-            status[~active] = SolveStatus.INACTIVE
-            status = list(status)
+        status = np.full(self.n_agents, SolveStatus.FAILED, dtype=object)
+        status[ok] = SolveStatus.OK
+        status[emergency] = SolveStatus.EMERGENCY
+        status[active & ~valid] = SolveStatus.INVALID_CELL
+        status[~active] = SolveStatus.INACTIVE
+        status = list(status)
         fallbacks = int((active & ~ok).sum())
         self.total_solves += int(active.sum())
         self.total_fallbacks += fallbacks

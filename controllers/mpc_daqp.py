@@ -150,6 +150,9 @@ class LeastDistanceQP:
         self.lower = np.full((n_agents, n_full), -_NO_BOUND)
         self.upper[:, :n_accel], self.lower[:, :n_accel] = bound_a, -bound_a
         self._speed_recovery = recovery_profile(config, speed=True)[:n_speed]
+        self._cell_recovery = self._recovery if config.recovery_steps else self._recovery[:0]
+        self._starts = (self._cell_start, self._speed.start, self._rest.start)
+        self._offsets = np.empty((n_agents, 6))  # scratch of `data`
         # one daqp workspace per row count, shared by the agents of that count: the warm start is
         # each agent's own (its active set, passed in as constraint senses)
         self._workspaces: dict[int, Workspace] = {}
@@ -167,31 +170,22 @@ class LeastDistanceQP:
         n_used : int
             Rows written: the constant rows, then N per cell row up to the most any agent uses.
         """
-        n_steps = self.config.horizon
         p0, v0 = state[:, :2], state[:, 2:]
         self.used = _count_rows(unit_a)  # cell rows of each agent (used rows first)
         used_rows = max(int(self.used.max(initial=0)), 1)
-        cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
-        cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
+        cell_a = unit_a[:, :used_rows]  # used rows come first
         a_p0 = (cell_a @ p0[:, :, None])[:, :, 0]  # (n, K)
         a_v0 = (cell_a @ v0[:, :, None])[:, :, 0]
         speed_now = v0 @ self._normals_v  # (n, 4)
         _fill_bounds(
-            np.ascontiguousarray(cell_b),
-            a_p0,
-            a_v0,
-            self._step_times,
-            self._recovery if self.config.recovery_steps else self._recovery[:0],
-            speed_now,
-            self._bound_v,
-            self._speed_recovery,
-            v0,
-            (self._cell_start, self._speed.start, self._rest.start),
-            self.upper,
-            self.lower,
-        )
-        linear = np.hstack([p0 - goal, v0, a_prev]) @ self._gradient_w
-        return linear, cells.stop
+            unit_b, a_p0, a_v0, self._step_times, self._cell_recovery, speed_now, self._bound_v,
+            self._speed_recovery, v0, self._starts, self.upper, self.lower,
+        )  # fmt: skip
+        offsets = self._offsets  # (p0 - goal, v0, a_prev), the gradient's inputs
+        np.subtract(p0, goal, out=offsets[:, :2])
+        offsets[:, 2:4], offsets[:, 4:] = v0, a_prev
+        linear = offsets @ self._gradient_w
+        return linear, self._cell_start + used_rows * self.config.horizon
 
     def solve(self, state, unit_a, unit_b, goal, a_prev, agents) -> np.ndarray:
         """Inputs of ``agents`` (indices), shape (len(agents), N, 2); NaN where daqp failed.
@@ -201,11 +195,14 @@ class LeastDistanceQP:
         linear, n_used = self.data(state, unit_a, unit_b, goal, a_prev)
         # agent i's rows: the constant ones and N per used cell row (its used rows come first)
         agents = np.asarray(agents, dtype=np.intp)
-        sizes = self._cell_start + self.config.horizon * self.used[agents]
+        sizes = (self._cell_start + self.config.horizon * self.used[agents]).tolist()
         solutions = np.empty((len(agents), 2 * self.config.horizon))
         multipliers = np.zeros((len(agents), n_used))
-        for size in np.unique(sizes).tolist():  # each workspace sees its agents in their order
-            members = np.flatnonzero(sizes == size)
+        groups: dict[int, list[int]] = {}
+        for j, size in enumerate(sizes):
+            groups.setdefault(size, []).append(j)
+        for size in sorted(groups):  # each workspace sees its agents in their order
+            members = np.array(groups[size], dtype=np.intp)
             workspace, first_set_up = self._workspaces.get(size), False
             if workspace is None:
                 first_set_up = True
@@ -217,7 +214,7 @@ class LeastDistanceQP:
                 self._warm, first_set_up, solutions, multipliers,
             )  # fmt: skip
         self.solves += len(agents)
-        self.rows_used += sizes.sum()
+        self.rows_used += sum(sizes)
         if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
             _active_set(multipliers, agents, self._warm)
         return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)

@@ -261,7 +261,9 @@ def test_bounds_match_numpy_bit_for_bit(recovery_steps):
         state = np.hstack([rng.normal(size=(n_agents, 2)), rng.normal(size=(n_agents, 2)) * 1.5])
         goal, a_prev = rng.normal(size=(n_agents, 2)), rng.normal(size=(n_agents, 2))
         upper, lower = bounds_numpy(qp, state, unit_a, unit_b)
-        qp.data(state, unit_a, unit_b, goal, a_prev)
+        linear, _ = qp.data(state, unit_a, unit_b, goal, a_prev)
+        offsets = np.hstack([state[:, :2] - goal, state[:, 2:], a_prev])  # the gradient's inputs
+        assert linear.tobytes() == (offsets @ qp._gradient_w).tobytes()
         assert qp.upper.tobytes() == upper.tobytes()
         assert qp.lower.tobytes() == lower.tobytes()
 
