@@ -53,6 +53,7 @@ from oavc.controllers.mpc_daqp import LeastDistanceQP
 from oavc.controllers.mpc_model import SOLVERS, MPCConfig, prediction_matrices, rollout
 from oavc.controllers.mpc_qp import build_qp
 from oavc.controllers.mpc_verify import (
+    all_finite,
     brake_inputs,
     continue_plan,
     merge_plans,
@@ -177,7 +178,7 @@ class CellMPC:
             array = np.asarray(value, dtype=float)
             if array.shape != (self.n_agents, 2):
                 raise ValueError(f"{name} must have shape ({self.n_agents}, 2), got {array.shape}")
-            if not np.isfinite(array).all():
+            if not all_finite(array):
                 raise ValueError(f"{name} contains non-finite values")
             arrays.append(array)
         return tuple(arrays)
@@ -194,9 +195,10 @@ class CellMPC:
         guess = np.concatenate([self._plan.accel[:, 1:], np.zeros_like(self._plan.accel[:, :1])], 1)
         return guess, applied
 
-    def _call_direct(self, state, unit_a, unit_b, goal, applied, agents) -> np.ndarray:
-        """Solve the QPs of ``agents`` (bool) with daqp directly; inputs (n, N, 2), 0 elsewhere."""
-        if agents.all():  # the usual tick: the inputs as the QP returns them
+    def _call_direct(self, state, unit_a, unit_b, goal, applied, agents, everyone) -> np.ndarray:
+        """Solve the QPs of ``agents`` (bool; ``everyone``: all of them) with daqp directly;
+        inputs (n, N, 2), 0 elsewhere."""
+        if everyone:  # the usual tick: the inputs as the QP returns them
             return self._direct_qp.solve(state, unit_a, unit_b, goal, applied, self._everyone)
         accel = np.zeros((self.n_agents, self.config.horizon, 2))
         group = np.flatnonzero(agents)
@@ -286,7 +288,7 @@ class CellMPC:
         state = self._state  # (p, v) of every agent, refilled each call
         state[:, :2], state[:, 2:] = position, velocity
         if self._direct:
-            accel = self._call_direct(state, unit_a, unit_b, goal, applied, to_solve)
+            accel = self._call_direct(state, unit_a, unit_b, goal, applied, to_solve, everyone)
         else:
             accel = self._call_solver(state, unit_a, unit_b, goal, applied, guess)
         positions, velocities = rollout(position, velocity, accel, self.config.dt)

@@ -101,6 +101,16 @@ def _normalize_cells(
         valid[i] = ok
 
 
+@njit(cache=True)
+def all_finite(values) -> bool:  # pragma: no cover - compiled; tested in test_mpc_kernels
+    """``np.isfinite(values).all()`` for a 2-D array (one compiled pass, no temporary)."""
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            if not np.isfinite(values[i, j]):
+                return False
+    return True
+
+
 def halfplanes_from_vertices(cells: list[np.ndarray], n_rows: int) -> tuple[np.ndarray, np.ndarray]:
     """Half-plane rows ``A q <= b`` of convex polygons given by counter-clockwise vertices.
 

@@ -13,7 +13,7 @@ import pytest
 from oavc.controllers.mpc import CellMPC, MPCConfig
 from oavc.controllers.mpc_daqp import LeastDistanceQP
 from oavc.controllers.mpc_model import octagon_rows, recovery_profile, rollout
-from oavc.controllers.mpc_verify import VERIFY_TOL, normalize_cells, verify_plans
+from oavc.controllers.mpc_verify import VERIFY_TOL, all_finite, normalize_cells, verify_plans
 from oavc.validation import pad_halfplanes
 
 CONFIG = MPCConfig()
@@ -285,3 +285,13 @@ def test_row_count_and_active_set_match_numpy():
         expected[agents, :50] = (multipliers != 0.0) * _ACTIVE + (multipliers < 0.0) * _LOWER
         _active_set(multipliers, agents, warm)
         np.testing.assert_array_equal(warm, expected)
+
+
+def test_all_finite_matches_numpy():
+    rng = np.random.default_rng(3)
+    for bad in (None, np.nan, np.inf, -np.inf):
+        values = rng.normal(size=(6, 4))
+        if bad is not None:
+            values[rng.integers(6), rng.integers(4)] = bad
+        for array in (values, values[:, :2], values.T):  # contiguous, sliced, transposed
+            assert all_finite(array) == bool(np.isfinite(array).all())
