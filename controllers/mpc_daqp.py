@@ -58,6 +58,11 @@ the constant rows' copy and normalization, most of daqp's ``update_d`` (several 
 there) and the Python per agent: on the recorded calls of real runs (CPU, median,
 A/B alternating in one shell) 0.75 -> 0.43 ms per MPC tick on paper_moving_target (75 -> 43 us
 per agent-solve), 5.8 -> 2.3 ms at n = 100, m = 300 (58 -> 23 us), the same plans bit for bit.
+The Python around the solves then went too (issue 12, 4th pass): the agents are grouped by row
+count with plain Python on their ~10 sizes (``np.unique`` and one ``flatnonzero`` per size cost
+more), the gradient's inputs go into a kept buffer (no ``hstack``), and `oavc.controllers.mpc`
+returns early on a tick where every agent was solved and verified: replaying the 400 recorded
+calls of paper_moving_target (CPU, median, alternating in one shell) 0.40 -> 0.31 ms per tick.
 """
 
 from __future__ import annotations
