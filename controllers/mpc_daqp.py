@@ -42,7 +42,7 @@ A solver exit flag below 1 gives NaN inputs, so the plan fails verification
 alone.
 
 Compiled passes (numba, ``cache=True``; issue 12): the bounds of every agent's speed, rest and cell
-rows (`_fill_bounds`), the row count and the warm-start senses are one compiled pass each, with
+rows and the gradient's inputs (`_fill_bounds`), the row count and the warm-start senses are one compiled pass each, with
 the numpy formulation's operations in its order (the same bounds bit for bit:
 tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
 speed normals, the gradient, ``w -> U``) stay numpy calls: a kernel would sum them
@@ -60,7 +60,7 @@ A/B alternating in one shell) 0.75 -> 0.43 ms per MPC tick on paper_moving_targe
 per agent-solve), 5.8 -> 2.3 ms at n = 100, m = 300 (58 -> 23 us), the same plans bit for bit.
 The Python around the solves then went too (issue 12, 4th pass): the agents are grouped by row
 count with plain Python on their ~10 sizes (``np.unique`` and one ``flatnonzero`` per size cost
-more), the gradient's inputs go into a kept buffer (no ``hstack``), and `oavc.controllers.mpc`
+more), the gradient's inputs are written by the bounds pass into a kept buffer (no ``hstack``), and `oavc.controllers.mpc`
 returns early on a tick where every agent was solved and verified: replaying the 400 recorded
 calls of paper_moving_target (CPU, median, alternating in one shell) 0.40 -> 0.31 ms per tick.
 """
@@ -184,12 +184,10 @@ class LeastDistanceQP:
         speed_now = v0 @ self._normals_v  # (n, 4)
         _fill_bounds(
             unit_b, a_p0, a_v0, self._step_times, self._cell_recovery, speed_now, self._bound_v,
-            self._speed_recovery, v0, self._starts, self.upper, self.lower,
+            self._speed_recovery, state, goal, a_prev, self._starts, self.upper, self.lower,
+            self._offsets,
         )  # fmt: skip
-        offsets = self._offsets  # (p0 - goal, v0, a_prev), the gradient's inputs
-        np.subtract(p0, goal, out=offsets[:, :2])
-        offsets[:, 2:4], offsets[:, 4:] = v0, a_prev
-        linear = offsets @ self._gradient_w
+        linear = self._offsets @ self._gradient_w
         return linear, self._cell_start + used_rows * self.config.horizon
 
     def solve(self, state, unit_a, unit_b, goal, a_prev, agents) -> np.ndarray:
@@ -247,10 +245,13 @@ def _fill_bounds(
     speed_now,
     bound_v,
     speed_recovery,
-    v0,
+    state,
+    goal,
+    a_prev,
     starts,
     upper,
     lower,
+    offsets,
 ):  # pragma: no cover - compiled; tested against the numpy formulation (tests/test_mpc_kernels.py)
     """The bounds of every agent's speed, rest and cell rows (the first ``a_p0.shape[1]`` cell
     rows, N steps each) into ``upper`` and ``lower``, element by element with the operations of
@@ -261,7 +262,10 @@ def _fill_bounds(
       R = 0, no allowance term);
     - speed row (step k, normal j): ``-bound - r_k e_lo <= n.v_k <= bound + r_k e_hi``, the
       excesses ``e`` of the current speed over the octagon;
-    - rest: ``v_N = 0``, i.e. ``G_v,N U = -v_0``.
+    - rest: ``v_N = 0``, i.e. ``G_v,N U = -v_0``;
+
+    and the gradient's inputs ``(p_0 - goal, v_0, a_prev)`` of every agent into ``offsets`` (its
+    row ``i`` is agent i's; ``state`` holds ``(p_0, v_0)``).
     """
     cell_start, speed_start, rest_start = starts
     n_steps, n_speed = step_times.shape[0], speed_recovery.shape[0]
@@ -283,8 +287,11 @@ def _fill_bounds(
                 upper[i, column] = speed_recovery[k] * excess_hi + (bound_v - speed)
                 lower[i, column] = speed_recovery[k] * -excess_lo - (bound_v + speed)
         for c in range(2):
-            upper[i, rest_start + c] = -v0[i, c]
-            lower[i, rest_start + c] = -v0[i, c]
+            upper[i, rest_start + c] = -state[i, 2 + c]
+            lower[i, rest_start + c] = -state[i, 2 + c]
+            offsets[i, c] = state[i, c] - goal[i, c]
+            offsets[i, 2 + c] = state[i, 2 + c]
+            offsets[i, 4 + c] = a_prev[i, c]
 
 
 @njit(cache=True)
