@@ -42,9 +42,9 @@ A solver exit flag below 1 gives NaN inputs, so the plan fails verification
 alone.
 
 Compiled passes (numba, ``cache=True``; issue 12): the bounds of every agent's speed, rest and cell
-rows and the gradient's inputs (`_fill_bounds`), the row count and the warm-start senses are one compiled pass each, with
-the numpy formulation's operations in its order (the same bounds bit for bit:
-tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
+rows and the gradient's inputs (`_fill_bounds`), the row count and the warm-start senses are one
+compiled pass each, with the numpy formulation's operations in its order (the same bounds bit for
+bit: tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
 speed normals, the gradient, ``w -> U``) stay numpy calls: a kernel would sum them
 in its own order (and BLAS may fuse multiply-adds), and daqp would see other last bits.
 
@@ -60,9 +60,10 @@ A/B alternating in one shell) 0.75 -> 0.43 ms per MPC tick on paper_moving_targe
 per agent-solve), 5.8 -> 2.3 ms at n = 100, m = 300 (58 -> 23 us), the same plans bit for bit.
 The Python around the solves then went too (issue 12, 4th pass): the agents are grouped by row
 count with plain Python on their ~10 sizes (``np.unique`` and one ``flatnonzero`` per size cost
-more), the gradient's inputs are written by the bounds pass into a kept buffer (no ``hstack``), and `oavc.controllers.mpc`
-returns early on a tick where every agent was solved and verified: replaying the 400 recorded
-calls of paper_moving_target (CPU, median, alternating in one shell) 0.40 -> 0.31 ms per tick.
+more), the gradient's inputs are written by the bounds pass into a kept buffer (no ``hstack``), and
+`oavc.controllers.mpc` returns early on a tick where every agent was solved and verified: replaying
+the 400 recorded calls of paper_moving_target (CPU, median, alternating in one shell) 0.40 -> 0.31
+ms per tick.
 """
 
 from __future__ import annotations
