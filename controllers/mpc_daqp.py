@@ -42,9 +42,9 @@ A solver exit flag below 1 gives NaN inputs, so the plan fails verification
 alone.
 
 Compiled passes (numba, ``cache=True``; issue 12): the bounds of every agent's speed, rest and cell
-rows (`_fill_bounds`), the row count and the warm-start senses are one compiled pass each, with
-the numpy formulation's operations in its order (the same bounds bit for bit:
-tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
+rows and the gradient's inputs (`_fill_bounds`), the row count and the warm-start senses are one
+compiled pass each, with the numpy formulation's operations in its order (the same bounds bit for
+bit: tests/test_mpc_kernels.py). The products that numpy hands to BLAS (``A p_0``, ``A v_0``, the
 speed normals, the gradient, ``w -> U``) stay numpy calls: a kernel would sum them
 in its own order (and BLAS may fuse multiply-adds), and daqp would see other last bits.
 
@@ -58,6 +58,12 @@ the constant rows' copy and normalization, most of daqp's ``update_d`` (several 
 there) and the Python per agent: on the recorded calls of real runs (CPU, median,
 A/B alternating in one shell) 0.75 -> 0.43 ms per MPC tick on paper_moving_target (75 -> 43 us
 per agent-solve), 5.8 -> 2.3 ms at n = 100, m = 300 (58 -> 23 us), the same plans bit for bit.
+The Python around the solves then went too (issue 12, 4th pass): the agents are grouped by row
+count with plain Python on their ~10 sizes (``np.unique`` and one ``flatnonzero`` per size cost
+more), the gradient's inputs are written by the bounds pass into a kept buffer (no ``hstack``), and
+`oavc.controllers.mpc` returns early on a tick where every agent was solved and verified: replaying
+the 400 recorded calls of paper_moving_target (CPU, median, alternating in one shell) 0.40 -> 0.31
+ms per tick.
 """
 
 from __future__ import annotations
@@ -150,6 +156,9 @@ class LeastDistanceQP:
         self.lower = np.full((n_agents, n_full), -_NO_BOUND)
         self.upper[:, :n_accel], self.lower[:, :n_accel] = bound_a, -bound_a
         self._speed_recovery = recovery_profile(config, speed=True)[:n_speed]
+        self._cell_recovery = self._recovery if config.recovery_steps else self._recovery[:0]
+        self._starts = (self._cell_start, self._speed.start, self._rest.start)
+        self._offsets = np.empty((n_agents, 6))  # scratch of `data`
         # one daqp workspace per row count, shared by the agents of that count: the warm start is
         # each agent's own (its active set, passed in as constraint senses)
         self._workspaces: dict[int, Workspace] = {}
@@ -167,31 +176,20 @@ class LeastDistanceQP:
         n_used : int
             Rows written: the constant rows, then N per cell row up to the most any agent uses.
         """
-        n_steps = self.config.horizon
         p0, v0 = state[:, :2], state[:, 2:]
         self.used = _count_rows(unit_a)  # cell rows of each agent (used rows first)
         used_rows = max(int(self.used.max(initial=0)), 1)
-        cell_a, cell_b = unit_a[:, :used_rows], unit_b[:, :used_rows]  # used rows come first
-        cells = slice(self._cell_start, self._cell_start + used_rows * n_steps)
+        cell_a = unit_a[:, :used_rows]  # used rows come first
         a_p0 = (cell_a @ p0[:, :, None])[:, :, 0]  # (n, K)
         a_v0 = (cell_a @ v0[:, :, None])[:, :, 0]
         speed_now = v0 @ self._normals_v  # (n, 4)
         _fill_bounds(
-            np.ascontiguousarray(cell_b),
-            a_p0,
-            a_v0,
-            self._step_times,
-            self._recovery if self.config.recovery_steps else self._recovery[:0],
-            speed_now,
-            self._bound_v,
-            self._speed_recovery,
-            v0,
-            (self._cell_start, self._speed.start, self._rest.start),
-            self.upper,
-            self.lower,
-        )
-        linear = np.hstack([p0 - goal, v0, a_prev]) @ self._gradient_w
-        return linear, cells.stop
+            unit_b, a_p0, a_v0, self._step_times, self._cell_recovery, speed_now, self._bound_v,
+            self._speed_recovery, state, goal, a_prev, self._starts, self.upper, self.lower,
+            self._offsets,
+        )  # fmt: skip
+        linear = self._offsets @ self._gradient_w
+        return linear, self._cell_start + used_rows * self.config.horizon
 
     def solve(self, state, unit_a, unit_b, goal, a_prev, agents) -> np.ndarray:
         """Inputs of ``agents`` (indices), shape (len(agents), N, 2); NaN where daqp failed.
@@ -201,11 +199,14 @@ class LeastDistanceQP:
         linear, n_used = self.data(state, unit_a, unit_b, goal, a_prev)
         # agent i's rows: the constant ones and N per used cell row (its used rows come first)
         agents = np.asarray(agents, dtype=np.intp)
-        sizes = self._cell_start + self.config.horizon * self.used[agents]
+        sizes = (self._cell_start + self.config.horizon * self.used[agents]).tolist()
         solutions = np.empty((len(agents), 2 * self.config.horizon))
         multipliers = np.zeros((len(agents), n_used))
-        for size in np.unique(sizes).tolist():  # each workspace sees its agents in their order
-            members = np.flatnonzero(sizes == size)
+        groups: dict[int, list[int]] = {}
+        for j, size in enumerate(sizes):
+            groups.setdefault(size, []).append(j)
+        for size in sorted(groups):  # each workspace sees its agents in their order
+            members = np.array(groups[size], dtype=np.intp)
             workspace, first_set_up = self._workspaces.get(size), False
             if workspace is None:
                 first_set_up = True
@@ -217,7 +218,7 @@ class LeastDistanceQP:
                 self._warm, first_set_up, solutions, multipliers,
             )  # fmt: skip
         self.solves += len(agents)
-        self.rows_used += sizes.sum()
+        self.rows_used += sum(sizes)
         if self.warm_start:  # next time, each agent starts from this active set (rows by identity)
             _active_set(multipliers, agents, self._warm)
         return (solutions @ self.to_inputs).reshape(len(agents), self.config.horizon, 2)
@@ -245,10 +246,13 @@ def _fill_bounds(
     speed_now,
     bound_v,
     speed_recovery,
-    v0,
+    state,
+    goal,
+    a_prev,
     starts,
     upper,
     lower,
+    offsets,
 ):  # pragma: no cover - compiled; tested against the numpy formulation (tests/test_mpc_kernels.py)
     """The bounds of every agent's speed, rest and cell rows (the first ``a_p0.shape[1]`` cell
     rows, N steps each) into ``upper`` and ``lower``, element by element with the operations of
@@ -259,7 +263,10 @@ def _fill_bounds(
       R = 0, no allowance term);
     - speed row (step k, normal j): ``-bound - r_k e_lo <= n.v_k <= bound + r_k e_hi``, the
       excesses ``e`` of the current speed over the octagon;
-    - rest: ``v_N = 0``, i.e. ``G_v,N U = -v_0``.
+    - rest: ``v_N = 0``, i.e. ``G_v,N U = -v_0``;
+
+    and the gradient's inputs ``(p_0 - goal, v_0, a_prev)`` of every agent into ``offsets`` (its
+    row ``i`` is agent i's; ``state`` holds ``(p_0, v_0)``).
     """
     cell_start, speed_start, rest_start = starts
     n_steps, n_speed = step_times.shape[0], speed_recovery.shape[0]
@@ -281,8 +288,11 @@ def _fill_bounds(
                 upper[i, column] = speed_recovery[k] * excess_hi + (bound_v - speed)
                 lower[i, column] = speed_recovery[k] * -excess_lo - (bound_v + speed)
         for c in range(2):
-            upper[i, rest_start + c] = -v0[i, c]
-            lower[i, rest_start + c] = -v0[i, c]
+            upper[i, rest_start + c] = -state[i, 2 + c]
+            lower[i, rest_start + c] = -state[i, 2 + c]
+            offsets[i, c] = state[i, c] - goal[i, c]
+            offsets[i, 2 + c] = state[i, 2 + c]
+            offsets[i, 4 + c] = a_prev[i, c]
 
 
 @njit(cache=True)
