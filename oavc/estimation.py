@@ -225,7 +225,7 @@ class TargetEstimator:
         self._R = self.noise_std**2 * np.eye(2)  # R = sigma^2 I
         x0 = np.array([centre[0], centre[1], 0.0, 0.0])  # x_0 = [centre, 0, 0]
         P0 = np.diag([self.initial_std**2] * 2 + [INITIAL_VELOCITY_STD**2] * 2)
-        self._models: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # (F, Q) by dt
+        self._models: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # (F, Q) by dt, q
         # the densities of the current states, made on the first call after a change (the loop
         # asks for them several times per sensing tick: planner, H, metrics, recording)
         self._densities: tuple[np.ndarray, np.ndarray] | None = None
@@ -252,10 +252,11 @@ class TargetEstimator:
 
     def predict(self, dt: float) -> None:
         """Propagate by ``dt`` seconds (>= 0): x = F x, P = F P F' + Q (F and Q made once per
-        ``dt``: the loop predicts by the same sensing period every tick)."""
-        models = self._models.get(dt)
+        ``dt`` and process noise: the loop predicts by the same sensing period every tick)."""
+        key = (dt, self.process_noise)
+        models = self._models.get(key)
         if models is None:
-            models = self._models[dt] = (
+            models = self._models[key] = (
                 ncv_transition(dt),
                 ncv_process_noise(dt, self.process_noise),
             )

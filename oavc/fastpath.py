@@ -69,6 +69,7 @@ from oavc.native import (
     clock_ns,
     direct_calls_safe,
     no_callbacks,
+    no_joint_constraints,
 )
 from oavc.onboard import OwnState, _all_finite, _imu_step
 from oavc.plant import DroneState, _clip_finite, _joint_wrench, _lag, _read_state
@@ -182,6 +183,7 @@ class FastPath:
         self._calls = addresses()  # MuJoCo's step functions and the clock, for _run_quiet
         self._structs = plant.model._address, plant.data._address  # mjModel*, mjData*
         self._inner = np.zeros(4)  # _run_quiet's stage times (s)
+        self._progress = np.zeros(2, dtype=np.int64)  # _run_quiet's last step and checks
         self._stepped = False  # the direct calls once a step went through the bindings
         self._direct = False  # and if direct_calls_safe (load)
 
@@ -351,7 +353,13 @@ class FastPath:
         gate = plant._contact_gate  # mjDSBL_CONTACT on the steps that cannot touch
         gated = plant.skip_contact_detection and gate.open()
         before = gate.before_step if gated else None
-        compiled = gated and self._stepped and self._direct and no_callbacks(self._calls)
+        compiled = (
+            gated
+            and self._stepped
+            and self._direct
+            and no_joint_constraints(model)  # writable: a user may set limits after load
+            and no_callbacks(self._calls)
+        )
         c0 = clock()
         try:
             k = first
@@ -370,14 +378,29 @@ class FastPath:
                         estimate += c2 - c1
                         metrics += c0 - c2
                         if ready:
-                            why, k, status, start, checked = _run_quiet(
-                                k, stop, dt, start, plant.timestep, self._calls, *self._structs,
-                                self.work, self.ints, self.plan_pack, plant._qpos_view,
-                                plant._qvel_view, plant._xmat_view, plant._applied_view,
-                                data.sensordata, plant._bad_state, self._imu_noise,
-                                self._fix_noise, self._flags, self._cell_pack, self._candidates,
-                                self._candidate_rows, self.sim.log.track, *gate._args, inner,
-                            )  # fmt: skip
+                            progress = self._progress
+                            progress[0] = -1
+                            try:
+                                why, k, status, start, checked = _run_quiet(
+                                    k, stop, dt, start, plant.timestep, self._calls,
+                                    *self._structs, self.work, self.ints, self.plan_pack,
+                                    plant._qpos_view, plant._qvel_view, plant._xmat_view,
+                                    plant._applied_view, data.sensordata, plant._bad_state,
+                                    self._imu_noise, self._fix_noise, self._flags,
+                                    self._cell_pack, self._candidates, self._candidate_rows,
+                                    self.sim.log.track, *gate._args, inner, progress,
+                                )  # fmt: skip
+                            except BaseException:
+                                # numba checks no signal: an interrupt during the call is
+                                # raised as it returns, its result lost; its steps were flown
+                                if progress[0] >= 0:
+                                    self.reached = int(progress[0])
+                                    gate.count(int(progress[1]))
+                                    flight += inner[0]
+                                    estimate += inner[2]
+                                    metrics += inner[3]
+                                    physics += inner[1]
+                                raise
                             self.reached = k
                             gate.count(checked)
                             c1 = clock()
@@ -646,7 +669,7 @@ def _own(
 def _run_quiet(
     first, stop, dt, start, timestep, calls, model, data, work, ints, plan, qpos, qvel,
     rotations, applied, sensordata, bad, imu_noise, fix_noise, flags, cells, candidates,
-    candidate_rows, track, gate_qpos, gate_qvel, gate_ints, gate_floats, times,
+    candidate_rows, track, gate_qpos, gate_qvel, gate_ints, gate_floats, times, progress,
 ):  # pragma: no cover - compiled; tested against the general path  # fmt: skip
     """:meth:`FastPath.run`'s steps ``first`` (its contact detection already off) to ``stop``
     in one call, each ``mj_step1``, :func:`_fly`, ``mj_step2``, :func:`_own`,
@@ -659,7 +682,8 @@ def _run_quiet(
     steps (detection off: ``ncon`` stays 0). ``start``: ``data.time`` before ``first``,
     advanced as MuJoCo advances it. Writes the stage times (flight, physics, estimate,
     metrics; s) into ``times``; returns ``(reason, step, status, start, checked)``, ``checked``
-    the steps after ``first`` the bound let skip detection."""
+    the steps after ``first`` the bound let skip detection, and writes ``step`` and ``checked``
+    into ``progress`` too (the caller's record if an interrupt is raised as the call returns)."""
     step1, step2, clock, clock_id = calls[STEP1], calls[STEP2], calls[CLOCK], calls[CLOCK_ID]
     flight = physics = estimate = metrics = 0
     reason, status, k = DONE, 0, first
@@ -709,6 +733,7 @@ def _run_quiet(
     )
     # step k's bound was counted here if step k ran (RENEW, a failure); else by the caller
     checked = k - first if reason == RENEW or status else k - first - 1
+    progress[0], progress[1] = k, checked
     return reason, k, status, start, checked
 
 

@@ -78,9 +78,15 @@ def direct_calls_safe(model: mujoco.MjModel) -> bool:
     return (
         addresses() is not None
         and model.neq == model.ntendon == model.nflex == model.nplugin == 0
-        and not model.jnt_limited.any()
-        and not (model.dof_frictionloss > 0).any()
+        and no_joint_constraints(model)
     )
+
+
+def no_joint_constraints(model: mujoco.MjModel) -> bool:
+    """No joint limit and no friction loss: the part of :func:`direct_calls_safe` that a user
+    can change after load (writable model arrays), so it is checked again before each compiled
+    run."""
+    return not model.jnt_limited.any() and not (model.dof_frictionloss > 0).any()
 
 
 @njit(cache=True)

@@ -299,3 +299,16 @@ def test_densities_follow_every_change_and_are_the_callers_own(mode):
         mean[:] = np.nan
         assert np.isfinite(estimator.densities()[0]).all()
         assert np.isfinite(estimator.estimate()[0]).all()
+
+
+@pytest.mark.parametrize("mode", ["shared", "per-agent"])
+def test_a_changed_process_noise_is_used_by_the_next_predict(mode):
+    """F and Q are kept per dt and process noise: a process noise set later still reaches the
+    next prediction."""
+    estimator = make(mode)
+    estimator.predict(0.1)
+    estimator.process_noise = 2.5
+    before = estimator.states()[1].copy()
+    estimator.predict(0.1)
+    F, Q = ncv_transition(0.1), ncv_process_noise(0.1, 2.5)
+    assert np.allclose(estimator.states()[1], F @ before @ F.T + Q, rtol=1e-12, atol=1e-12)

@@ -287,3 +287,43 @@ def test_a_python_callback_keeps_mujoco_behind_its_bindings(monkeypatch):
     assert no_callbacks(fastpath.addresses())
     assert result.summary.status.value == "ok"
     assert not calls and len(seen) >= 50
+
+
+def test_an_interrupt_as_a_compiled_stretch_returns_keeps_the_steps_it_flew(monkeypatch):
+    """numba checks no signal, so Ctrl-C during a compiled run of quiet steps is raised as the
+    call returns and its result is lost: the run's bookkeeping still counts the steps flown."""
+    compiled, calls = fastpath._run_quiet, []
+
+    def interrupted_on_return(*args):
+        result = compiled(*args)
+        calls.append(result)
+        if len(calls) == 40:
+            raise KeyboardInterrupt
+        return result
+
+    monkeypatch.setattr(fastpath, "_run_quiet", interrupted_on_return)
+    sim = loop.prepare(scenario(duration=1.0))
+    result = sim.fly(NullRecorder())
+    assert len(calls) == 40 and calls[-1][0] == fastpath.DONE
+    flown = round(sim.plant.data.time / sim.plant.timestep)
+    assert result.summary.status == "interrupted"
+    assert sim.next_step == flown == sim.log.n_logged == calls[-1][1]
+    assert result.summary.duration == pytest.approx(flown * sim.plant.timestep)
+
+
+def test_friction_loss_set_mid_run_keeps_mujoco_behind_the_bindings(monkeypatch):
+    """A constraint a user adds after load (writable model arrays) could make MuJoCo raise, so
+    from then on the steps go through the bindings' error interceptor, not the compiled loop."""
+    compiled, calls = fastpath._run_quiet, []
+    sim = loop.prepare(scenario(duration=0.3))
+
+    def counted(*args):
+        calls.append(args[0])
+        if len(calls) == 3:  # a user's change after load, mid-run
+            sim.plant.model.dof_frictionloss[0] = 1e-6  # a friction-loss row from now on
+        return compiled(*args)
+
+    monkeypatch.setattr(fastpath, "_run_quiet", counted)
+    result = sim.fly(NullRecorder())
+    assert result.summary.status == "ok"
+    assert len(calls) == 3  # none after the change
