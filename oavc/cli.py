@@ -17,12 +17,13 @@ line, ``oavc: interrupted``, and exit code 130, no traceback. A signal before :f
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import signal
 import sys
 from pathlib import Path
 
-from oavc.errors import InputError, caused_by_interrupt
+from oavc.errors import InputError, caused_by_interrupt, note_lost_interrupt
 from oavc.summary import RunStatus
 
 EXIT_OK, EXIT_COLLISION, EXIT_BAD_INPUT, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -95,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code (see the module docstring)."""
     previous = _stop_on_signals()  # first thing: set-up can be interrupted cleanly too
+    unraisable = sys.unraisablehook
+    sys.unraisablehook = functools.partial(_interrupt_from_finalizer, unraisable)
     try:
         return _main(argv)
     except KeyboardInterrupt:
@@ -109,8 +112,20 @@ def main(argv: list[str] | None = None) -> int:
         _drop_stdout()
         return EXIT_BROKEN_PIPE
     finally:
+        sys.unraisablehook = unraisable
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def _interrupt_from_finalizer(previous, unraisable) -> None:
+    """``sys.unraisablehook`` while a command runs: an interrupt that lands while a finalizer runs
+    (a library's ``__del__``, e.g. llvmlite's when numba loads a kernel mid-flight) cannot leave
+    it, and Python would print it and carry on; recorded instead, the flight raises it at its next
+    tick and stops as for any interrupt. Anything else goes to the ``previous`` hook."""
+    if issubclass(unraisable.exc_type, KeyboardInterrupt):
+        note_lost_interrupt()  # the loop raises it at its next tick (errors.py)
+        return
+    previous(unraisable)
 
 
 def _stop_on_signals() -> dict:

@@ -43,3 +43,20 @@ def caused_by_interrupt(exc: BaseException) -> bool:
         seen.add(id(exc))
         exc = exc.__cause__ or exc.__context__
     return False
+
+
+_lost_interrupt = [False]  # set by note_lost_interrupt, cleared by raise_lost_interrupt
+
+
+def note_lost_interrupt() -> None:
+    """Record an interrupt that Python could not raise: it landed while a finalizer ran (a
+    library's ``__del__``), where an exception cannot leave (``sys.unraisablehook``)."""
+    _lost_interrupt[0] = True
+
+
+def raise_lost_interrupt() -> None:
+    """Raise the interrupt :func:`note_lost_interrupt` recorded, once (the loop asks at every
+    Python tick, so such a stop ends the run at the next tick)."""
+    if _lost_interrupt[0]:
+        _lost_interrupt[0] = False
+        raise KeyboardInterrupt

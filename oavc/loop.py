@@ -21,7 +21,7 @@ from oavc.controllers.flight import (
     scaled_tracking_margin,
 )
 from oavc.density import configuration_cost
-from oavc.errors import ScenarioError, caused_by_interrupt
+from oavc.errors import ScenarioError, caused_by_interrupt, raise_lost_interrupt
 from oavc.estimation import TargetEstimator, measure
 from oavc.fastpath import (
     CONTACT,
@@ -600,6 +600,7 @@ class Simulation:
                     self._fast_steps(step, end)
                     step = end
                     continue
+                raise_lost_interrupt()  # one that landed in a finalizer (errors.py)
                 self._tick(step)
                 self.next_step = step + 1
                 if bar is not None and step % every_plan == 0:

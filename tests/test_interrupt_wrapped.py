@@ -97,3 +97,29 @@ def test_an_import_error_of_its_own_is_not_taken_for_an_interrupt(monkeypatch):
     monkeypatch.setattr(cli, "_main", broken_import)
     with pytest.raises(ImportError, match="missing"):
         main(["run", "static_target"])
+
+
+class _Finalized:
+    """An object whose finalizer is running when the interrupt comes (llvmlite's ``__del__``
+    when numba loads a kernel mid-flight, in the run where this was seen)."""
+
+    def __del__(self):
+        raise KeyboardInterrupt
+
+
+def test_an_interrupt_inside_a_finalizer_still_stops_the_run(tmp_path, monkeypatch, capsys):
+    solve, calls = Simulation._solve_mpc, []
+
+    def with_a_finalizer(self, t):
+        calls.append(t)
+        if len(calls) == 3:
+            _Finalized()  # collected at once: its __del__ raises where Python cannot propagate
+        return solve(self, t)
+
+    monkeypatch.setattr(Simulation, "_solve_mpc", with_a_finalizer)
+    out = tmp_path / "out"
+    argv = ["run", str(scenario_path("static_target")), "--duration", "1", "--out", str(out)]
+    assert main([*argv, "--quiet", "--no-record"]) == EXIT_INTERRUPTED
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and 0.0 < summary["duration"] < 1.0
+    assert "Exception ignored" not in capsys.readouterr().err
