@@ -23,7 +23,12 @@ import signal
 import sys
 from pathlib import Path
 
-from oavc.errors import InputError, caused_by_interrupt, note_lost_interrupt
+from oavc.errors import (
+    InputError,
+    caused_by_interrupt,
+    forget_lost_interrupt,
+    note_lost_interrupt,
+)
 from oavc.summary import RunStatus
 
 EXIT_OK, EXIT_COLLISION, EXIT_BAD_INPUT, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
@@ -113,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BROKEN_PIPE
     finally:
         sys.unraisablehook = unraisable
+        forget_lost_interrupt()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
 

@@ -45,7 +45,7 @@ def caused_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
-_lost_interrupt = [False]  # set by note_lost_interrupt, cleared by raise_lost_interrupt
+_lost_interrupt = [False]  # set by note_lost_interrupt; cleared by raise_lost_interrupt, forget
 
 
 def note_lost_interrupt() -> None:
@@ -60,3 +60,9 @@ def raise_lost_interrupt() -> None:
     if _lost_interrupt[0]:
         _lost_interrupt[0] = False
         raise KeyboardInterrupt
+
+
+def forget_lost_interrupt() -> None:
+    """Drop a recorded interrupt that nothing raised (the command ended first): it must not stop
+    the next command run in the same process."""
+    _lost_interrupt[0] = False

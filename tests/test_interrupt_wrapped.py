@@ -123,3 +123,14 @@ def test_an_interrupt_inside_a_finalizer_still_stops_the_run(tmp_path, monkeypat
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and 0.0 < summary["duration"] < 1.0
     assert "Exception ignored" not in capsys.readouterr().err
+
+
+def test_a_recorded_interrupt_does_not_outlive_its_command(tmp_path):
+    """One that nothing raised (the command ended first) must not stop the next command."""
+    from oavc import errors
+
+    errors.note_lost_interrupt()
+    assert main(["run", str(tmp_path / "missing.toml")]) == 2
+    out = tmp_path / "out"
+    argv = ["run", str(scenario_path("static_target")), "--duration", "0.2", "--out", str(out)]
+    assert main([*argv, "--quiet", "--no-record"]) == 0
